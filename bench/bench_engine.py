@@ -1,0 +1,110 @@
+"""Engine benchmarks: streaming per mode, drift-model training (ALGORITHM.md §8, issue 2).
+
+python -m bench.bench_engine [--quick]
+"""
+
+from __future__ import annotations
+
+import resource
+import sys
+import time
+
+import numpy as np
+
+from models.drift import DriftModel, Run
+from models.simulate import simulate_runs
+from models.streaming import MIN_LAG, StreamCompensator
+
+
+def _stream_rate(model: DriftModel, run: Run, denoise: str, frame: int) -> tuple[float, float]:
+    """Samples per second through one StreamCompensator, and seconds per frame."""
+    sc = StreamCompensator(model, denoise=denoise)
+    n = run.n_samples
+    started = time.perf_counter()
+    frames = 0
+    for a in range(0, n, frame):
+        sc.push(run.t_s[a : a + frame], {"x": run.axes["x"][a : a + frame]})
+        frames += 1
+    sc.flush()
+    elapsed = time.perf_counter() - started
+    return n / elapsed, elapsed / frames
+
+
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def rows(quick: bool = False) -> list[dict]:
+    out: list[dict] = []
+    # --- streaming: a paper-sized model, a long 100 Hz stream
+    train = simulate_runs(n_runs=8, seed=0)
+    model = DriftModel().fit(train)
+    n_stream = 200_000 if quick else 2_000_000
+    t = np.arange(n_stream) / 100.0
+    x = np.random.default_rng(0).normal(0.0, 1.5, n_stream) - 3.0
+    stream_run = Run(t_s=t, axes={"x": x})
+    batch_started = time.perf_counter()
+    model.compensate(t, {"x": x})
+    batch_rate = n_stream / (time.perf_counter() - batch_started)
+    for denoise, frame, target in (
+        ("off", 4096, 10e6),
+        ("off", 512, None),
+        ("causal", 512, 500e3),
+        ("lag", 512, 500e3),
+        ("lag", 256, None),
+    ):
+        rate, per_frame = _stream_rate(model, stream_run, denoise, frame)
+        delay = {"off": "0 samples", "causal": "0 samples", "lag": f"{MIN_LAG} samples"}[denoise]
+        out.append(
+            {
+                "benchmark": f"stream {denoise}, frames of {frame} (adds {delay})",
+                "measured": rate,
+                "unit": "samples/s",
+                "reference": f"batch compensate {batch_rate:.3g} samples/s; "
+                f"{per_frame * 1e3:.3f} ms per frame",
+                "target": f"≥ {target:.3g} samples/s" if target else "(shown for context)",
+                "ok": None if target is None else bool(rate >= target),
+            }
+        )
+    # --- training with sigma="auto"
+    paper = simulate_runs(n_runs=9, seed=1)
+    started = time.perf_counter()
+    DriftModel().fit(paper)
+    paper_s = time.perf_counter() - started
+    out.append(
+        {
+            "benchmark": 'DriftModel.fit, sigma="auto", 9 runs × 1024 samples',
+            "measured": paper_s,
+            "unit": "s",
+            "reference": "paper-sized device (1 Hz, 17 min runs)",
+            "target": "≤ 1 s",
+            "ok": bool(paper_s <= 1.0),
+        }
+    )
+    n_big = 100_000 if quick else 1_000_000
+    rss_before = _peak_rss_mb()
+    big = simulate_runs(
+        n_runs=6, seed=2, n_samples=n_big, sample_rate_hz=100.0, with_temperature=False
+    )
+    started = time.perf_counter()
+    fitted = DriftModel().fit(big)
+    big_s = time.perf_counter() - started
+    rss_after = _peak_rss_mb()
+    out.append(
+        {
+            "benchmark": f'DriftModel.fit, sigma="auto", 6 runs × {n_big:,} samples at 100 Hz',
+            "measured": big_s,
+            "unit": "s",
+            "reference": f"peak RSS {rss_after:.0f} MB (before the data: {rss_before:.0f} MB); "
+            f"σ = {fitted.sigma_['x']:.3g} s",
+            "target": "≤ 30 s, peak memory ≤ 2 GB",
+            "ok": bool(big_s <= 30.0 and rss_after <= 2048),
+        }
+    )
+    return out
+
+
+if __name__ == "__main__":
+    from bench.run import format_rows
+
+    print(format_rows(rows(quick="--quick" in sys.argv)))

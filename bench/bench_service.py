@@ -1,0 +1,232 @@
+"""Service benchmarks against a real `drift serve` process (issue 3):
+
+- upload of a 1 M-sample three-axis run, JSON and CSV, end to end; stored bytes per sample;
+- training through the API on the paper-sized device (9 × 1024) to a ready version;
+- one WebSocket stream, frames of 256 samples, binary and JSON: samples/s, round trip p50/p99.
+
+    python -m bench.bench_service [--quick]
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import os
+import socket
+import sqlite3
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+from websockets.sync.client import connect
+
+from models.simulate import simulate_runs
+
+TOKEN = "bench-admin-token"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextlib.contextmanager
+def serve(workdir: Path):
+    """A `drift serve` subprocess on a free port with its own SQLite file."""
+    port = _free_port()
+    db = workdir / "bench.db"
+    env = dict(
+        os.environ,
+        DRIFT_DATABASE_URL=f"sqlite:///{db}",
+        DRIFT_ADMIN_TOKEN=TOKEN,
+        DRIFT_LOG_LEVEL="WARNING",
+    )
+    drift = Path(sys.executable).with_name("drift")
+    proc = subprocess.Popen(
+        [str(drift), "serve", "--host", "127.0.0.1", "--port", str(port)],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    base = f"http://127.0.0.1:{port}"
+    try:
+        for _ in range(300):
+            with contextlib.suppress(httpx.HTTPError):
+                if httpx.get(f"{base}/readyz", timeout=1).status_code == 200:
+                    break
+            time.sleep(0.1)
+        else:
+            raise RuntimeError("drift serve did not become ready")
+        yield base, db
+    finally:
+        proc.terminate()
+        proc.wait(timeout=20)
+
+
+def _headers(**extra) -> dict:
+    return {"Authorization": f"Bearer {TOKEN}", **extra}
+
+
+def _upload_rows(client: httpx.Client, db: Path, n: int) -> list[dict]:
+    rng = np.random.default_rng(0)
+    t = np.arange(n) / 100.0
+    axes = {a: np.round(rng.normal(0, 5, n), 3) for a in ("x", "y", "z")}
+    body = json.dumps(
+        {"t_s": t.tolist(), "unit": "mg", "axes": {a: v.tolist() for a, v in axes.items()}}
+    )
+    started = time.perf_counter()
+    r = client.post(
+        "/v1/devices/BENCH-UP-JSON/runs",
+        content=body,
+        headers=_headers(**{"Content-Type": "application/json"}),
+    )
+    json_s = time.perf_counter() - started
+    r.raise_for_status()
+    csv = io.StringIO()
+    csv.write("t_s,x,y,z\n")
+    np.savetxt(
+        csv, np.column_stack([t, axes["x"] + 1, axes["y"], axes["z"]]), fmt="%.10g", delimiter=","
+    )
+    csv_bytes = csv.getvalue().encode()
+    started = time.perf_counter()
+    r2 = client.post(
+        "/v1/devices/BENCH-UP-CSV/runs?unit=mg",
+        content=csv_bytes,
+        headers=_headers(**{"Content-Type": "text/csv"}),
+    )
+    csv_s = time.perf_counter() - started
+    r2.raise_for_status()
+    with sqlite3.connect(db) as con:
+        stored = con.execute("select sum(length(data)) from run_data").fetchone()[0]
+    per_sample = stored / (2 * n)
+    return [
+        {
+            "benchmark": f"upload, JSON, {n:,} samples × 3 axes",
+            "measured": json_s,
+            "unit": "s",
+            "reference": f"body {len(body) / 1e6:.0f} MB",
+            "target": "≤ 3 s",
+            "ok": bool(json_s <= 3.0),
+        },
+        {
+            "benchmark": f"upload, CSV, {n:,} samples × 3 axes",
+            "measured": csv_s,
+            "unit": "s",
+            "reference": f"body {len(csv_bytes) / 1e6:.0f} MB",
+            "target": "≤ 2 s",
+            "ok": bool(csv_s <= 2.0),
+        },
+        {
+            "benchmark": "stored bytes per sample (t + 3 axes, compressed)",
+            "measured": per_sample,
+            "unit": "B",
+            "reference": "raw float64: 32 B",
+            "target": "(reported)",
+            "ok": None,
+        },
+    ]
+
+
+def _train_row(client: httpx.Client) -> tuple[dict, str]:
+    serial = "BENCH-PAPER"
+    for run in simulate_runs(n_runs=9, seed=0):
+        client.post(
+            f"/v1/devices/{serial}/runs",
+            headers=_headers(),
+            json={
+                "t_s": run.t_s.tolist(),
+                "unit": "mg",
+                "axes": {"x": run.axes["x"].tolist()},
+                "reference": {"x": run.reference_mg["x"]},
+            },
+        ).raise_for_status()
+    started = time.perf_counter()
+    r = client.post(f"/v1/devices/{serial}/models?wait=true", headers=_headers(), json={})
+    elapsed = time.perf_counter() - started
+    ok = r.status_code == 201
+    return {
+        "benchmark": "training through the API, 9 × 1024 (paper-sized), to a ready version",
+        "measured": elapsed,
+        "unit": "s",
+        "reference": f"HTTP {r.status_code}, includes the leave-one-run-out evaluation",
+        "target": "≤ 2 s",
+        "ok": bool(ok and elapsed <= 2.0),
+    }, serial
+
+
+def _stream_rows(base: str, serial: str, n_frames: int) -> list[dict]:
+    rows = []
+    ws_url = base.replace("http", "ws") + f"/v1/devices/{serial}/stream"
+    frame = 256
+    for fmt in ("binary", "json"):
+        rtts = []
+        with connect(ws_url, additional_headers=_headers(), max_size=2**24) as ws:
+            ws.send(
+                json.dumps(
+                    {"type": "start", "axes": ["x"], "unit": "mg", "denoise": "off", "format": fmt}
+                )
+            )
+            ready = json.loads(ws.recv())
+            assert ready["type"] == "ready", ready
+            rng = np.random.default_rng(1)
+            started = time.perf_counter()
+            for seq in range(n_frames):
+                t = (seq * frame + np.arange(frame)) / 100.0
+                x = rng.normal(-3, 1.5, frame)
+                sent = time.perf_counter()
+                if fmt == "binary":
+                    ws.send(
+                        struct.pack("<Q", seq) + np.column_stack([t, x]).astype("<f8").tobytes()
+                    )
+                    reply = ws.recv()
+                    assert struct.unpack_from("<Q", reply)[0] == seq
+                else:
+                    ws.send(
+                        json.dumps(
+                            {"type": "samples", "seq": seq, "t_s": t.tolist(), "x": x.tolist()}
+                        )
+                    )
+                    reply = json.loads(ws.recv())
+                    assert reply["seq"] == seq, reply
+                rtts.append(time.perf_counter() - sent)
+            elapsed = time.perf_counter() - started
+            ws.send(json.dumps({"type": "stop"}))
+        rtt = np.array(rtts) * 1e3
+        rows.append(
+            {
+                "benchmark": f"WebSocket, one stream, {fmt} frames of {frame}, one frame in flight",
+                "measured": n_frames * frame / elapsed,
+                "unit": "samples/s",
+                "reference": f"round trip p50 {np.percentile(rtt, 50):.2f} ms, "
+                f"p99 {np.percentile(rtt, 99):.2f} ms",
+                "target": "(reported)",
+                "ok": None,
+            }
+        )
+    return rows
+
+
+def rows(quick: bool = False) -> list[dict]:
+    with (
+        tempfile.TemporaryDirectory() as tmp,
+        serve(Path(tmp)) as (base, db),
+        httpx.Client(base_url=base, timeout=120) as client,
+    ):
+        out = _upload_rows(client, db, 100_000 if quick else 1_000_000)
+        train, serial = _train_row(client)
+        out.append(train)
+        out.extend(_stream_rows(base, serial, 200 if quick else 2000))
+    return out
+
+
+if __name__ == "__main__":
+    from bench.run import format_rows
+
+    print(format_rows(rows(quick="--quick" in sys.argv)))

@@ -1,0 +1,355 @@
+"""Tests of models.grnn (ALGORITHM.md §6)."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+from sklearn.utils.estimator_checks import parametrize_with_checks
+
+from models.grnn import GRNN, FastPredictor
+
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore")
+    from statsmodels.nonparametric.kernel_regression import KernelReg
+
+
+def _warmup(t: np.ndarray) -> np.ndarray:
+    return 6.0 * (1.0 - np.exp(-t / 250.0))
+
+
+def _runs(n_groups: int, n: int, seed: int, offsets: bool = False, shapes: bool = False):
+    """Groups of 1 Hz runs on t = 0 … n−1, sharing one curve (plus options)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n, dtype=np.float64)
+    xs, ys, gs = [], [], []
+    for g in range(n_groups):
+        curve = _warmup(t)
+        if offsets:  # a per-run offset and no shared shape
+            curve = np.full(n, rng.normal(0.0, 4.0))
+        if shapes:
+            curve = rng.normal(0.0, 4.0) * np.sin(2 * np.pi * t / rng.uniform(300, 3000) + g)
+            curve += rng.normal(0.0, 3.0) * (t / n)
+        xs.append(t)
+        ys.append(curve + rng.normal(0.0, 1.5, n))
+        gs.append(np.full(n, g))
+    return np.concatenate(xs)[:, None], np.concatenate(ys), np.concatenate(gs)
+
+
+def _kernelreg(x: np.ndarray, y: np.ndarray, q: np.ndarray, bw: list[float]) -> np.ndarray:
+    var_type = "c" * x.shape[1]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        kr = KernelReg(endog=y, exog=x, var_type=var_type, reg_type="lc", bw=bw)
+        return kr.fit(q)[0]
+
+
+# ------------------------------------------------------------------- exact form
+
+
+@pytest.mark.parametrize("clustered", [False, "auto"])
+def test_matches_statsmodels_1d(clustered):
+    rng = np.random.default_rng(0)
+    x = np.sort(rng.uniform(0.0, 100.0, 300))
+    y = np.sin(x / 9.0) + rng.normal(0.0, 0.2, x.size)
+    q = np.concatenate([np.linspace(-30.0, 130.0, 200), x[::7]])
+    model = GRNN(sigma=2.5, clustered=clustered).fit(x[:, None], y)
+    assert model.exact_ and model.grid_step_ is None  # irregular small data: plain form
+    np.testing.assert_allclose(
+        model.predict(q[:, None]), _kernelreg(x[:, None], y, q[:, None], [2.5]), atol=1e-9
+    )
+
+
+def test_matches_statsmodels_2d():
+    rng = np.random.default_rng(1)
+    x = rng.uniform(0.0, 10.0, (250, 2))
+    y = np.cos(x[:, 0]) + 0.3 * x[:, 1] + rng.normal(0.0, 0.1, 250)
+    q = rng.uniform(-3.0, 13.0, (150, 2))
+    model = GRNN(sigma=1.3, clustered=False).fit(x, y)
+    np.testing.assert_allclose(model.predict(q), _kernelreg(x, y, q, [1.3, 1.3]), atol=1e-9)
+
+
+def test_feature_scales_equal_scaled_bandwidth():
+    rng = np.random.default_rng(2)
+    x = np.column_stack([rng.uniform(0, 600, 200), rng.uniform(20, 30, 200)])
+    y = rng.normal(size=200)
+    q = np.column_stack([rng.uniform(0, 600, 50), rng.uniform(20, 30, 50)])
+    model = GRNN(sigma=2.0, feature_scales=[60.0, 0.5], clustered=False).fit(x, y)
+    np.testing.assert_allclose(model.scales_, [60.0, 0.5])
+    np.testing.assert_allclose(model.predict(q), _kernelreg(x, y, q, [120.0, 1.0]), atol=1e-9)
+
+
+# --------------------------------------------------------------- clustered form
+
+
+def test_clustered_exact_when_inputs_repeat_on_grid():
+    x, y, _ = _runs(4, 300, seed=3)
+    clustered = GRNN(sigma=7.0, clustered="auto").fit(x, y)
+    plain = GRNN(sigma=7.0, clustered=False).fit(x, y)
+    assert clustered.exact_ and clustered.grid_step_ is not None
+    assert clustered.centres_.shape == (300, 1)
+    np.testing.assert_array_equal(clustered.B_, np.full(300, 4.0))
+    q = np.linspace(-50.0, 350.0, 401)[:, None]
+    np.testing.assert_allclose(clustered.predict(q), plain.predict(q), atol=1e-12)
+
+
+def _cluster_bound(x: np.ndarray, q: np.ndarray, y: np.ndarray, h: float, sigma: float) -> float:
+    """R_y · tanh(δ(2D + δ) / 4σ²), δ = h/2, D = max distance query↔pattern (1-D)."""
+    delta = h / 2.0
+    dist = max(q.max() - x.min(), x.max() - q.min())
+    return float(np.ptp(y) * np.tanh(delta * (2 * dist + delta) / (4 * sigma**2)))
+
+
+def test_clustered_error_within_bound_and_shrinks_with_h():
+    rng = np.random.default_rng(4)
+    x = np.sort(rng.uniform(0.0, 200.0, 800))  # irregular: never on a grid
+    y = _warmup(x * 5) + np.sin(x / 3.0) + rng.normal(0.0, 0.5, x.size)
+    q = np.linspace(0.0, 200.0, 1001)
+    sigma = 4.0
+    exact = GRNN(sigma=sigma, clustered=False).fit(x[:, None], y).predict(q[:, None])
+    errors, bounds = [], []
+    for h in (2.0, 1.0, 0.5, 0.25, 0.125):
+        model = GRNN(sigma=sigma, clustered=True, grid_step=h).fit(x[:, None], y)
+        assert not model.exact_
+        np.testing.assert_allclose(model.grid_step_, [h])
+        # Grid aligned at the minimum: centres at min + k·h.
+        k = (model.centres_[:, 0] - x.min()) / h
+        np.testing.assert_allclose(k, np.rint(k), atol=1e-9)
+        err = float(np.abs(model.predict(q[:, None]) - exact).max())
+        bound = _cluster_bound(x, q, y, h, sigma)
+        assert err <= bound
+        errors.append(err)
+        bounds.append(bound)
+    assert all(b1 < b0 for b0, b1 in zip(bounds, bounds[1:], strict=False))
+    assert all(e1 < e0 for e0, e1 in zip(errors, errors[1:], strict=False))
+    assert errors[-1] < errors[0] / 8  # roughly linear in h
+
+
+def test_auto_clusters_large_irregular_input():
+    rng = np.random.default_rng(5)
+    x = np.sort(rng.uniform(0.0, 1000.0, 5000))
+    y = np.sin(x / 50.0)
+    model = GRNN(sigma=20.0).fit(x[:, None], y)
+    assert model.grid_step_ is not None and not model.exact_
+    assert model.centres_.shape[0] < 5000
+    assert np.all(np.isfinite(model.predict(np.array([[-1e9], [500.0], [1e9]]))))
+
+
+# ---------------------------------------------------------------- shifted exponents
+
+
+def test_far_queries_give_nearest_pattern_value():
+    x = np.array([0.0, 1.0, 2.0, 3.0, 10.0])
+    y = np.array([5.0, -1.0, 2.0, 7.0, 3.5])
+    sigma = 0.5
+    model = GRNN(sigma=sigma, clustered=False).fit(x[:, None], y)
+    far = np.array([[-1e6 * sigma], [1e6 * sigma], [x.max() + 1e6 * sigma]])
+    out = model.predict(far)
+    assert np.all(np.isfinite(out))
+    np.testing.assert_allclose(out, [5.0, 3.5, 3.5])
+    # Clustered: the nearest centre's mean.
+    xg, yg, _ = _runs(3, 50, seed=6)
+    cl = GRNN(sigma=0.3).fit(xg, yg)
+    assert cl.exact_
+    left = yg[xg[:, 0] == 0.0].mean()
+    right = yg[xg[:, 0] == 49.0].mean()
+    np.testing.assert_allclose(cl.predict(np.array([[-1e6 * 0.3], [1e6 * 0.3]])), [left, right])
+    # 2-D, dense path
+    x2 = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    m2 = GRNN(sigma=0.1, clustered=False).fit(x2, np.array([1.0, 2.0, 3.0]))
+    np.testing.assert_allclose(m2.predict(np.array([[1e5, 0.0], [0.0, 1e5]])), [2.0, 3.0])
+
+
+def test_extrapolating_flags_beyond_range_plus_sigma():
+    x, y, _ = _runs(2, 100, seed=7)
+    model = GRNN(sigma=5.0).fit(x, y)
+    q = np.array([[-6.0], [-4.0], [50.0], [103.0], [105.0]])
+    np.testing.assert_array_equal(model.extrapolating(q), [True, False, False, False, True])
+
+
+# ----------------------------------------------------------------- σ selection
+
+
+def test_auto_sigma_on_shared_curve():
+    x, y, g = _runs(9, 1024, seed=8)
+    model = GRNN().fit(x, y, groups=g)
+    assert model.cv_scheme_ == "leave-one-group-out"
+    s, e = model.cv_sigmas_, model.cv_errors_
+    assert np.all(np.diff(s) > 0) and s.shape == e.shape and s.shape[0] >= 32
+    i = int(np.argmin(e))
+    assert model.sigma_ == s[i]
+    assert 0 < i < s.shape[0] - 1  # an interior minimum: not the flat model
+    assert e[i] < e[-1] and e[i] < e[0]
+    t = np.arange(1024.0)
+    rms = np.sqrt(np.mean((model.predict(t[:, None]) - _warmup(t)) ** 2))
+    assert rms < 0.3  # noise σ is 1.5 mg
+    assert 2.0 <= model.sigma_ <= 1024.0
+
+
+@pytest.mark.parametrize("kind", ["offsets", "shapes"])
+def test_auto_sigma_flat_when_curves_do_not_repeat(kind):
+    x, y, g = _runs(8, 1024, seed=9, offsets=kind == "offsets", shapes=kind == "shapes")
+    model = GRNN().fit(x, y, groups=g)
+    assert model.sigma_ > 1024.0  # beyond the span: a (nearly) flat model
+    assert model.cv_sigmas_[-1] >= 100 * 1023.0
+    pred = model.predict(np.arange(1024.0)[:, None])
+    assert np.ptp(pred) < 1.0
+
+
+def test_single_group_uses_blocked_folds():
+    x, y, _ = _runs(1, 600, seed=10)
+    for groups in (None, np.zeros(600)):
+        model = GRNN(n_blocks=4).fit(x, y, groups=groups)
+        assert model.cv_scheme_ == "blocked-k"
+        assert np.isfinite(model.sigma_) and model.sigma_ > 0
+    fixed = GRNN(sigma=3.0).fit(x, y)
+    assert fixed.cv_scheme_ == "none"
+    assert fixed.cv_sigmas_.shape == (0,) and fixed.cv_errors_.shape == (0,)
+
+
+def _brute_force_cv(x, y, folds, sigmas):
+    out = []
+    for s in sigmas:
+        errs = []
+        for f in np.unique(folds):
+            test = folds == f
+            m = GRNN(sigma=s, clustered=False).fit(x[~test], y[~test])
+            errs.append(np.mean((m.predict(x[test]) - y[test]) ** 2))
+        out.append(np.mean(errs))
+    return np.array(out)
+
+
+def test_logo_fft_matches_brute_force():
+    rng = np.random.default_rng(11)
+    parts = [np.arange(0, 120), np.arange(30, 200), np.arange(0, 200, 2), np.arange(600, 640)]
+    x = np.concatenate(parts).astype(float)[:, None]  # last group far away: FFT fallback
+    g = np.concatenate([np.full(p.size, i) for i, p in enumerate(parts)])
+    y = np.sin(x[:, 0] / 15.0) + 0.5 * g + rng.normal(0.0, 0.3, x.shape[0])
+    sigmas = [0.2, 0.7, 2.0, 6.0, 20.0, 80.0, 1e4]
+    model = GRNN(sigma_grid=sigmas, refine=False).fit(x, y, groups=g)
+    assert model.cv_scheme_ == "leave-one-group-out"
+    np.testing.assert_allclose(model.cv_sigmas_, sigmas)
+    np.testing.assert_allclose(
+        model.cv_errors_, _brute_force_cv(x, y, g, sigmas), rtol=1e-9, atol=1e-12
+    )
+
+
+def test_blocked_cv_matches_brute_force():
+    rng = np.random.default_rng(12)
+    x = np.arange(250.0)[:, None]
+    y = np.sin(x[:, 0] / 20.0) + rng.normal(0.0, 0.2, 250)
+    sigmas = [0.5, 3.0, 30.0]
+    model = GRNN(sigma_grid=sigmas, refine=False, n_blocks=5).fit(x, y)
+    blocks = (np.arange(250) * 5) // 250
+    np.testing.assert_allclose(
+        model.cv_errors_, _brute_force_cv(x, y, blocks, sigmas), rtol=1e-9, atol=1e-12
+    )
+
+
+def test_auto_sigma_2d_is_fast_enough_and_sane():
+    import time
+
+    x, y, g = _runs(9, 1024, seed=13)
+    temp = 25.0 + 0.5 * g + np.random.default_rng(0).normal(0, 0.01, g.size)
+    x2 = np.column_stack([x[:, 0], temp])
+    start = time.perf_counter()
+    model = GRNN().fit(x2, y, groups=g)
+    assert time.perf_counter() - start < 4.0  # ≤ 2 s unloaded; slack for shared CI cores
+    assert np.all(np.isfinite(model.cv_errors_))
+    assert model.cv_sigmas_[0] < model.sigma_ < model.cv_sigmas_[-1]
+
+
+# -------------------------------------------------------------- fast predictor
+
+
+@pytest.mark.parametrize("sigma", [3.0, 60.0, 1e6])
+def test_fast_predictor_matches_predict(sigma):
+    x, y, _ = _runs(8, 1024, seed=14)
+    model = GRNN(sigma=sigma).fit(x, y)
+    fast = model.make_fast_predictor()
+    rng = np.random.default_rng(15)
+    q = np.concatenate(
+        [
+            rng.uniform(0.0, 1023.0, 20000),
+            rng.uniform(-5000.0, 10000.0, 5000),
+            [-1e9, -1e5, 1e5, 1e9, 0.0, 1023.0],
+        ]
+    )
+    np.testing.assert_allclose(fast(q), model.predict(q[:, None]), rtol=0, atol=1e-6)
+
+
+def test_fast_predictor_irregular_scaled_and_deterministic():
+    rng = np.random.default_rng(16)
+    t = np.sort(rng.uniform(0.0, 3000.0, 600))
+    t = np.concatenate([t[t < 1000], t[t > 2000]])  # a gap in the data
+    y = np.sin(t / 200.0) + rng.normal(0.0, 0.1, t.size)
+    model = GRNN(sigma=0.05, feature_scales=[1000.0]).fit(t[:, None], y)
+    fast = model.make_fast_predictor()
+    q = rng.uniform(-500.0, 3500.0, 20000)
+    np.testing.assert_allclose(fast(q), model.predict(q[:, None]), rtol=0, atol=1e-6)
+    # Rebuilt from the stored arrays only: the identical predictor.
+    again = FastPredictor(model.centres_, model.A_, model.B_, model.sigma_, model.scales_)
+    np.testing.assert_array_equal(again(q), fast(q))
+    with pytest.raises(ValueError, match="finite"):
+        fast(np.array([np.nan]))
+
+
+def test_fast_predictor_requires_one_feature():
+    model = GRNN(sigma=1.0).fit(np.random.default_rng(0).normal(size=(20, 2)), np.arange(20.0))
+    with pytest.raises(ValueError, match="one feature"):
+        model.make_fast_predictor()
+
+
+# ----------------------------------------------------------------- validation
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "X", "y", "groups", "match"),
+    [
+        ({"sigma": 1.0}, [[np.nan], [1.0]], [1.0, 2.0], None, "NaN"),
+        ({"sigma": 1.0}, [[0.0], [1.0]], [1.0, np.inf], None, "infinity"),
+        ({"sigma": 1.0}, [[0.0], [1.0], [2.0]], [1.0, 2.0], None, "inconsistent"),
+        ({"sigma": 1.0}, np.empty((0, 1)), np.empty(0), None, "0 sample"),
+        ({"sigma": 0.0}, [[0.0], [1.0]], [1.0, 2.0], None, "sigma must be"),
+        ({"sigma": -2.0}, [[0.0], [1.0]], [1.0, 2.0], None, "sigma must be"),
+        ({"sigma": "big"}, [[0.0], [1.0]], [1.0, 2.0], None, "sigma must be"),
+        ({}, [[0.0], [1.0], [2.0]], [1.0, 2.0, 3.0], None, "at least 2 distinct groups"),
+        ({}, [[0.0], [1.0], [2.0]], [1.0, 2.0, 3.0], [0, 0, 0], "at least 2 distinct"),
+        ({}, [[0.0], [1.0], [2.0]], [1.0, 2.0, 3.0], [0, 1], "groups must be"),
+        ({"sigma": 1.0, "feature_scales": [1.0, 2.0]}, [[0.0], [1.0]], [1, 2], None, "scales"),
+        ({"sigma": 1.0, "feature_scales": [0.0]}, [[0.0], [1.0]], [1, 2], None, "scales"),
+        ({"sigma": 1.0, "grid_step": -1.0}, [[0.0], [1.0]], [1, 2], None, "grid_step"),
+        ({"n_blocks": 1}, [[0.0], [1.0]], [1, 2], None, "n_blocks"),
+    ],
+)
+def test_invalid_inputs_raise(kwargs, X, y, groups, match):
+    with pytest.raises(ValueError, match=match):
+        GRNN(**kwargs).fit(np.asarray(X, dtype=float), np.asarray(y, dtype=float), groups)
+
+
+def test_predict_validates_and_never_nan():
+    model = GRNN(sigma=1e-3, clustered=False).fit(np.array([[0.0], [1.0]]), np.array([1.0, 2.0]))
+    with pytest.raises(ValueError):
+        model.predict(np.array([[np.nan]]))
+    with pytest.raises(ValueError, match="features"):
+        model.predict(np.zeros((3, 2)))
+    out = model.predict(np.array([[-1e6], [0.5], [1e6], [1e-300]]))
+    assert np.all(np.isfinite(out))
+    np.testing.assert_allclose(out[[0, 2, 3]], [1.0, 2.0, 1.0])
+    # beyond double precision the two patterns are equidistant: still a finite mean
+    huge = model.predict(np.array([[-1e300], [1e300]]))
+    assert np.all(np.isfinite(huge)) and np.all((huge >= 1.0) & (huge <= 2.0))
+    m2 = GRNN(sigma=1e-3, clustered=False).fit(np.eye(2), np.array([1.0, 2.0]))
+    assert np.all(np.isfinite(m2.predict(np.array([[1e300, -1e300], [0.0, 1e200]]))))
+    # constant inputs, auto σ: still finite
+    const = GRNN().fit(np.zeros((40, 1)), np.arange(40.0), groups=np.repeat([0, 1], 20))
+    assert np.all(np.isfinite(const.predict(np.array([[0.0], [5.0]]))))
+
+
+# ------------------------------------------------------------- sklearn checks
+
+
+@parametrize_with_checks([GRNN(sigma=1.0)])
+def test_sklearn_compatible(estimator, check):
+    check(estimator)

@@ -1,0 +1,179 @@
+"""StreamCompensator: streamed output against batch output, lag/causal windows, validation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from models.drift import DriftModel
+from models.simulate import simulate_runs
+from models.streaming import MIN_LAG, StreamCompensator
+from models.wavelet import wp_denoise
+
+
+@pytest.fixture(scope="module")
+def runs():
+    return simulate_runs(n_runs=4, seed=7, n_samples=3000, axes=("x", "y"))
+
+
+@pytest.fixture(scope="module")
+def model(runs):
+    return DriftModel(sigma=120.0).fit(runs[:3])
+
+
+def _frames(n, rng, max_frame=300):
+    """Random frame boundaries covering 0..n, including empty and one-sample frames."""
+    cuts, pos = [], 0
+    while pos < n:
+        size = int(rng.choice([0, 1, rng.integers(2, max_frame)]))
+        cuts.append((pos, min(n, pos + size)))
+        pos += size
+    return cuts
+
+
+def _stream(sc, run, cuts, temperature=False):
+    t_out, x_out = [], {a: [] for a in sc.axes}
+    for a, b in cuts:
+        temp = run.temperature_c[a:b] if temperature else None
+        out = sc.push(run.t_s[a:b], {ax: run.axes[ax][a:b] for ax in sc.axes}, temp)
+        t_out.append(out.t_s)
+        for ax in sc.axes:
+            x_out[ax].append(out.axes[ax])
+    out = sc.flush()
+    t_out.append(out.t_s)
+    for ax in sc.axes:
+        x_out[ax].append(out.axes[ax])
+    return np.concatenate(t_out), {ax: np.concatenate(v) for ax, v in x_out.items()}
+
+
+@pytest.mark.parametrize("anchor_s", [None, 45.0])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_off_mode_equals_batch_exactly(model, runs, anchor_s, seed):
+    run = runs[3]
+    batch = model.compensate(run.t_s, run.axes, anchor_s=anchor_s)
+    sc = StreamCompensator(model, denoise="off", anchor_s=anchor_s)
+    t, out = _stream(sc, run, _frames(run.n_samples, np.random.default_rng(seed)))
+    assert np.array_equal(t, run.t_s)
+    for axis in ("x", "y"):
+        assert np.array_equal(out[axis], batch[axis])
+
+
+def test_off_mode_with_a_temperature_model_equals_batch(runs):
+    model = DriftModel(sigma=30.0, features=["t", "temperature"]).fit(runs[:2])
+    run = runs[3]
+    batch = model.compensate(run.t_s, run.axes, temperature_c=run.temperature_c, anchor_s=20.0)
+    sc = StreamCompensator(model, anchor_s=20.0)
+    _, out = _stream(sc, run, _frames(run.n_samples, np.random.default_rng(5)), temperature=True)
+    assert np.array_equal(out["x"], batch["x"])
+
+
+def test_lag_mode_emits_each_sample_once_in_order_after_g_samples(model, runs):
+    run = runs[3]
+    sc = StreamCompensator(model, denoise="lag")
+    assert sc.lag_samples == MIN_LAG
+    received = 0
+    emitted = 0
+    for a in range(0, run.n_samples, 256):
+        b = min(a + 256, run.n_samples)
+        out = sc.push(run.t_s[a:b], {ax: run.axes[ax][a:b] for ax in sc.axes})
+        received = b
+        emitted += out.n_samples
+        assert emitted == max(0, received - MIN_LAG)
+        assert sc.held_samples <= MIN_LAG
+    tail = sc.flush()
+    assert emitted + tail.n_samples == run.n_samples
+    assert sc.held_samples == 0
+
+
+def test_lag_output_equals_offline_denoise_of_its_window(model, runs):
+    run = runs[3]
+    sc = StreamCompensator(model, denoise="lag")
+    frame = 400
+    for a in range(0, 2400, frame):
+        sl = slice(a, a + frame)
+        out = sc.push(run.t_s[sl], {ax: run.axes[ax][sl] for ax in sc.axes})
+        if out.n_samples == 0:
+            continue
+        t_win, x_win = sc.last_window
+        start = int(np.searchsorted(t_win, out.t_s[0]))
+        for axis in sc.axes:
+            offline = wp_denoise(x_win[axis], threshold_value=model.threshold_[axis]).signal[
+                start : start + out.n_samples
+            ]
+            expected = offline - model.drift_shape(axis, out.t_s) - model.anchor_offset_mg_[axis]
+            assert np.array_equal(out.axes[axis], expected)
+
+
+def test_lag_mode_is_close_to_offline_quality(model, runs):
+    run = runs[3]
+    _, out = _stream(
+        StreamCompensator(model, denoise="lag"), run, [(a, a + 256) for a in range(0, 3000, 256)]
+    )
+    batch = model.compensate(run.t_s, run.axes, denoise="batch")
+    plain = model.compensate(run.t_s, run.axes)
+    inner = slice(MIN_LAG, -MIN_LAG)
+    # Far from the stream's ends the lag output is near the offline denoise, and far less
+    # noisy than the undenoised output.
+    assert np.std(out["x"][inner] - batch["x"][inner]) < 0.3 * np.std(plain["x"][inner])
+
+
+def test_causal_mode_answers_every_sample_at_once_and_equals_its_window(model, runs):
+    run = runs[3]
+    sc = StreamCompensator(model, denoise="causal", window=1024)
+    for a in range(0, 2000, 200):
+        sl = slice(a, a + 200)
+        out = sc.push(run.t_s[sl], {ax: run.axes[ax][sl] for ax in sc.axes})
+        assert out.n_samples == 200
+        t_win, x_win = sc.last_window
+        assert len(t_win) == min(1024, a + 200)
+        offline = wp_denoise(x_win["x"], threshold_value=model.threshold_["x"]).signal[-200:]
+        shape = model.drift_shape("x", out.t_s)
+        assert np.array_equal(out.axes["x"], offline - shape - model.anchor_offset_mg_["x"])
+
+
+def test_model_switch_applies_from_the_next_frame(model, runs):
+    run = runs[3]
+    other = DriftModel(sigma=10.0).fit(runs[1:3])
+    sc = StreamCompensator(model)
+    first = sc.push(run.t_s[:100], {ax: run.axes[ax][:100] for ax in sc.axes})
+    sc.set_model(other)
+    second = sc.push(run.t_s[100:200], {ax: run.axes[ax][100:200] for ax in sc.axes})
+    assert np.array_equal(
+        first.axes["x"], model.compensate(run.t_s[:100], {"x": run.axes["x"][:100]})["x"]
+    )
+    expected = other.compensate(run.t_s[100:200], {"x": run.axes["x"][100:200]})["x"]
+    assert np.array_equal(second.axes["x"], expected)
+
+
+@pytest.mark.parametrize(
+    ("frame", "match"),
+    [
+        (lambda t, x: (t[::-1], {"x": x, "y": x}), "strictly increasing"),
+        (lambda t, x: (t, {"x": x}), "no values for axis 'y'"),
+        (lambda t, x: (t, {"x": x, "y": x, "z": x}), "not one of this stream's axes"),
+        (lambda t, x: (t, {"x": x[:-1], "y": x}), "values for"),
+        (lambda t, x: (t, {"x": np.r_[x[:-1], np.nan], "y": x}), "NaN"),
+        (lambda t, x: (np.r_[t[:-1], np.inf], {"x": x, "y": x}), "NaN or infinite"),
+    ],
+)
+def test_invalid_frames_are_value_errors(model, frame, match):
+    sc = StreamCompensator(model)
+    t, x = np.arange(10.0), np.zeros(10)
+    with pytest.raises(ValueError, match=match):
+        sc.push(*frame(t, x))
+
+
+def test_time_must_increase_across_frames(model):
+    sc = StreamCompensator(model)
+    sc.push([0.0, 1.0], {"x": [0.0, 0.0], "y": [0.0, 0.0]})
+    with pytest.raises(ValueError, match="across frames"):
+        sc.push([1.0, 2.0], {"x": [0.0, 0.0], "y": [0.0, 0.0]})
+
+
+def test_bad_stream_options(model):
+    with pytest.raises(ValueError, match="denoise"):
+        StreamCompensator(model, denoise="fancy")
+    with pytest.raises(ValueError, match="at least 694"):
+        StreamCompensator(model, denoise="lag", lag=100)
+    with pytest.raises(ValueError, match="no axis 'z'"):
+        StreamCompensator(model, axes=["z"])
