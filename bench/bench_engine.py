@@ -38,7 +38,7 @@ def rows(quick: bool = False) -> list[dict]:
     out: list[dict] = []
     # --- streaming: a paper-sized model, a long 100 Hz stream
     train = simulate_runs(n_runs=8, seed=0)
-    model = DriftModel().fit(train)
+    model = DriftModel().fit(train).prepare()
     n_stream = 200_000 if quick else 2_000_000
     t = np.arange(n_stream) / 100.0
     x = np.random.default_rng(0).normal(0.0, 1.5, n_stream) - 3.0

@@ -261,6 +261,15 @@ class DriftModel:
             raise ValueError("this model uses temperature: give temperature_c")
         return self.grnn_[axis].predict(self._design(t, temperature_c))
 
+    def prepare(self) -> DriftModel:
+        """Build the per-axis fast predictors now (they are otherwise built on first use,
+        which takes up to a few seconds for a very flat model); returns self."""
+        self._check_fitted()
+        if self.features_ == ["t"]:
+            for axis in self.axes_:
+                self.drift_shape(axis, np.array([self.t_range_[0]]))
+        return self
+
     def predict_drift(self, axis: str, t_s, temperature_c=None) -> np.ndarray:
         """The modelled drift ĝ (mg) of `axis` at `t_s`, including the mean turn-on offset."""
         return self.drift_shape(axis, t_s, temperature_c) + self.anchor_offset_mg_[axis]

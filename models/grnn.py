@@ -788,8 +788,58 @@ class FastPredictor:
             self._bad = bad
         else:
             self._bad = None
-        # Beyond the table: the end value when the tail bound covers it, else exact.
+        # Beyond the table: the end value when the tail bound covers it; in between, a
+        # table uniform in z = log1p(w / step) of the distance w past the table's end, so
+        # that a stream hours past the training runs stays on the fast path.
         self._clamp = (tails[0] <= m_left, tails[1] <= m_right)
+        self._tails = (
+            None if self._clamp[0] else self._tail_table(x0, -1.0, tails[0] - m_left),
+            None if self._clamp[1] else self._tail_table(nodes[-1], 1.0, tails[1] - m_right),
+        )
+
+    def _tail_table(self, origin: float, direction: float, length: float) -> tuple | None:
+        """Hermite table of ŷ at origin + direction·w for 0 ≤ w ≤ length, uniform in
+        z = log1p(w / step); beyond `length` the tail bound guarantees the end value.
+
+        Returns (origin, direction, dz, n_intervals, coef, bad) or None when the table
+        cannot meet tol (those queries stay exact).
+        """
+        c, a, b, step = self._c, self._a, self._b, self._step
+        z_max = math.log1p(min(length, 1e300) / step)
+        # The refinement stops at dz = 1/256: very far out (q ~ 1e10 s) the exact sum is
+        # itself only accurate to ~ulp(q)/σ², and intervals still failing stay exact.
+        dz = 1.0 / 32.0
+        while True:
+            n_int = max(1, math.ceil(z_max / dz))
+            if n_int + 1 > self._MAX_NODES:
+                return None
+            z = np.arange(n_int + 1) * dz
+            q = origin + direction * step * np.expm1(z)
+            y, dy = _nw_1d(q, c, a, b, self.sigma, deriv=True)
+            coef = self._hermite(y, dy * direction * step * np.exp(z), dz)
+            zm = z[:-1] + 0.5 * dz
+            mid_exact = _nw_1d(origin + direction * step * np.expm1(zm), c, a, b, self.sigma)
+            mid_approx = coef[:, 0] + 0.5 * (coef[:, 1] + 0.5 * (coef[:, 2] + 0.5 * coef[:, 3]))
+            bad = np.abs(mid_approx - mid_exact) > 0.5 * self.tol
+            if bad.mean() <= 1e-3 or dz <= 1.0 / 256.0:
+                if bad.any():
+                    bad = bad | np.r_[False, bad[:-1]] | np.r_[bad[1:], False]
+                return (origin, direction, dz, n_int, coef, bad if bad.any() else None)
+            dz *= 0.5
+
+    def _eval_tail(self, table: tuple, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """ŷ at scaled inputs q beyond one end, and a mask of those left to exact."""
+        origin, direction, dz, n_int, coef, bad = table
+        z = np.log1p(np.maximum((q - origin) * direction, 0.0) / self._step) / dz
+        beyond = z >= n_int
+        i = np.minimum(z, n_int - 1).astype(np.intp)
+        s = np.clip(z - i, 0.0, 1.0)
+        k = coef[i]
+        out = k[:, 0] + s * (k[:, 1] + s * (k[:, 2] + s * k[:, 3]))
+        end = self._end_values[0 if direction < 0 else 1]
+        out[beyond] = end  # past the proven tail length
+        slow = np.zeros(q.shape[0], dtype=bool) if bad is None else bad[i] & ~beyond
+        return out, slow
 
     @staticmethod
     def _hermite(y: np.ndarray, dy: np.ndarray, step: float) -> np.ndarray:
@@ -832,14 +882,17 @@ class FastPredictor:
         out = k[:, 0] + s * (k[:, 1] + s * (k[:, 2] + s * k[:, 3]))
         left, right = u < 0.0, u >= self._n_int
         slow = np.zeros(t.shape[0], dtype=bool)
-        if self._clamp[0]:
-            out[left] = self._end_values[0]
-        else:
-            slow |= left
-        if self._clamp[1]:
-            out[right] = self._end_values[1]
-        else:
-            slow |= right
+        for side, mask in ((0, left), (1, right)):
+            if not mask.any():
+                continue
+            if self._clamp[side]:
+                out[mask] = self._end_values[side]
+            elif self._tails[side] is not None:
+                values, tail_slow = self._eval_tail(self._tails[side], t[mask] / self.scale)
+                out[mask] = values
+                slow[np.flatnonzero(mask)[tail_slow]] = True
+            else:
+                slow |= mask
         if self._bad is not None:
             slow |= self._bad[i] & ~left & ~right
         if slow.any():

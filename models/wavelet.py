@@ -366,8 +366,7 @@ def wp_denoise(
 
     stacks = _decompose(signal, wav, used)
     sigma = _median_abs(stacks[1][1]) / _MAD_TO_SIGMA  # node "d"
-    leaf_rows = _best_tree(stacks, cost, param)
-    leaves = _leaf_paths(leaf_rows)
+    leaf_rows, leaves = _best_tree(stacks, cost, param)
     # Thresholds act on the leaves except the approximation: row 0 at its depth.
     approx_depth = next(d for d, rows in enumerate(leaf_rows) if rows[0])
     has_details = len(leaves) > 1
@@ -494,8 +493,10 @@ def _elementwise_cost(values: np.ndarray, cost: str, param: float | None) -> np.
     raise ValueError(f"unknown cost {cost!r}; valid choices: {', '.join(COSTS)}, or None")
 
 
-def _best_tree(stacks: list[np.ndarray], cost: str | None, param: float | None) -> list[np.ndarray]:
-    """Boolean leaf mask per depth for the best basis (same rule as :func:`best_basis`).
+def _best_tree(
+    stacks: list[np.ndarray], cost: str | None, param: float | None
+) -> tuple[list[np.ndarray], list[str]]:
+    """Best basis (same rule as :func:`best_basis`): leaf masks per depth, leaf paths.
 
     The comparisons run on Python floats (the same IEEE additions as numpy's): for at most
     127 nodes this is cheaper than a dozen small-array numpy calls per level.
@@ -504,7 +505,7 @@ def _best_tree(stacks: list[np.ndarray], cost: str | None, param: float | None) 
     masks = [np.zeros(1 << depth, dtype=bool) for depth in range(level + 1)]
     if cost is None:
         masks[level][:] = True
-        return masks
+        return masks, list(_paths(level))
     sign = -1.0 if cost in _NEGATED_COSTS else 1.0
     own = [[sign * c for c in costs.tolist()] for costs in _tree_costs(stacks, cost, param)]
     best = own[level]
@@ -519,6 +520,7 @@ def _best_tree(stacks: list[np.ndarray], cost: str | None, param: float | None) 
         best = merged
     # Top-down from the root: a split node passes its children on, others are leaves.
     frontier = [0]
+    leaves = []
     for depth in range(level):
         children = []
         for i in frontier:
@@ -526,9 +528,12 @@ def _best_tree(stacks: list[np.ndarray], cost: str | None, param: float | None) 
                 children += (2 * i, 2 * i + 1)
             else:
                 masks[depth][i] = True
+                leaves.append(_paths(depth)[i])
         frontier = children
     masks[level][frontier] = True
-    return masks
+    leaves += (_paths(level)[i] for i in frontier)
+    # No leaf is a prefix of another, so lexicographic order ("a" < "d") is left to right.
+    return masks, sorted(leaves)
 
 
 def _reconstruct(
@@ -630,18 +635,6 @@ def _apply_threshold(values: np.ndarray, thr: float | np.ndarray, mode: str) -> 
         # the sign of zeros, in three passes instead of five.
         return values - np.minimum(np.maximum(values, -thr), thr)
     return np.where(np.abs(values) > thr, values, 0.0)  # strictly greater, as MATLAB
-
-
-def _leaf_paths(leaf_rows: list[np.ndarray]) -> list[str]:
-    paths = [
-        path
-        for depth, rows in enumerate(leaf_rows)
-        if rows.any()
-        for path, leaf in zip(_paths(depth), rows.tolist(), strict=True)
-        if leaf
-    ]
-    # No leaf is a prefix of another, so lexicographic order ("a" < "d") is left to right.
-    return sorted(paths)
 
 
 @lru_cache(maxsize=32)

@@ -251,3 +251,16 @@ def test_cli_csv_real_files():
 def test_cli_errors_are_reported():
     rc, _, err = _cli(["evaluate", "--simulate", "--validate-on", "12"])
     assert rc == 2 and "validate-on" in err
+
+
+def test_read_csv_run_plain_axis_columns(tmp_path):
+    f = tmp_path / "run-a.csv"
+    t = np.arange(200) * 0.5
+    rows = "\n".join(f"{ti},{1.5 + 0.1 * (i % 3)},{-998.0}" for i, ti in enumerate(t))
+    f.write_text("t_s,x,y\n" + rows + "\n")
+    run, info = cli_evaluate.read_csv_run(f, unit="mg")
+    assert run.run_id == "run-a" and run.temperature_c is None
+    assert info["reference_mg"] == {"x": 0.0, "y": -1000.0}
+    np.testing.assert_allclose(run.drift("y"), 2.0)
+    with pytest.raises(ValueError, match="--unit"):
+        cli_evaluate.read_csv_run(f)
