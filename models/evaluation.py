@@ -271,6 +271,7 @@ def evaluate_validation(
     *,
     option_sigma: str = "main",
     temperature_sigma: float | str | Mapping = "auto",
+    temperature_rows: bool = True,
     paper_model: DriftModel | None = None,
     cache: DenoiseCache | None = None,
 ) -> dict:
@@ -387,7 +388,9 @@ def evaluate_validation(
         notes.append(f"anchored: omitted ({e!r})")
 
     all_runs = [*train_runs, validation_run]
-    if _has_temperature(all_runs):
+    if not temperature_rows:
+        notes.append("temperature, temperature_only: not requested")
+    elif _has_temperature(all_runs):
         tp = {k: v_ for k, v_ in model_params.items() if k != "sigma"}
         for name, feats in (
             ("temperature", ("t", "temperature")),
@@ -469,6 +472,7 @@ def leave_one_run_out(
     *,
     option_sigma: str = "main",
     temperature_sigma: float | str | Mapping = "auto",
+    temperature_rows: bool = True,
     progress: Callable[[str], None] | None = None,
     cache: DenoiseCache | None = None,
 ) -> dict:
@@ -492,6 +496,7 @@ def leave_one_run_out(
                 anchor_s,
                 option_sigma=option_sigma,
                 temperature_sigma=temperature_sigma,
+                temperature_rows=temperature_rows,
                 cache=cache,
             )
         )
@@ -532,6 +537,7 @@ def evaluate_model_version(
     anchor_s: float | None = None,
     option_sigma: str = "main",
     temperature_sigma: float | str | Mapping = "once",
+    temperature_rows: bool = True,
     progress: Callable[[str], None] | None = None,
 ) -> dict:
     """The evaluation stored with a model version (JSON-serialisable: floats / None / lists).
@@ -543,7 +549,8 @@ def evaluate_model_version(
     Speed: the paper model's σ is searched in every fold (cheap in 1-D); grnn_only and
     anchored reuse it (option_sigma="main"); the 2-D temperature search is the expensive
     one, so temperature_sigma="once" (default) searches it once on all `runs` and reuses it
-    in every fold (stated in `notes`; "auto" searches per fold).
+    in every fold (stated in `notes`; "auto" searches per fold). temperature_rows=False
+    leaves those rows out (with a note) when the caller's time budget matters.
     """
     dn_params, model_params = _split_params(params)
     cache = DenoiseCache(dn_params)
@@ -556,7 +563,7 @@ def evaluate_model_version(
     for axis in axes:
         entry: dict = {"loro": None, "validation": None}
         t_sigma = temperature_sigma
-        if temperature_sigma == "once":
+        if temperature_sigma == "once" and temperature_rows:
             t_sigma = "auto"
             if len(runs) >= 2 and _has_temperature(runs):
                 t_sigma = {}
@@ -583,6 +590,7 @@ def evaluate_model_version(
                 anchor_s,
                 option_sigma=option_sigma,
                 temperature_sigma=t_sigma,
+                temperature_rows=temperature_rows,
                 progress=progress,
                 cache=cache,
             )
@@ -598,6 +606,7 @@ def evaluate_model_version(
                     anchor_s,
                     option_sigma=option_sigma,
                     temperature_sigma=t_sigma,
+                    temperature_rows=temperature_rows,
                     cache=cache,
                 )
             else:

@@ -188,6 +188,14 @@ def test_evaluate_model_version_is_json_and_notes_single_run():
     for axis in ("x", "y"):
         assert len(res["axes"][axis]["loro"]["folds"]) == 3
         assert res["axes"][axis]["validation"]["validation_run"] == runs[3].run_id
+    assert any("searched once" in n for n in res["notes"])
+    names = [r["name"] for r in res["axes"]["x"]["validation"]["rows"]]
+    assert names[-2:] == ["temperature", "temperature_only"]
+    quick = ev.evaluate_model_version(
+        runs[:3], {"level": 4}, ["x"], validation_run=runs[3], temperature_rows=False
+    )
+    names = [r["name"] for r in quick["axes"]["x"]["validation"]["rows"]]
+    assert names == list(BASE_ROWS)
     one = ev.evaluate_model_version(runs[:1], {"level": 4}, ["x"], validation_run=runs[3])
     json.dumps(one, allow_nan=False)
     assert one["axes"]["x"]["loro"] is None

@@ -1,0 +1,159 @@
+"""The dashboard: `GET /dashboard` (the page), its static files, and two small read-only
+endpoints the page needs that the rest of the API does not offer.
+
+- `GET /dashboard` and `GET /dashboard/static/{path}`: open, no authentication (API.md: the
+  dashboard's static files are open). Files come from `service/static/` only; a path that
+  leaves that folder is a 404.
+- `GET /v1/whoami` (any valid key): the caller's key name, scopes and serial pattern, so the
+  page shows the train / activate buttons only to a key that may use them.
+- `GET /v1/devices/{serial}/models/{version}/sigma-curve` (scope `read`): the GRNN σ search
+  curve per axis (CV mean squared error against σ) stored in the version's artifact; the
+  version's `params` carry the chosen σ (`sigma_per_axis`) but not the curve.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Path as PathParam, Request
+from fastapi.responses import FileResponse
+from pydantic import BaseModel, Field
+
+from service.auth import SCOPES, SERIAL_PATTERN, CurrentKey, ReadKey
+from service.db import SessionDep
+from service.errors import ProblemError
+from service.queries import versions as version_queries
+
+router = APIRouter()
+STATIC_DIR = (Path(__file__).resolve().parent.parent / "static").resolve()
+Serial = Annotated[str, PathParam(pattern=SERIAL_PATTERN, description="device serial number")]
+
+#: The page talks to this origin only (HTTP and its WebSocket); no inline script, no CDN.
+_PAGE_HEADERS = {
+    "Content-Security-Policy": (
+        "default-src 'self'; script-src 'self'; style-src 'self'; img-src 'self' data:; "
+        "connect-src 'self' ws: wss:; frame-ancestors 'none'; base-uri 'none'; form-action 'none'"
+    ),
+    "X-Content-Type-Options": "nosniff",
+    "Referrer-Policy": "no-referrer",
+    "Cache-Control": "no-cache",
+}
+_MEDIA_TYPES = {
+    ".html": "text/html; charset=utf-8",
+    ".js": "text/javascript; charset=utf-8",
+    ".css": "text/css; charset=utf-8",
+    ".md": "text/plain; charset=utf-8",
+    ".svg": "image/svg+xml",
+    ".png": "image/png",
+    ".ico": "image/x-icon",
+}
+
+
+def _not_found(what: str) -> ProblemError:
+    return ProblemError(404, "Not Found", f"no dashboard file {what!r}")
+
+
+@router.get("/dashboard", include_in_schema=False)
+@router.get("/dashboard/", include_in_schema=False)
+def dashboard_page() -> FileResponse:
+    """The dashboard page (static HTML; it loads /dashboard/static/app.js)."""
+    index = STATIC_DIR / "index.html"
+    if not index.is_file():
+        raise _not_found("index.html")
+    return FileResponse(index, media_type=_MEDIA_TYPES[".html"], headers=_PAGE_HEADERS)
+
+
+@router.get("/dashboard/static/{file_path:path}", include_in_schema=False)
+def dashboard_static(file_path: str) -> FileResponse:
+    """A file of the page (script, styles, vendored libraries); never outside static/."""
+    target = (STATIC_DIR / file_path).resolve()
+    if not target.is_relative_to(STATIC_DIR) or not target.is_file():
+        raise _not_found(file_path)
+    if any(part.startswith(".") or part == "__pycache__" for part in target.parts):
+        raise _not_found(file_path)
+    media_type = _MEDIA_TYPES.get(target.suffix.lower(), "application/octet-stream")
+    return FileResponse(target, media_type=media_type, headers=_PAGE_HEADERS)
+
+
+class WhoAmI(BaseModel):
+    """The caller's API key."""
+
+    name: str
+    key_id: int | None = Field(description="null for the DRIFT_ADMIN_TOKEN key")
+    scopes: list[str] = Field(description="as granted; `admin` implies every scope")
+    effective_scopes: list[str] = Field(description="every scope the key may use")
+    serial_pattern: str | None = Field(description="glob the key is bound to, or null")
+
+
+@router.get(
+    "/v1/whoami",
+    response_model=WhoAmI,
+    tags=["keys"],
+    summary="The calling key: name, scopes, serial pattern (for the dashboard)",
+)
+def whoami(key: CurrentKey) -> WhoAmI:
+    """Who the bearer token is (401 when missing or unknown); reveals nothing else."""
+    return WhoAmI(
+        name=key.name,
+        key_id=key.key_id,
+        scopes=[s for s in SCOPES if s in key.scopes],
+        effective_scopes=[s for s in SCOPES if key.has_scope(s)],
+        serial_pattern=key.serial_pattern,
+    )
+
+
+class SigmaCurve(BaseModel):
+    """One axis's σ search: CV mean squared error (mg²) against σ (sorted by σ)."""
+
+    sigma: list[float]
+    mse: list[float]
+    sigma_chosen: float | None
+    searched: bool = Field(description="false when σ was given (no search, empty curve)")
+
+
+class SigmaCurves(BaseModel):
+    """`GET …/models/{version}/sigma-curve`."""
+
+    serial: str
+    version: int
+    features: list[str]
+    axes: dict[str, SigmaCurve]
+
+
+@router.get(
+    "/v1/devices/{serial}/models/{version}/sigma-curve",
+    response_model=SigmaCurves,
+    tags=["models"],
+    summary="The GRNN σ search curve per axis of a model version (for plots)",
+)
+def sigma_curve(
+    serial: Serial, version: int, request: Request, session: SessionDep, key: ReadKey
+) -> SigmaCurves:
+    """CV error against σ per axis, as searched at training (from the stored artifact)."""
+    device = version_queries.device_by_serial(session, serial)
+    if device is None:
+        raise ProblemError(404, "Not Found", f"device {serial!r} does not exist")
+    if version_queries.get_version(session, device.id, version) is None:
+        raise ProblemError(404, "Not Found", f"device {serial!r} has no model version {version}")
+    session.commit()  # give the connection back before a possible artifact load
+    loaded = request.app.state.model_cache.get_sync(serial, version)
+    if loaded is None:
+        raise ProblemError(404, "Not Found", f"device {serial!r} has no model version {version}")
+    model = loaded.model
+    curves: dict[str, Any] = getattr(model, "cv_curve_", {}) or {}
+    axes = {}
+    for axis in model.axes_:
+        curve = curves.get(axis) or {}
+        sig = [float(s) for s in curve.get("sigma", [])]
+        mse = [float(e) for e in curve.get("mse", [])]
+        chosen = getattr(model, "sigma_", {}).get(axis)
+        axes[axis] = SigmaCurve(
+            sigma=sig,
+            mse=mse,
+            sigma_chosen=float(chosen) if chosen is not None else None,
+            searched=bool(sig),
+        )
+    return SigmaCurves(
+        serial=serial, version=version, features=list(model.features_), axes=axes
+    )

@@ -1,0 +1,40 @@
+"""Training jobs: `GET /v1/jobs/{id}` (API.md "Models")."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Depends
+
+from service.auth import Principal, check_serial, require_scope
+from service.db import SessionDep
+from service.errors import ProblemError
+from service.queries import jobs as queries
+from service.schemas.jobs import JobOut
+
+router = APIRouter(tags=["models"])
+
+ReadKey = Annotated[Principal, Depends(require_scope("read"))]
+
+
+@router.get("/v1/jobs/{job_id}", response_model=JobOut, summary="A training job's state")
+def get_job(job_id: str, session: SessionDep, key: ReadKey) -> JobOut:
+    """Status (queued, running, succeeded, failed), model_version or error, timestamps."""
+    found = queries.get_job(session, job_id)
+    if found is None:
+        raise ProblemError(404, "Not Found", f"job {job_id!r} does not exist")
+    job, serial = found
+    check_serial(key, serial)
+    return JobOut(
+        id=job.id,
+        serial=serial,
+        status=job.status,
+        model_version=job.model_version,
+        error=job.error,
+        request=job.request,
+        attempts=job.attempts,
+        created_at=job.created_at,
+        started_at=job.started_at,
+        finished_at=job.finished_at,
+        url=f"/v1/jobs/{job.id}",
+    )

@@ -1,0 +1,53 @@
+"""Operations endpoints (no authentication): liveness, readiness, Prometheus metrics."""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+from fastapi import APIRouter, Request, Response
+from sqlalchemy import text
+
+from service import db
+from service.errors import ProblemError
+from service.metrics import CONTENT_TYPE_LATEST
+
+router = APIRouter(tags=["operations"])
+
+
+@lru_cache(maxsize=1)
+def _head() -> str | None:
+    return db.head_revision()
+
+
+@router.get("/healthz", summary="Liveness: the process is up")
+def healthz() -> dict[str, str]:
+    """Always 200 while the process serves requests."""
+    return {"status": "ok"}
+
+
+@router.get(
+    "/readyz",
+    summary="Readiness: database reachable and migrations current",
+    responses={503: {"description": "not ready (problem+json)"}},
+)
+def readyz(request: Request) -> dict[str, str | None]:
+    """200 when the database answers and is at the newest migration, else 503."""
+    engine = request.app.state.engine
+    try:
+        with engine.connect() as connection:
+            connection.execute(text("SELECT 1"))
+        current = db.current_revision(engine)
+    except Exception as exc:  # any driver error means "not ready"
+        raise ProblemError(503, "Not ready", f"database unreachable: {type(exc).__name__}") from exc
+    head = _head()
+    if current != head:
+        raise ProblemError(
+            503, "Not ready", f"database at revision {current!r}, code expects {head!r}"
+        )
+    return {"status": "ready", "database": "ok", "revision": current}
+
+
+@router.get("/metrics", summary="Prometheus metrics (text exposition)")
+def metrics(request: Request) -> Response:
+    """The Prometheus text format of this process's metrics."""
+    return Response(request.app.state.metrics.render(), media_type=CONTENT_TYPE_LATEST)

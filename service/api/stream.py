@@ -1,0 +1,465 @@
+"""`WS /v1/devices/{serial}/stream`: frame-by-frame compensation (API.md "Compensation").
+
+Protocol: the client's text `start` message → `ready`; then data frames, each answered in
+order: JSON `samples` → `compensated`, or binary (uint64 seq, float64 rows
+[t_s, axes…, (temp_c)], little-endian) → binary (uint64 seq, float64 rows
+[t_s, compensated axes…]); `flush` answers what is held back, `stop` flushes and closes 1000.
+When another version is activated (and the start did not pin one) the stream switches at the
+next frame and first sends `{"type": "model", "model_version": N}`.
+
+Faults: `{"type": "error", "status", "detail"}`, then close 1008 (auth, unknown device, no
+model, axes not in the model), 1003 (wrong frame kind, unknown message type), 1007 (invalid
+data: bad JSON, non-finite, time not increasing, wrong shape), 1009 (frame larger than
+settings.max_ws_frame_bytes), 1013 (settings.max_streams / max_streams_per_key reached).
+
+No database session is held for the life of a connection: the key, device and model are
+resolved at start in one short session (in a thread); models then come from the process's
+ModelCache, and activations from its poller.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import threading
+import time
+from collections import Counter
+from typing import Any
+
+import anyio
+import numpy as np
+from fastapi import APIRouter, WebSocket
+from pydantic import ValidationError
+from starlette.websockets import WebSocketDisconnect, WebSocketState
+
+from models.streaming import StreamCompensator, StreamOutput
+from models.units import from_mg, to_mg
+from service.api.compensate import resolve_model
+from service.auth import SERIAL_RE, authenticate, bearer_token
+from service.cache import LoadedModel
+from service.db import session_scope
+from service.errors import ProblemError
+from service.schemas.stream import StartMessage
+
+log = logging.getLogger(__name__)
+router = APIRouter(tags=["compensation"])
+
+#: Seconds a client has to send its start message.
+START_TIMEOUT_S = 30.0
+#: Frames up to this many samples (denoise off) are compensated on the event loop; bigger
+#: ones, and every denoised frame, in a worker thread.
+INLINE_SAMPLES = 4096
+
+CLOSE_NORMAL, CLOSE_UNSUPPORTED, CLOSE_INVALID = 1000, 1003, 1007
+CLOSE_POLICY, CLOSE_TOO_BIG, CLOSE_OVERLOADED = 1008, 1009, 1013
+
+
+class StreamRegistry:
+    """Open streams of this process, in total and per API key (thread-safe)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.total = 0
+        self.per_key: Counter[str] = Counter()
+
+    def try_open(self, key: str, max_total: int, max_per_key: int) -> bool:
+        with self._lock:
+            if self.total >= max_total or self.per_key[key] >= max_per_key:
+                return False
+            self.total += 1
+            self.per_key[key] += 1
+            return True
+
+    def close(self, key: str) -> None:
+        with self._lock:
+            self.total -= 1
+            self.per_key[key] -= 1
+            if self.per_key[key] <= 0:
+                del self.per_key[key]
+
+
+class _Close(Exception):
+    """End the stream: send an error message (when `status`), then close with `code`."""
+
+    def __init__(self, code: int, status: int | None = None, detail: str = "") -> None:
+        super().__init__(detail)
+        self.code, self.status, self.detail = code, status, detail
+
+
+def _invalid(detail: str) -> _Close:
+    return _Close(CLOSE_INVALID, 422, detail)
+
+
+class _Stream:
+    """One connection's state machine."""
+
+    def __init__(self, websocket: WebSocket, serial: str) -> None:
+        self.ws = websocket
+        self.serial = serial
+        self.app = websocket.app
+        self.settings = self.app.state.settings
+        self.cache = self.app.state.model_cache
+        self.registry: StreamRegistry = self.app.state.streams
+        self.metrics = getattr(self.app.state, "metrics", None)
+        self.max_frame = int(self.settings.max_ws_frame_bytes)
+        self.key_name: str | None = None
+        self.watching = False
+        self.loaded: LoadedModel | None = None
+        self.sc: StreamCompensator | None = None
+        self.start: StartMessage | None = None
+        self.pinned = False
+        self.rejected: set[int] = set()
+        self.last_seq = 0
+        self.frames = 0
+
+    # ------------------------------------------------------------ lifecycle
+
+    async def run(self) -> None:
+        await self.ws.accept()
+        try:
+            await self._open()
+            while True:
+                kind, data = await self._receive()
+                if kind == "bytes":
+                    await self._on_binary(data)
+                    continue
+                message = self._parse_json(data)
+                kind = message.get("type")
+                if kind == "samples":
+                    await self._on_samples(message)
+                elif kind == "flush":
+                    await self._on_flush(message)
+                elif kind == "stop":
+                    await self._on_stop(message)
+                    await self._close(CLOSE_NORMAL)
+                    return
+                else:
+                    raise _Close(
+                        CLOSE_UNSUPPORTED, 400, f"unexpected message type {kind!r} in a stream"
+                    )
+        except _Close as close:
+            if close.status is not None:
+                log.info(
+                    "stream closed %d: serial=%s model_version=%s: %s",
+                    close.code,
+                    self.serial,
+                    self._version(),
+                    close.detail,
+                )
+                await self._send_json(
+                    {"type": "error", "status": close.status, "detail": close.detail}
+                )
+            await self._close(close.code)
+        except WebSocketDisconnect:
+            log.info(
+                "stream disconnected: serial=%s model_version=%s frames=%d",
+                self.serial,
+                self._version(),
+                self.frames,
+            )
+        finally:
+            self._cleanup()
+
+    def _version(self) -> int | None:
+        return self.loaded.version if self.loaded else None
+
+    async def _open(self) -> None:
+        kind, data = await self._receive(timeout=START_TIMEOUT_S)
+        if kind != "text":
+            raise _Close(CLOSE_UNSUPPORTED, 400, "the first message must be a text start message")
+        raw = self._parse_json(data)
+        if raw.get("type") != "start":
+            raise _Close(CLOSE_UNSUPPORTED, 400, "the first message must be {'type': 'start'}")
+        try:
+            start = StartMessage.model_validate(raw)
+        except ValidationError as exc:
+            first = exc.errors()[0]
+            loc = ".".join(str(p) for p in first["loc"])
+            raise _invalid(f"invalid start message: {loc}: {first['msg']}") from exc
+        token = bearer_token(self.ws.headers.get("authorization")) or start.token
+        loaded, active, key_name = await anyio.to_thread.run_sync(self._resolve, token, start)
+        if not self.registry.try_open(
+            key_name, self.settings.max_streams, self.settings.max_streams_per_key
+        ):
+            raise _Close(CLOSE_OVERLOADED, 503, "too many open streams; try again later")
+        self.key_name = key_name
+        if self.metrics is not None:
+            self.metrics.streams_open.inc()
+        self.pinned = start.version is not None
+        if not self.pinned:
+            self.cache.watch(self.serial, active)
+            self.watching = True
+        try:
+            self.sc = StreamCompensator(
+                loaded.model, axes=start.axes, denoise=start.denoise, anchor_s=start.anchor_s
+            )
+        except ValueError as exc:
+            raise _invalid(str(exc)) from exc
+        self.start, self.loaded = start, loaded
+        self.n_cols_in = 1 + len(start.axes) + (1 if loaded.uses_temperature else 0)
+        await self._send_json(
+            {
+                "type": "ready",
+                "model_version": loaded.version,
+                "axes": list(start.axes),
+                "unit": start.unit,
+                "lag_samples": int(self.sc.lag_samples),
+            }
+        )
+        log.info(
+            "stream started: serial=%s model_version=%d axes=%s denoise=%s format=%s",
+            self.serial,
+            loaded.version,
+            ",".join(start.axes),
+            start.denoise,
+            start.format,
+        )
+
+    def _resolve(self, token: str | None, start: StartMessage) -> tuple[LoadedModel, Any, str]:
+        """Key, device and model in one short session (runs in a thread)."""
+        if not token:
+            raise _Close(CLOSE_POLICY, 401, "missing token (Authorization header or start.token)")
+        if not SERIAL_RE.fullmatch(self.serial):
+            raise _Close(CLOSE_POLICY, 404, "invalid serial number")
+        admin = self.settings.admin_token
+        with session_scope(self.app.state.session_factory) as session:
+            principal = authenticate(
+                session, token, admin.get_secret_value() if admin is not None else None
+            )
+            if principal is None:
+                raise _Close(CLOSE_POLICY, 401, "unknown or revoked token")
+            if not principal.has_scope("stream"):
+                raise _Close(CLOSE_POLICY, 403, "this key lacks the scope 'stream'")
+            if not principal.allows_serial(self.serial):
+                raise _Close(CLOSE_POLICY, 403, "this key may not access this device")
+            try:
+                loaded, active = resolve_model(session, self.cache, self.serial, start.version)
+            except ProblemError as exc:
+                raise _Close(CLOSE_POLICY, exc.status, exc.detail or exc.title) from exc
+        missing = [a for a in start.axes if a not in loaded.axes]
+        if missing:
+            raise _Close(
+                CLOSE_POLICY,
+                422,
+                f"model version {loaded.version} has no axis {missing[0]!r}; it has {loaded.axes}",
+            )
+        key_name = f"id:{principal.key_id}" if principal.key_id is not None else principal.name
+        return loaded, active, key_name
+
+    def _cleanup(self) -> None:
+        if self.key_name is not None:
+            self.registry.close(self.key_name)
+            self.key_name = None
+            if self.metrics is not None:
+                self.metrics.streams_open.dec()
+        if self.watching:
+            self.cache.unwatch(self.serial)
+            self.watching = False
+
+    # ----------------------------------------------------------------- I/O
+
+    async def _receive(self, timeout: float | None = None) -> tuple[str, Any]:
+        if timeout is None:
+            message = await self.ws.receive()
+        else:
+            try:
+                message = await asyncio.wait_for(self.ws.receive(), timeout)
+            except TimeoutError as exc:
+                raise _Close(CLOSE_POLICY, 408, "no start message in time") from exc
+        if message["type"] == "websocket.disconnect":
+            raise WebSocketDisconnect(message.get("code", 1000))
+        text = message.get("text")
+        if text is not None:
+            if len(text) > self.max_frame or (
+                4 * len(text) > self.max_frame and len(text.encode()) > self.max_frame
+            ):
+                raise _Close(CLOSE_TOO_BIG, 413, f"frame larger than {self.max_frame} bytes")
+            return "text", text
+        data = message.get("bytes") or b""
+        if len(data) > self.max_frame:
+            raise _Close(CLOSE_TOO_BIG, 413, f"frame larger than {self.max_frame} bytes")
+        return "bytes", data
+
+    def _parse_json(self, text: str) -> dict:
+        try:
+            message = json.loads(text)
+        except ValueError as exc:
+            raise _invalid(f"invalid JSON: {exc}") from exc
+        if not isinstance(message, dict):
+            raise _invalid("a text message must be a JSON object")
+        return message
+
+    async def _send_json(self, message: dict) -> None:
+        if self.ws.application_state != WebSocketState.CONNECTED:
+            return
+        with contextlib.suppress(WebSocketDisconnect, RuntimeError, OSError):
+            await self.ws.send_text(json.dumps(message, separators=(",", ":")))
+
+    async def _close(self, code: int) -> None:
+        if self.ws.application_state == WebSocketState.CONNECTED:
+            with contextlib.suppress(RuntimeError, OSError):
+                await self.ws.close(code)
+
+    # ---------------------------------------------------------------- data
+
+    def _seq(self, message: dict, *, default: int | None = None) -> int:
+        seq = message.get("seq", default)
+        if isinstance(seq, bool) or not isinstance(seq, int) or seq < 0 or seq >= 2**64:
+            raise _invalid("seq must be a non-negative integer")
+        return seq
+
+    async def _maybe_switch(self) -> None:
+        """Switch to a newly activated version at this frame boundary."""
+        if self.pinned:
+            return
+        active = self.cache.active_version(self.serial)
+        if active is None or active == self.loaded.version or active in self.rejected:
+            return
+        try:
+            new = await self.cache.get(self.serial, active)
+            if new is None:
+                raise ValueError(f"version {active} does not exist")
+            if new.uses_temperature != self.loaded.uses_temperature:
+                raise ValueError("the new version differs in its use of temperature")
+            self.sc.set_model(new.model)
+        except Exception as exc:
+            self.rejected.add(active)
+            log.warning(
+                "stream keeps model_version=%d: serial=%s cannot switch to %s: %s",
+                self.loaded.version,
+                self.serial,
+                active,
+                exc,
+            )
+            return
+        log.info(
+            "stream switched: serial=%s model_version=%d -> %d",
+            self.serial,
+            self.loaded.version,
+            active,
+        )
+        self.loaded = new
+        await self._send_json({"type": "model", "model_version": active})
+
+    async def _compensate(self, t, values_mg, temperature) -> StreamOutput:
+        n = len(t)
+        started = time.perf_counter()
+        try:
+            if self.start.denoise == "off" and n <= INLINE_SAMPLES:
+                out = self.sc.push(t, values_mg, temperature_c=temperature)
+            else:
+                out = await anyio.to_thread.run_sync(
+                    lambda: self.sc.push(t, values_mg, temperature_c=temperature)
+                )
+        except (ValueError, TypeError) as exc:
+            raise _invalid(str(exc)) from exc
+        if self.metrics is not None:
+            self.metrics.compensation_seconds.observe(time.perf_counter() - started)
+            self.metrics.stream_frames.inc()
+            self.metrics.stream_samples.inc(n)
+        self.frames += 1
+        return out
+
+    def _to_mg(self, values) -> np.ndarray:
+        return to_mg(values, self.start.unit, self.start.lsb_per_g)
+
+    def _from_mg(self, values) -> np.ndarray:
+        return from_mg(values, self.start.unit, self.start.lsb_per_g)
+
+    async def _on_samples(self, message: dict) -> None:
+        if self.start.format != "json":
+            raise _Close(CLOSE_UNSUPPORTED, 400, "this stream's data frames are binary")
+        seq = self._seq(message)
+        try:
+            t = np.asarray(message.get("t_s"), dtype=np.float64)
+            values = {}
+            for axis in self.start.axes:
+                if axis not in message:
+                    raise ValueError(f"the frame has no values for axis {axis!r}")
+                values[axis] = self._to_mg(np.asarray(message[axis], dtype=np.float64))
+            temperature = None
+            if self.loaded.uses_temperature:
+                if message.get("temperature_c") is None:
+                    raise ValueError("this model uses temperature: every frame needs temperature_c")
+                temperature = np.asarray(message["temperature_c"], dtype=np.float64)
+        except (ValueError, TypeError) as exc:
+            raise _invalid(f"invalid samples frame: {exc}") from exc
+        if t.ndim != 1:
+            raise _invalid("t_s must be a list of numbers")
+        await self._maybe_switch()
+        out = await self._compensate(t, values, temperature)
+        self.last_seq = seq
+        await self._send_out_json(seq, out)
+
+    async def _on_binary(self, data: bytes) -> None:
+        if self.start.format != "binary":
+            raise _Close(CLOSE_UNSUPPORTED, 400, "this stream's data frames are JSON text")
+        row_bytes = 8 * self.n_cols_in
+        if len(data) < 8 or (len(data) - 8) % row_bytes:
+            raise _invalid(
+                f"a binary frame is a uint64 seq then rows of {self.n_cols_in} float64 "
+                f"[t_s, {', '.join(self.start.axes)}"
+                f"{', temp_c' if self.loaded.uses_temperature else ''}]"
+            )
+        seq = int.from_bytes(data[:8], "little")
+        rows = np.frombuffer(data, dtype="<f8", offset=8).reshape(-1, self.n_cols_in)
+        t = rows[:, 0]
+        values = {a: self._to_mg(rows[:, i + 1]) for i, a in enumerate(self.start.axes)}
+        temperature = rows[:, -1] if self.loaded.uses_temperature else None
+        await self._maybe_switch()
+        out = await self._compensate(t, values, temperature)
+        self.last_seq = seq
+        await self._send_out_binary(seq, out)
+
+    async def _on_flush(self, message: dict) -> None:
+        seq = self._seq(message, default=self.last_seq)
+        await self._maybe_switch()
+        await self._send_out(seq, self.sc.flush())
+
+    async def _on_stop(self, message: dict) -> None:
+        seq = self._seq(message, default=self.last_seq)
+        out = self.sc.flush()
+        if out.n_samples:
+            await self._send_out(seq, out)
+        log.info(
+            "stream stopped: serial=%s model_version=%d frames=%d",
+            self.serial,
+            self.loaded.version,
+            self.frames,
+        )
+
+    async def _send_out(self, seq: int, out: StreamOutput) -> None:
+        if self.start.format == "binary":
+            await self._send_out_binary(seq, out)
+        else:
+            await self._send_out_json(seq, out)
+
+    async def _send_out_json(self, seq: int, out: StreamOutput) -> None:
+        message = {
+            "type": "compensated",
+            "seq": seq,
+            "model_version": self.loaded.version,
+            "t_s": np.asarray(out.t_s, dtype=np.float64).tolist(),
+        }
+        for axis in self.start.axes:
+            values = out.axes.get(axis)
+            message[axis] = [] if values is None else self._from_mg(values).tolist()
+        await self._send_json(message)
+
+    async def _send_out_binary(self, seq: int, out: StreamOutput) -> None:
+        n = len(out.t_s)
+        block = np.empty((n, 1 + len(self.start.axes)), dtype="<f8")
+        if n:
+            block[:, 0] = out.t_s
+            for i, axis in enumerate(self.start.axes):
+                block[:, i + 1] = self._from_mg(out.axes[axis])
+        with contextlib.suppress(WebSocketDisconnect, RuntimeError, OSError):
+            await self.ws.send_bytes(seq.to_bytes(8, "little") + block.tobytes())
+
+
+@router.websocket("/v1/devices/{serial}/stream")
+async def stream(websocket: WebSocket, serial: str) -> None:
+    """Compensate a device's samples frame by frame (protocol in this module's docstring)."""
+    await _Stream(websocket, serial).run()

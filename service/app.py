@@ -1,0 +1,85 @@
+"""The FastAPI application factory: routers, error handlers, middleware, lifespan."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from pathlib import Path
+
+from fastapi import FastAPI
+from fastapi.middleware.cors import CORSMiddleware
+from fastapi.staticfiles import StaticFiles
+
+from service import background
+from service.api import compensate, dashboard, devices, jobs, ops, runs, stream, versions
+from service.db import make_engine, make_session_factory
+from service.errors import install_handlers
+from service.metrics import make_metrics
+from service.middleware import BodyLimitMiddleware, RequestLogMiddleware
+from service.settings import Settings, get_settings
+
+logger = logging.getLogger("service.app")
+STATIC_DIR = Path(__file__).with_name("static")
+
+DESCRIPTION = """\
+Removes the zero drift of MEMS accelerometers (wavelet packets + GRNN).
+
+* Authentication: `Authorization: Bearer <token>`; scopes `runs:write`, `models:write`,
+  `stream`, `read`, `admin` (admin implies every scope). Keys may be bound to a serial
+  pattern (glob with `*` and `?`).
+* Errors: RFC 9457 `application/problem+json` (`type`, `title`, `status`, `detail`, and
+  `errors` [{`loc`, `msg`}] for validation).
+* Lists: `?limit=` (default 50, max 500), `?cursor=`; `{"items": [...], "next_cursor": ...}`.
+"""
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """Build the application (settings from the environment unless given)."""
+    settings = settings or get_settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        engine = make_engine(settings.database_url)
+        app.state.engine = engine
+        app.state.session_factory = make_session_factory(engine)
+        await background.start(app)
+        logger.info("app started (database %s)", engine.url.render_as_string(hide_password=True))
+        try:
+            yield
+        finally:
+            await background.stop(app)
+            engine.dispose()
+
+    app = FastAPI(
+        title="driftcomp",
+        version="1.0.0",
+        description=DESCRIPTION,
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    app.state.metrics = make_metrics()
+    install_handlers(app)
+
+    # Every router carries its full path (`/v1/...`); none is mounted with a prefix.
+    for module in (ops, devices, runs, versions, jobs, compensate, stream, dashboard):
+        app.include_router(module.router)
+    if STATIC_DIR.is_dir():
+        app.mount(
+            "/dashboard",
+            StaticFiles(directory=STATIC_DIR, html=True, check_dir=False),
+            name="dashboard",
+        )
+
+    if settings.cors_origins:
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=settings.cors_origins,
+            allow_methods=["*"],
+            allow_headers=["Authorization", "Content-Type", "X-Request-ID"],
+            expose_headers=["Location", "X-Request-ID"],
+        )
+    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    app.add_middleware(RequestLogMiddleware, metrics=app.state.metrics)
+    runs.install_openapi(app)
+    return app

@@ -1,0 +1,68 @@
+"""Background tasks of an API process: the model cache's activation poller and, when
+configured (`settings.in_process_worker`, None = auto: True with SQLite), one in-process
+training worker thread."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import threading
+
+from fastapi import FastAPI
+
+from service.cache import ModelCache
+from service.jobs import run_worker
+
+log = logging.getLogger(__name__)
+
+
+def _wants_worker(settings) -> bool:
+    if settings.in_process_worker is not None:
+        return bool(settings.in_process_worker)
+    return settings.database_url.startswith("sqlite")
+
+
+async def start(app: FastAPI) -> None:
+    """Create app.state.model_cache, start its poller and the in-process worker if wanted."""
+    settings = app.state.settings
+    cache = ModelCache(
+        app.state.session_factory,
+        size=settings.model_cache_size,
+        poll_s=settings.activation_poll_s,
+    )
+    app.state.model_cache = cache
+    from service.api.stream import StreamRegistry
+
+    app.state.streams = StreamRegistry()
+    await cache.start()
+    app.state.worker_stop = None
+    app.state.worker_thread = None
+    if _wants_worker(settings):
+        stop_event = threading.Event()
+        thread = threading.Thread(
+            target=run_worker,
+            args=(settings, stop_event),
+            kwargs={
+                "session_factory": app.state.session_factory,
+                "metrics": getattr(app.state, "metrics", None),
+            },
+            name="drift-worker",
+            daemon=True,
+        )
+        thread.start()
+        app.state.worker_stop, app.state.worker_thread = stop_event, thread
+        log.info("in-process training worker started")
+
+
+async def stop(app: FastAPI) -> None:
+    """Stop what `start` started (a fit in progress is abandoned; its lease expires)."""
+    stop_event = getattr(app.state, "worker_stop", None)
+    thread = getattr(app.state, "worker_thread", None)
+    if stop_event is not None:
+        stop_event.set()
+        await asyncio.to_thread(thread.join, 10)
+        if thread.is_alive():
+            log.warning("in-process worker still training at shutdown; its lease will expire")
+    cache = getattr(app.state, "model_cache", None)
+    if cache is not None:
+        await cache.stop()

@@ -1,0 +1,189 @@
+"""Per-process model cache and activation notices.
+
+`ModelCache` keeps loaded `DriftModel`s in an LRU keyed by (serial, version), bounded by
+settings.model_cache_size; a miss loads the artifact from the database in a short session
+(in a thread when called from async code) and verifies its sha256 before
+`DriftModel.from_bytes`. It also tracks the active version of the serials that open streams
+"watch": a poller task reads `devices.active_version` for them every
+settings.activation_poll_s, so an activation made through another process is seen within a
+second; an activation through this process is noted at once (`note_activation`). Streams
+compare `active_version(serial)` with their model at each frame (a dict lookup, no I/O).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import hashlib
+import logging
+import threading
+from collections import Counter, OrderedDict
+from dataclasses import dataclass
+
+import anyio
+
+from models.drift import DriftModel
+from service.db import SessionFactory, session_scope
+from service.queries import versions as queries
+
+log = logging.getLogger(__name__)
+
+
+class ArtifactError(RuntimeError):
+    """A stored artifact does not match its sha256 or cannot be loaded."""
+
+
+@dataclass(frozen=True)
+class LoadedModel:
+    """A model version ready to compensate with."""
+
+    serial: str
+    version: int
+    model: DriftModel
+    artifact_sha256: str
+
+    @property
+    def axes(self) -> list[str]:
+        return list(self.model.axes_)
+
+    @property
+    def uses_temperature(self) -> bool:
+        return bool(self.model.has_temperature_)
+
+
+class ModelCache:
+    """LRU of loaded models plus the active version of watched serials."""
+
+    def __init__(self, factory: SessionFactory, size: int = 64, poll_s: float = 0.5) -> None:
+        self.factory = factory
+        self.size = max(1, int(size))
+        self.poll_s = poll_s
+        self._models: OrderedDict[tuple[str, int], LoadedModel] = OrderedDict()
+        self._lock = threading.Lock()
+        self._load_locks: dict[tuple[str, int], threading.Lock] = {}
+        self._active: dict[str, int | None] = {}
+        self._watchers: Counter[str] = Counter()
+        self._task: asyncio.Task | None = None
+        self.loads = 0  # artifacts loaded from the database (for tests and logs)
+
+    # ----------------------------------------------------------------- models
+
+    def get_sync(self, serial: str, version: int) -> LoadedModel | None:
+        """The loaded model of (serial, version), or None if no such version (blocking)."""
+        key = (serial, version)
+        with self._lock:
+            hit = self._models.get(key)
+            if hit is not None:
+                self._models.move_to_end(key)
+                return hit
+            load_lock = self._load_locks.setdefault(key, threading.Lock())
+        with load_lock:  # one load per key even when many streams start at once
+            with self._lock:
+                hit = self._models.get(key)
+            if hit is not None:
+                return hit
+            loaded = self._load(serial, version)
+            with self._lock:
+                self._load_locks.pop(key, None)
+                if loaded is None:
+                    return None
+                self._models[key] = loaded
+                self._models.move_to_end(key)
+                while len(self._models) > self.size:
+                    self._models.popitem(last=False)
+            return loaded
+
+    async def get(self, serial: str, version: int) -> LoadedModel | None:
+        """`get_sync` without blocking the event loop on a miss."""
+        with self._lock:
+            hit = self._models.get((serial, version))
+            if hit is not None:
+                self._models.move_to_end((serial, version))
+                return hit
+        return await anyio.to_thread.run_sync(self.get_sync, serial, version)
+
+    def _load(self, serial: str, version: int) -> LoadedModel | None:
+        with session_scope(self.factory) as session:
+            found = queries.artifact_of(session, serial, version)
+        if found is None:
+            return None
+        artifact, sha256 = found
+        if hashlib.sha256(artifact).hexdigest() != sha256:
+            raise ArtifactError(f"artifact of {serial} v{version} does not match its sha256")
+        try:
+            model = DriftModel.from_bytes(artifact)
+        except ValueError as exc:
+            raise ArtifactError(f"artifact of {serial} v{version} cannot be loaded: {exc}") from exc
+        self.loads += 1
+        log.info("model loaded: serial=%s model_version=%d", serial, version)
+        return LoadedModel(serial, version, model, sha256)
+
+    def __len__(self) -> int:
+        return len(self._models)
+
+    # ------------------------------------------------------ active versions
+
+    def watch(self, serial: str, active: int | None) -> None:
+        """Follow `serial`'s active version (a stream opened); `active` as read at its start."""
+        with self._lock:
+            self._watchers[serial] += 1
+            self._active.setdefault(serial, active)
+
+    def unwatch(self, serial: str) -> None:
+        """A stream of `serial` closed."""
+        with self._lock:
+            self._watchers[serial] -= 1
+            if self._watchers[serial] <= 0:
+                del self._watchers[serial]
+                self._active.pop(serial, None)
+
+    def watched(self) -> list[str]:
+        with self._lock:
+            return list(self._watchers)
+
+    def active_version(self, serial: str) -> int | None:
+        """The last known active version of a watched serial (no I/O)."""
+        return self._active.get(serial)
+
+    def note_activation(self, serial: str, version: int) -> None:
+        """An activation through this process: streams see it at their next frame."""
+        with self._lock:
+            if serial in self._watchers:
+                self._active[serial] = version
+        log.info("activation noted: serial=%s model_version=%d", serial, version)
+
+    def refresh_active(self) -> None:
+        """Read `devices.active_version` of the watched serials (blocking)."""
+        serials = self.watched()
+        if not serials:
+            return
+        with session_scope(self.factory) as session:
+            found = queries.active_versions(session, serials)
+        with self._lock:
+            for serial, active in found.items():
+                if serial in self._watchers and self._active.get(serial) != active:
+                    log.info("active version changed: serial=%s model_version=%s", serial, active)
+                    self._active[serial] = active
+
+    # ---------------------------------------------------------------- poller
+
+    async def _poll(self) -> None:
+        while True:
+            await asyncio.sleep(self.poll_s)
+            try:
+                await anyio.to_thread.run_sync(self.refresh_active)
+            except Exception:
+                log.exception("activation poll failed")
+
+    async def start(self) -> None:
+        """Start the activation poller (on the running event loop)."""
+        if self._task is None:
+            self._task = asyncio.create_task(self._poll(), name="model-cache-poller")
+
+    async def stop(self) -> None:
+        """Stop the poller."""
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await self._task
+            self._task = None

@@ -1,0 +1,279 @@
+"""The `drift` command: serve, migrate, worker, keys, simulate (+ evaluate, stream)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+import time
+from collections.abc import Sequence
+
+from service.settings import Settings, get_settings
+
+logger = logging.getLogger("service.cli")
+
+
+def setup_logging(level: str) -> None:
+    """One line per record on stderr: time, level, logger, message."""
+    logging.basicConfig(
+        level=level.upper(),
+        format="%(asctime)s %(levelname)s %(name)s %(message)s",
+        stream=sys.stderr,
+        force=True,
+    )
+
+
+def _url_for_log(url: str) -> str:
+    from sqlalchemy.engine import make_url
+
+    return make_url(url).render_as_string(hide_password=True)
+
+
+def cmd_migrate(args: argparse.Namespace) -> int:
+    """Apply the Alembic migrations up to head."""
+    settings: Settings = args.settings
+    from service.db import upgrade
+
+    logger.info("migrating %s", _url_for_log(settings.database_url))
+    upgrade(settings.database_url)
+    logger.info("database at head")
+    return 0
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    """Apply migrations, then serve the API with uvicorn (app factory)."""
+    settings: Settings = args.settings
+    import uvicorn
+
+    cmd_migrate(args)
+    host = args.host or settings.host
+    port = args.port or settings.port
+    logger.info("serving on http://%s:%s", host, port)
+    uvicorn.run(
+        "service.app:create_app",
+        factory=True,
+        host=host,
+        port=port,
+        log_level=settings.log_level.lower(),
+        access_log=False,  # service.access logs one line per request
+        log_config=None,
+    )
+    return 0
+
+
+def cmd_worker(args: argparse.Namespace) -> int:
+    """Run a training worker until SIGTERM/SIGINT."""
+    settings: Settings = args.settings
+    from service.jobs import run_worker
+
+    stop = threading.Event()
+
+    def _stop(signum, _frame) -> None:
+        logger.info("signal %s: stopping after the current job", signum)
+        stop.set()
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    logger.info("worker started on %s", _url_for_log(settings.database_url))
+    run_worker(settings, stop)
+    logger.info("worker stopped")
+    return 0
+
+
+def _keys_session(settings: Settings):
+    from service.db import make_engine, make_session_factory, session_scope, upgrade
+
+    upgrade(settings.database_url)
+    engine = make_engine(settings.database_url)
+    return engine, session_scope(make_session_factory(engine))
+
+
+def cmd_keys_create(args: argparse.Namespace) -> int:
+    """Create a key and print its token (the only time it is shown)."""
+    settings: Settings = args.settings
+    from service.queries.keys import create_key
+
+    scopes = [s.strip() for s in args.scopes.split(",") if s.strip()]
+    engine, scope = _keys_session(settings)
+    try:
+        with scope as session:
+            key, token = create_key(session, args.name, scopes, args.serial)
+            key_id = key.id
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        engine.dispose()
+    print(token)
+    print(f"created key {key_id} ({args.name}); the token is shown only once", file=sys.stderr)
+    return 0
+
+
+def cmd_keys_list(args: argparse.Namespace) -> int:
+    """Print every key (never tokens): id, name, prefix, scopes, serial pattern, state."""
+    settings: Settings = args.settings
+    from service.queries.keys import list_keys
+
+    engine, scope = _keys_session(settings)
+    try:
+        with scope as session:
+            rows = [
+                (
+                    str(k.id),
+                    k.name,
+                    k.prefix + "…",
+                    ",".join(k.scopes),
+                    k.serial_pattern or "*",
+                    "revoked" if k.revoked_at else "active",
+                    k.created_at.strftime("%Y-%m-%dT%H:%M:%SZ"),
+                )
+                for k in list_keys(session)
+            ]
+    finally:
+        engine.dispose()
+    header = ("ID", "NAME", "PREFIX", "SCOPES", "SERIALS", "STATE", "CREATED")
+    widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]
+    for row in [header, *rows]:
+        print("  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)).rstrip())
+    return 0
+
+
+def cmd_keys_revoke(args: argparse.Namespace) -> int:
+    """Revoke a key by id."""
+    settings: Settings = args.settings
+    from service.queries.keys import revoke_key
+
+    engine, scope = _keys_session(settings)
+    try:
+        with scope as session:
+            key = revoke_key(session, args.id)
+    finally:
+        engine.dispose()
+    if key is None:
+        print(f"error: no key {args.id}", file=sys.stderr)
+        return 1
+    print(f"revoked key {args.id}", file=sys.stderr)
+    return 0
+
+
+def _progress(done: int, total: int, start: float, width: int = 30) -> None:
+    filled = int(width * done / max(total, 1))
+    rate = done / max(time.monotonic() - start, 1e-9)
+    sys.stderr.write(
+        f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total} runs {rate:.1f} runs/s"
+    )
+    sys.stderr.flush()
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    """Upload simulated runs of N devices to a server over HTTP (optionally train them)."""
+    import httpx
+
+    from models.simulate import simulate_runs
+
+    headers = {"Authorization": f"Bearer {args.token}"} if args.token else {}
+    axes = tuple(a for a in args.axes.split(",") if a)
+    total = args.devices * args.runs
+    failures = 0
+    start = time.monotonic()
+    done = 0
+    with httpx.Client(base_url=args.url.rstrip("/"), headers=headers, timeout=60) as http:
+        for d in range(args.devices):
+            serial = f"{args.serial_prefix}{d + 1:04d}"
+            runs = simulate_runs(args.runs, seed=args.seed + d, n_samples=args.samples, axes=axes)
+            for run in runs:
+                body = {
+                    "t_s": run.t_s.tolist(),
+                    "unit": "mg",
+                    "axes": {a: v.tolist() for a, v in run.axes.items()},
+                    "reference": dict(run.reference_mg),
+                    "label": f"simulated {run.run_id}",
+                }
+                if run.temperature_c is not None:
+                    body["temperature_c"] = run.temperature_c.tolist()
+                r = http.post(f"/v1/devices/{serial}/runs", json=body)
+                if r.status_code not in (200, 201):
+                    failures += 1
+                    sys.stderr.write(f"\n{serial}: HTTP {r.status_code} {r.text[:200]}\n")
+                done += 1
+                _progress(done, total, start)
+            if args.train:
+                r = http.post(f"/v1/devices/{serial}/models", json={})
+                if r.status_code in (201, 202):
+                    job = r.json().get("job", {})
+                    sys.stderr.write(f"\n{serial}: training job {job.get('id', '?')}\n")
+                else:
+                    failures += 1
+                    sys.stderr.write(f"\n{serial}: training HTTP {r.status_code} {r.text[:200]}\n")
+    elapsed = time.monotonic() - start
+    sys.stderr.write(f"\nuploaded {done - failures}/{total} runs in {elapsed:.1f} s\n")
+    return 1 if failures else 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The `drift` argument parser (also used by tests to check Docker commands)."""
+    parser = argparse.ArgumentParser(prog="drift", description="MEMS zero-drift service")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("serve", help="apply migrations and serve the API")
+    p.add_argument("--host", default=None, help="bind address (default DRIFT_HOST or 127.0.0.1)")
+    p.add_argument("--port", type=int, default=None, help="port (default DRIFT_PORT or 8000)")
+    p.set_defaults(func=cmd_serve)
+
+    p = sub.add_parser("migrate", help="apply the database migrations")
+    p.set_defaults(func=cmd_migrate)
+
+    p = sub.add_parser("worker", help="run a training worker")
+    p.set_defaults(func=cmd_worker)
+
+    keys = sub.add_parser("keys", help="manage API keys").add_subparsers(
+        dest="keys_command", required=True
+    )
+    p = keys.add_parser("create", help="create a key and print its token once")
+    p.add_argument("--name", required=True)
+    p.add_argument("--scopes", required=True, help="comma separated, e.g. runs:write,read")
+    p.add_argument("--serial", default=None, help="serial pattern (glob), e.g. 'LINE3-*'")
+    p.set_defaults(func=cmd_keys_create)
+    p = keys.add_parser("list", help="list keys (never their tokens)")
+    p.set_defaults(func=cmd_keys_list)
+    p = keys.add_parser("revoke", help="revoke a key")
+    p.add_argument("id", type=int)
+    p.set_defaults(func=cmd_keys_revoke)
+
+    p = sub.add_parser("simulate", help="upload simulated devices' runs to a server")
+    p.add_argument("--url", default="http://127.0.0.1:8000")
+    p.add_argument("--token", default=None)
+    p.add_argument("--devices", type=int, default=3)
+    p.add_argument("--runs", type=int, default=9)
+    p.add_argument("--samples", type=int, default=1024, help="samples per run")
+    p.add_argument("--axes", default="x", help="comma separated axes, e.g. x,y")
+    p.add_argument("--serial-prefix", default="SIM-")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--train", action="store_true", help="request training after the upload")
+    p.set_defaults(func=cmd_simulate)
+
+    from service import cli_evaluate, cli_stream
+
+    cli_evaluate.register(sub)
+    cli_stream.register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of `drift`."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    settings = get_settings()
+    setup_logging(settings.log_level)
+    func = getattr(args, "func", None)
+    if func is None:
+        parser.print_help()
+        return 2
+    args.settings = settings
+    return int(func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,268 @@
+"""`drift evaluate`: the paper's Table 1 for a simulated device or real recordings.
+
+    drift evaluate --simulate [--seed N] [--sim sigma_b0_mg=3 ...]
+    drift evaluate --csv FILE [FILE ...] [--axes x,y] [--unit g] [--validate-on N|name]
+    common: [--loro] [--anchor-s W] [--sigma S|auto] [--level L] [--wavelet W] [--json]
+
+--simulate: a paper-like device (models.simulate defaults): 9 runs, train on the first 8,
+validate on the 9th. --csv: one run per file, columns `t_s,<axes>[,temp_c]`; axis columns
+named `x,y,z` (unit from --unit) or e.g. `ax_g,ay_g,az_g` (unit from the suffix: _g, _mg,
+_ms2, _lsb). The reference per axis is not in the files: the nominal input is used, i.e.
+the run's mean rounded to the nearest whole g (0 or ±1 g on a level rig); it is printed.
+Sample times come from `t_s` (may be irregular). Progress goes to stderr; the table (or
+JSON with --json) to stdout. The numbers are printed as measured, nothing is claimed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from models import evaluation
+from models.drift import Run
+from models.units import to_mg
+
+AXES = ("x", "y", "z")
+_SUFFIX_UNITS = {"g": "g", "mg": "mg", "ms2": "m/s2", "mps2": "m/s2", "m/s2": "m/s2", "lsb": "lsb"}
+_TEMP_COLUMNS = ("temp_c", "temperature_c", "temp", "temperature", "t_c")
+_TIME_COLUMNS = ("t_s", "t", "time_s", "time")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the `evaluate` subcommand to the `drift` parser (handler in `func`)."""
+    p = subparsers.add_parser(
+        "evaluate",
+        help="Table 1 (raw, WP only, GRNN only, least squares, the paper, our options)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--simulate", action="store_true", help="a simulated paper-like device")
+    src.add_argument("--csv", nargs="+", metavar="FILE", help="recordings, one run per file")
+    p.add_argument("--seed", type=int, default=0, help="simulated device seed (default 0)")
+    p.add_argument(
+        "--sim",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override a DeviceSpec field of the simulated device, e.g. sigma_b0_mg=3",
+    )
+    p.add_argument("--axes", help="comma-separated axes (default: x simulated, all in CSV)")
+    p.add_argument("--unit", help="unit of axis columns without a suffix (g, mg, m/s2, lsb)")
+    p.add_argument("--lsb-per-g", type=float, help="LSB per g for --unit lsb")
+    p.add_argument(
+        "--validate-on",
+        help="validation run: 1-based position or file name/stem (default: the last)",
+    )
+    p.add_argument("--loro", action="store_true", help="also leave-one-run-out over all runs")
+    p.add_argument("--anchor-s", type=float, help="anchor window W in s (default min(30, 10%%))")
+    p.add_argument("--sigma", default="auto", help="GRNN σ in s, or auto (default)")
+    p.add_argument(
+        "--temperature-sigma",
+        default="auto",
+        help="σ of the temperature rows (scaled units: s and °C), or auto (default)",
+    )
+    p.add_argument("--level", type=int, default=6, help="wavelet-packet level (default 6)")
+    p.add_argument("--wavelet", default="sym6", help="wavelet (default sym6)")
+    p.add_argument("--alpha", type=float, default=2.0, help="Birgé–Massart α (default 2)")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.set_defaults(func=run)
+
+
+# --------------------------------------------------------------------------- inputs
+
+
+def _axis_columns(header: list[str], unit: str | None) -> dict[str, tuple[str, str]]:
+    """axis -> (column, unit) for the axis columns present in `header`."""
+    out = {}
+    for axis in AXES:
+        for col in header:
+            name = col.strip().lower()
+            if name == axis:
+                if unit is None:
+                    raise ValueError(f"column {col!r} has no unit suffix: give --unit")
+                out[axis] = (col, unit)
+                break
+            for prefix in (f"{axis}_", f"a{axis}_", f"acc_{axis}_", f"accel_{axis}_"):
+                if name.startswith(prefix) and name[len(prefix) :] in _SUFFIX_UNITS:
+                    out[axis] = (col, unit or _SUFFIX_UNITS[name[len(prefix) :]])
+                    break
+            if axis in out:
+                break
+    return out
+
+
+def read_csv_run(path: str | Path, unit: str | None = None, lsb_per_g: float | None = None):
+    """One run from a CSV file. Returns (Run, info) with the nominal reference per axis."""
+    path = Path(path)
+    with path.open(newline="") as fh:
+        header = next(csv.reader(fh))
+    data = np.loadtxt(path, delimiter=",", skiprows=1, dtype=np.float64, ndmin=2)
+    lower = [h.strip().lower() for h in header]
+    tcol = next((lower.index(c) for c in _TIME_COLUMNS if c in lower), None)
+    if tcol is None:
+        raise ValueError(f"{path.name}: no time column ({', '.join(_TIME_COLUMNS)})")
+    axcols = _axis_columns(header, unit)
+    if not axcols:
+        raise ValueError(f"{path.name}: no axis columns (x, y, z or ax_g, ay_g, az_g)")
+    t = data[:, tcol]
+    keep = np.concatenate([[True], np.diff(t) > 0])
+    dropped = int((~keep).sum())
+    t = t[keep]
+    axes, ref, units = {}, {}, {}
+    for axis, (col, u) in axcols.items():
+        mg = to_mg(data[keep, header.index(col)], u, lsb_per_g)
+        axes[axis] = mg
+        ref[axis] = float(np.round(np.mean(mg) / 1000.0) * 1000.0) + 0.0
+        units[axis] = u
+    temp = None
+    for c in _TEMP_COLUMNS:
+        if c in lower:
+            temp = data[keep, lower.index(c)]
+            break
+    run = Run(t_s=t, axes=axes, reference_mg=ref, temperature_c=temp, run_id=path.stem)
+    info = {
+        "file": str(path),
+        "run_id": path.stem,
+        "n_samples": int(len(t)),
+        "duration_s": float(t[-1] - t[0]),
+        "units": units,
+        "reference_mg": ref,
+        "reference_rule": "nominal input: the run's mean rounded to the nearest whole g",
+        "dropped_non_increasing_samples": dropped,
+        "has_temperature": temp is not None,
+    }
+    return run, info
+
+
+def _parse_sim(items: list[str]) -> dict:
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise ValueError(f"--sim expects FIELD=VALUE, got {item!r}")
+        out[key.strip()] = float(value)
+    return out
+
+
+def _pick(runs: list[Run], which: str | None) -> int:
+    if which is None:
+        return len(runs) - 1
+    try:
+        n = int(which)
+    except ValueError:
+        for i, r in enumerate(runs):
+            if which in (r.run_id, f"{r.run_id}.csv") or Path(which).stem == r.run_id:
+                return i
+        raise ValueError(f"--validate-on {which!r}: no such run") from None
+    if n < 0:
+        n = len(runs) + n + 1
+    if not 1 <= n <= len(runs):
+        raise ValueError(f"--validate-on {which}: expected 1..{len(runs)}")
+    return n - 1
+
+
+# --------------------------------------------------------------------------- command
+
+
+def run(args: argparse.Namespace) -> int:
+    """Handler of `drift evaluate`; returns the exit status."""
+
+    def progress(msg: str) -> None:
+        print(msg, file=sys.stderr, flush=True)
+
+    try:
+        sigma = args.sigma if args.sigma == "auto" else float(args.sigma)
+        t_sigma = args.temperature_sigma
+        t_sigma = t_sigma if t_sigma == "auto" else float(t_sigma)
+        params = {"wavelet": args.wavelet, "level": args.level, "alpha": args.alpha}
+        params["sigma"] = sigma
+        source: dict = {}
+        if args.simulate:
+            from models.simulate import simulate_runs
+
+            axes = tuple(args.axes.split(",")) if args.axes else ("x",)
+            overrides = _parse_sim(args.sim)
+            runs = simulate_runs(n_runs=9, seed=args.seed, axes=axes, **overrides)
+            source = {"simulate": {"seed": args.seed, "n_runs": 9, "overrides": overrides}}
+            progress(f"simulated device seed {args.seed}: 9 runs x 1024 samples at 1 Hz")
+        else:
+            runs, infos = [], []
+            for f in args.csv:
+                r, info = read_csv_run(f, args.unit, args.lsb_per_g)
+                runs.append(r)
+                infos.append(info)
+                refs = ", ".join(f"{a}={v:+g} mg" for a, v in info["reference_mg"].items())
+                progress(
+                    f"{info['run_id']}: {info['n_samples']} samples, {info['duration_s']:.1f} s, "
+                    f"reference (nominal: mean rounded to whole g) {refs}"
+                )
+            common = set(AXES)
+            for r in runs:
+                common &= set(r.axes)
+            axes = (
+                tuple(args.axes.split(",")) if args.axes else tuple(a for a in AXES if a in common)
+            )
+            source = {"csv": infos}
+        missing = [a for a in axes if any(a not in r.axes for r in runs)]
+        if missing:
+            raise ValueError(f"axis {missing[0]!r} is missing from at least one run")
+        if len(runs) < 2:
+            raise ValueError("need at least 2 runs (train on the others, validate on one)")
+        iv = _pick(runs, args.validate_on)
+        validation = runs[iv]
+        train = [r for i, r in enumerate(runs) if i != iv]
+    except (ValueError, OSError, TypeError) as exc:
+        print(f"drift evaluate: error: {exc}", file=sys.stderr)
+        return 2
+
+    dn_params = {k: params[k] for k in ("wavelet", "level", "alpha")}
+    cache = evaluation.DenoiseCache(dn_params)
+    params_out = dict(params, temperature_sigma=t_sigma)
+    result = {"schema": evaluation.SCHEMA, "source": source, "params": params_out, "axes": {}}
+    for axis in axes:
+        progress(f"[{axis}] validation run {validation.run_id}, trained on {len(train)} runs")
+        entry = {
+            "validation": evaluation.evaluate_validation(
+                train,
+                validation,
+                params,
+                axis,
+                args.anchor_s,
+                temperature_sigma=t_sigma,
+                cache=cache,
+            )
+        }
+        if args.loro:
+            entry["loro"] = evaluation.leave_one_run_out(
+                runs,
+                params,
+                axis,
+                args.anchor_s,
+                temperature_sigma=t_sigma,
+                progress=progress,
+                cache=cache,
+            )
+        result["axes"][axis] = entry
+    result = evaluation._jsonable(result)
+
+    if args.json:
+        print(json.dumps(result, allow_nan=False, indent=1))
+        return 0
+    if "csv" in source:
+        for info in source["csv"]:
+            refs = ", ".join(f"{a}={v:+g}" for a, v in info["reference_mg"].items())
+            print(f"reference used for {info['run_id']} (mean rounded to whole g, mg): {refs}")
+        print()
+    for entry in result["axes"].values():
+        print(evaluation.format_table(entry["validation"], title="Table 1"))
+        print()
+        if "loro" in entry:
+            print(evaluation.format_table(entry["loro"], title="Leave-one-run-out"))
+            print()
+    return 0

@@ -1,0 +1,141 @@
+"""RFC 9457 problem details (`application/problem+json`) for every error the service returns."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping, Sequence
+from http import HTTPStatus
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+logger = logging.getLogger("service.errors")
+
+PROBLEM_JSON = "application/problem+json"
+PROBLEM_BASE = "https://driftcomp.dev/problems/"
+
+
+def _title(status: int) -> str:
+    try:
+        return HTTPStatus(status).phrase
+    except ValueError:
+        return "Error"
+
+
+class ProblemError(Exception):
+    """An error answered as a problem document: raise it anywhere in a request."""
+
+    def __init__(
+        self,
+        status: int,
+        title: str | None = None,
+        detail: str | None = None,
+        *,
+        type: str | None = None,
+        errors: Sequence[Mapping[str, Any]] | None = None,
+        headers: Mapping[str, str] | None = None,
+    ) -> None:
+        super().__init__(detail or title or _title(status))
+        self.status = status
+        self.title = title or _title(status)
+        self.detail = detail
+        self.type = type
+        self.errors = [dict(e) for e in errors] if errors is not None else None
+        self.headers = dict(headers) if headers else None
+
+
+def problem_body(
+    status: int,
+    title: str | None = None,
+    detail: str | None = None,
+    *,
+    type: str | None = None,
+    errors: Sequence[Mapping[str, Any]] | None = None,
+) -> dict[str, Any]:
+    """The JSON body of a problem document."""
+    body: dict[str, Any] = {
+        "type": type or "about:blank",
+        "title": title or _title(status),
+        "status": status,
+        "detail": detail if detail is not None else (title or _title(status)),
+    }
+    if errors is not None:
+        body["errors"] = [dict(e) for e in errors]
+    return body
+
+
+def problem_response(
+    status: int,
+    title: str | None = None,
+    detail: str | None = None,
+    *,
+    type: str | None = None,
+    errors: Sequence[Mapping[str, Any]] | None = None,
+    headers: Mapping[str, str] | None = None,
+) -> JSONResponse:
+    """A `JSONResponse` carrying a problem document."""
+    return JSONResponse(
+        problem_body(status, title, detail, type=type, errors=errors),
+        status_code=status,
+        headers=dict(headers) if headers else None,
+        media_type=PROBLEM_JSON,
+    )
+
+
+def validation_errors(errors: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """Pydantic/FastAPI error dicts reduced to `[{loc, msg}]` (JSON-safe)."""
+    out = []
+    for e in errors:
+        loc = [x if isinstance(x, int) else str(x) for x in e.get("loc", ())]
+        out.append({"loc": loc, "msg": str(e.get("msg", "invalid"))})
+    return out
+
+
+def validation_problem(
+    errors: Sequence[Mapping[str, Any]], detail: str | None = None
+) -> ProblemError:
+    """A 422 `ProblemError` listing `errors` ([{loc, msg}])."""
+    errs = validation_errors(errors)
+    if detail is None:
+        detail = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in errs[:5])
+    return ProblemError(
+        422,
+        "Validation failed",
+        detail or "invalid input",
+        type=PROBLEM_BASE + "validation",
+        errors=errs,
+    )
+
+
+async def _problem_error(_request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, ProblemError)
+    return problem_response(
+        exc.status, exc.title, exc.detail, type=exc.type, errors=exc.errors, headers=exc.headers
+    )
+
+
+async def _http_error(_request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, StarletteHTTPException)
+    detail = exc.detail if isinstance(exc.detail, str) else _title(exc.status_code)
+    return problem_response(exc.status_code, None, detail, headers=exc.headers)
+
+
+async def _request_validation_error(_request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, RequestValidationError)
+    return await _problem_error(_request, validation_problem(exc.errors()))
+
+
+async def _unexpected_error(request: Request, exc: Exception) -> JSONResponse:
+    logger.exception("unhandled error on %s %s", request.method, request.url.path, exc_info=exc)
+    return problem_response(500, None, "internal error; see the server log")
+
+
+def install_handlers(app: FastAPI) -> None:
+    """Register the problem+json handlers on `app`."""
+    app.add_exception_handler(ProblemError, _problem_error)
+    app.add_exception_handler(StarletteHTTPException, _http_error)
+    app.add_exception_handler(RequestValidationError, _request_validation_error)
+    app.add_exception_handler(Exception, _unexpected_error)

@@ -1,0 +1,363 @@
+"""Run ingestion: validate an upload into a canonical run, hash it, encode its samples."""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import math
+import warnings
+import zipfile
+import zlib
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from typing import Any
+
+import numpy as np
+from pydantic import ValidationError
+
+from models.drift import Run
+from models.units import to_mg
+from service.errors import ProblemError, validation_problem
+from service.schemas.runs import RunUpload
+from service.settings import Settings
+
+ENCODING = "npz-deflate-v1"
+AXES = ("x", "y", "z")
+_HASH_VERSION = b"driftcomp-run-v1\0"
+
+
+@dataclass
+class CanonicalRun:
+    """A validated run: float64 arrays, values both in the upload's unit and in mg."""
+
+    t_s: np.ndarray
+    values: dict[str, np.ndarray]
+    axes_mg: dict[str, np.ndarray]
+    reference: dict[str, float]
+    reference_mg: dict[str, float]
+    temperature_c: np.ndarray | None
+    unit: str
+    lsb_per_g: float | None
+    sample_rate_hz: float | None
+    t0_s: float | None
+    label: str | None
+    recorded_at: datetime | None
+    sha256: str = ""
+    stats: dict[str, dict[str, float]] = field(default_factory=dict)
+
+    @property
+    def axes(self) -> list[str]:
+        """The axes present, in x, y, z order."""
+        return [a for a in AXES if a in self.values]
+
+    @property
+    def n_samples(self) -> int:
+        """Samples per axis."""
+        return int(self.t_s.shape[0])
+
+    @property
+    def duration_s(self) -> float:
+        """t_s[-1] − t_s[0]."""
+        return float(self.t_s[-1] - self.t_s[0]) if self.n_samples else 0.0
+
+
+def _bad(loc: list[Any], msg: str) -> ProblemError:
+    return validation_problem([{"loc": loc, "msg": msg}])
+
+
+def _finite_array(values: Any, loc: list[Any]) -> np.ndarray:
+    try:
+        arr = np.asarray(values, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise _bad(loc, "must be numbers") from exc
+    if arr.ndim != 1:
+        raise _bad(loc, "must be a flat list of numbers")
+    if not np.isfinite(arr).all():
+        bad = int(np.flatnonzero(~np.isfinite(arr))[0])
+        raise _bad([*loc, bad], "must be a finite number (no NaN or infinity)")
+    return arr
+
+
+def _finite_scalar(value: float | None, loc: list[Any]) -> float | None:
+    if value is not None and not math.isfinite(value):
+        raise _bad(loc, "must be a finite number")
+    return value
+
+
+def parse_json_upload(raw: bytes) -> RunUpload:
+    """The JSON body parsed into a `RunUpload` (422 problem when invalid)."""
+    try:
+        return RunUpload.model_validate_json(raw)
+    except ValidationError as exc:
+        errors = [{**e, "loc": ["body", *e["loc"]]} for e in exc.errors()]
+        raise validation_problem(errors) from None
+
+
+def canonicalize(upload: RunUpload, settings: Settings) -> CanonicalRun:
+    """Validate `upload` into a `CanonicalRun` with its sha256 and stats.
+
+    422 problem for inconsistent input (timing, lengths, non-finite numbers, units);
+    413 problem when the run has more than `settings.max_samples_per_run` samples.
+    """
+    axes = [a for a in AXES if a in upload.axes]
+    lengths = {a: len(upload.axes[a]) for a in axes}
+    n = lengths[axes[0]]
+    if n > settings.max_samples_per_run:
+        raise ProblemError(
+            413,
+            "Payload Too Large",
+            f"{n} samples per axis; the limit is {settings.max_samples_per_run}",
+        )
+    if n == 0:
+        raise _bad(["body", "axes", axes[0]], "needs at least one sample")
+    if len(set(lengths.values())) != 1:
+        raise _bad(["body", "axes"], f"axes must have equal lengths, got {lengths}")
+
+    if upload.unit == "lsb" and upload.lsb_per_g is None:
+        raise _bad(["body", "lsb_per_g"], "required when unit is 'lsb'")
+    if upload.unit != "lsb" and upload.lsb_per_g is not None:
+        raise _bad(["body", "lsb_per_g"], "only allowed with unit 'lsb'")
+    lsb_per_g = _finite_scalar(upload.lsb_per_g, ["body", "lsb_per_g"])
+
+    t0_s = _finite_scalar(upload.t0_s, ["body", "t0_s"])
+    rate = _finite_scalar(upload.sample_rate_hz, ["body", "sample_rate_hz"])
+    if (rate is None) == (upload.t_s is None):
+        raise _bad(["body"], "give exactly one of sample_rate_hz and t_s")
+    if upload.t_s is not None:
+        if t0_s not in (None, 0.0):
+            raise _bad(["body", "t0_s"], "only with sample_rate_hz (t_s gives the times)")
+        t0_s = None
+        t_s = _finite_array(upload.t_s, ["body", "t_s"])
+        if t_s.shape[0] != n:
+            raise _bad(["body", "t_s"], f"has {t_s.shape[0]} timestamps for {n} samples")
+        if n > 1 and not (np.diff(t_s) > 0).all():
+            bad = int(np.flatnonzero(np.diff(t_s) <= 0)[0]) + 1
+            raise _bad(["body", "t_s", bad], "timestamps must be strictly increasing")
+    else:
+        t0_s = 0.0 if t0_s is None else t0_s
+        t_s = t0_s + np.arange(n, dtype=np.float64) / rate
+        if n > 1 and not (np.diff(t_s) > 0).all():
+            raise _bad(["body", "sample_rate_hz"], "too high for t0_s: times do not increase")
+
+    values = {a: _finite_array(upload.axes[a], ["body", "axes", a]) for a in axes}
+    reference = {a: 0.0 for a in axes}
+    for a, v in (upload.reference or {}).items():
+        if a not in values:
+            raise _bad(["body", "reference", a], "no such axis in axes")
+        reference[a] = float(_finite_scalar(v, ["body", "reference", a]))
+
+    temperature = None
+    if isinstance(upload.temperature_c, list | np.ndarray):
+        temperature = _finite_array(upload.temperature_c, ["body", "temperature_c"])
+        if temperature.shape[0] != n:
+            raise _bad(
+                ["body", "temperature_c"], f"has {temperature.shape[0]} values for {n} samples"
+            )
+    elif upload.temperature_c is not None:
+        temp = _finite_scalar(upload.temperature_c, ["body", "temperature_c"])
+        temperature = np.full(n, temp, dtype=np.float64)
+
+    recorded_at = upload.recorded_at
+    if recorded_at is not None and recorded_at.tzinfo is None:
+        recorded_at = recorded_at.replace(tzinfo=UTC)
+
+    axes_mg = {a: to_mg(values[a], upload.unit, lsb_per_g) for a in axes}
+    reference_mg = {a: float(to_mg(np.float64(reference[a]), upload.unit, lsb_per_g)) for a in axes}
+    run = CanonicalRun(
+        t_s=t_s,
+        values=values,
+        axes_mg=axes_mg,
+        reference=reference,
+        reference_mg=reference_mg,
+        temperature_c=temperature,
+        unit=upload.unit,
+        lsb_per_g=lsb_per_g,
+        sample_rate_hz=rate,
+        t0_s=t0_s,
+        label=upload.label,
+        recorded_at=recorded_at,
+    )
+    run.sha256 = content_sha256(run)
+    run.stats = drift_stats(run)
+    return run
+
+
+def content_sha256(run: CanonicalRun) -> str:
+    """sha256 of the canonical content: t_s, per sorted axis its mg values and reference,
+    and the per-sample temperature (or none), all little-endian float64."""
+    h = hashlib.sha256(_HASH_VERSION)
+    h.update(np.ascontiguousarray(run.t_s, dtype="<f8").tobytes())
+    for a in sorted(run.axes_mg):
+        h.update(b"axis:" + a.encode() + b"\0")
+        h.update(np.ascontiguousarray(run.axes_mg[a], dtype="<f8").tobytes())
+        h.update(np.float64(run.reference_mg[a]).astype("<f8").tobytes())
+    if run.temperature_c is None:
+        h.update(b"temperature:none")
+    else:
+        h.update(b"temperature:")
+        h.update(np.ascontiguousarray(run.temperature_c, dtype="<f8").tobytes())
+    return h.hexdigest()
+
+
+def drift_stats(run: CanonicalRun) -> dict[str, dict[str, float]]:
+    """Per axis: mean, population std and max |.| of the drift (measured − reference) in mg."""
+    out = {}
+    for a in run.axes:
+        drift = run.axes_mg[a] - run.reference_mg[a]
+        out[a] = {
+            "mean_mg": float(drift.mean()),
+            "std_mg": float(drift.std()),
+            "max_abs_mg": float(np.abs(drift).max()),
+        }
+    return out
+
+
+# --- CSV ---------------------------------------------------------------------------------
+
+
+def _csv_error(msg: str, loc: list[Any] | None = None) -> ProblemError:
+    return _bad(loc or ["body"], msg)
+
+
+def parse_csv(
+    raw: bytes,
+    *,
+    unit: str = "mg",
+    lsb_per_g: float | None = None,
+    reference: dict[str, float] | None = None,
+    label: str | None = None,
+) -> RunUpload:
+    """A CSV body (header `t_s,<axes…>[,temp_c]`, one row per sample) as a `RunUpload`."""
+    text = raw.replace(b"\r\n", b"\n").replace(b"\r", b"\n").strip()
+    if text.startswith(b"\xef\xbb\xbf"):
+        text = text[3:]
+    header, sep, body = text.partition(b"\n")
+    names = [c.strip() for c in header.split(b",")]
+    if not names or names[0] != b"t_s":
+        raise _csv_error("the header must start with t_s", ["body", "header"])
+    has_temp = names[-1] == b"temp_c"
+    axis_names = names[1:-1] if has_temp else names[1:]
+    axes = [a.decode("ascii", "replace") for a in axis_names]
+    if not 1 <= len(axes) <= 3 or any(a not in AXES for a in axes) or len(set(axes)) != len(axes):
+        raise _csv_error(
+            "header: t_s, then 1-3 distinct axes among x, y, z, then optionally temp_c",
+            ["body", "header"],
+        )
+    if not sep or not body.strip():
+        raise _csv_error("no data rows", ["body"])
+    ncols = len(names)
+    data = _parse_csv_numbers(body, ncols)
+    fields: dict[str, Any] = {
+        "t_s": data[:, 0],
+        "axes": {a: data[:, i + 1] for i, a in enumerate(axes)},
+        "unit": unit,
+        "lsb_per_g": lsb_per_g,
+        "reference": reference or None,
+        "label": label,
+    }
+    if has_temp:
+        fields["temperature_c"] = data[:, -1]
+    return _upload_from_arrays(fields)
+
+
+def _parse_csv_numbers(body: bytes, ncols: int) -> np.ndarray:
+    """The rows of `body` as an (n, ncols) float64 array; 422 on ragged rows or non-numbers.
+
+    numpy's C `loadtxt` (numpy >= 1.23) measured fastest here: ~0.8 s for 1 M rows x 4.
+    """
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            data = np.loadtxt(
+                io.BytesIO(body), delimiter=",", dtype=np.float64, comments=None, ndmin=2
+            )
+    except ValueError as exc:
+        raise _csv_error(f"bad data row: {str(exc).split(';')[0]}") from None
+    if data.shape[1] != ncols:
+        raise _csv_error(f"expected {ncols} values per row, got {data.shape[1]}")
+    return data
+
+
+def _upload_from_arrays(fields: dict[str, Any]) -> RunUpload:
+    """A `RunUpload` whose list fields are numpy arrays (skips per-float validation)."""
+    try:
+        scalar = RunUpload.model_validate(
+            {
+                "t_s": [0.0],
+                "axes": {a: [0.0] for a in fields["axes"]},
+                "unit": fields["unit"],
+                "lsb_per_g": fields["lsb_per_g"],
+                "reference": fields["reference"],
+                "label": fields["label"],
+            }
+        )
+    except ValidationError as exc:
+        errors = [{**e, "loc": ["query", *e["loc"]]} for e in exc.errors()]
+        raise validation_problem(errors) from None
+    return scalar.model_copy(
+        update={
+            "t_s": fields["t_s"],
+            "axes": fields["axes"],
+            "temperature_c": fields.get("temperature_c"),
+        }
+    )
+
+
+# --- storage -----------------------------------------------------------------------------
+
+
+def _deflate_pays(raw: bytes) -> bool:
+    """True when deflate shrinks a sample of `raw` by more than 10 % (noise-like floats
+    barely compress, and deflating them would dominate the upload time)."""
+    sample = raw[: 1 << 20]
+    return len(zlib.compress(sample, 1)) < 0.9 * len(sample)
+
+
+def encode_run_data(run: CanonicalRun) -> bytes:
+    """The samples as an npz (a zip of .npy, deflated where that pays): t_s, one array per
+    axis in the upload's unit, temperature_c when present. Lossless float64."""
+    arrays: dict[str, np.ndarray] = {"t_s": run.t_s}
+    for a in run.axes:
+        arrays[a] = run.values[a]
+    if run.temperature_c is not None:
+        arrays["temperature_c"] = run.temperature_c
+    out = io.BytesIO()
+    with zipfile.ZipFile(out, "w", allowZip64=True) as zf:
+        for name, arr in arrays.items():
+            member = io.BytesIO()
+            np.lib.format.write_array(member, np.ascontiguousarray(arr, dtype="<f8"))
+            raw = member.getvalue()
+            info = zipfile.ZipInfo(name + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
+            if _deflate_pays(raw[128:]):
+                info.compress_type = zipfile.ZIP_DEFLATED
+                zf.writestr(info, raw, compresslevel=1)
+            else:
+                info.compress_type = zipfile.ZIP_STORED
+                zf.writestr(info, raw)
+    return out.getvalue()
+
+
+def decode_run_data(blob: bytes) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray | None]:
+    """(t_s, {axis: values in the upload's unit}, temperature or None) from `encode_run_data`."""
+    with np.load(io.BytesIO(blob), allow_pickle=False) as npz:
+        t_s = npz["t_s"]
+        values = {a: npz[a] for a in AXES if a in npz.files}
+        temperature = npz["temperature_c"] if "temperature_c" in npz.files else None
+    return t_s, values, temperature
+
+
+def to_engine_run(record, data) -> Run:
+    """A stored run (`RunRecord` + `RunData`) as the engine's `models.drift.Run` in mg."""
+    t_s, values, temperature = decode_run_data(data.data)
+    axes_mg = {a: to_mg(v, record.unit, record.lsb_per_g) for a, v in values.items()}
+    reference_mg = {
+        a: float(to_mg(np.float64(record.reference.get(a, 0.0)), record.unit, record.lsb_per_g))
+        for a in values
+    }
+    return Run(
+        t_s=t_s,
+        axes=axes_mg,
+        reference_mg=reference_mg,
+        temperature_c=temperature,
+        run_id=record.id,
+    )

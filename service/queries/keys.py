@@ -1,0 +1,43 @@
+"""API key queries: create (returns the token once), list, revoke."""
+
+from __future__ import annotations
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from service.auth import generate_token, hash_token, validate_scopes, validate_serial_pattern
+from service.tables import ApiKey, utcnow
+
+
+def create_key(
+    session: Session, name: str, scopes: list[str], serial_pattern: str | None = None
+) -> tuple[ApiKey, str]:
+    """Store a new key (hashed) and return it with its token (shown only this once)."""
+    scopes = validate_scopes(scopes)
+    validate_serial_pattern(serial_pattern)
+    if not name or len(name) > 100:
+        raise ValueError("name: 1-100 characters")
+    token = generate_token()
+    key = ApiKey(
+        name=name,
+        token_hash=hash_token(token),
+        prefix=token[:12],
+        scopes=scopes,
+        serial_pattern=serial_pattern,
+    )
+    session.add(key)
+    session.flush()
+    return key, token
+
+
+def list_keys(session: Session) -> list[ApiKey]:
+    """Every key (revoked ones included), oldest first."""
+    return list(session.scalars(select(ApiKey).order_by(ApiKey.id)))
+
+
+def revoke_key(session: Session, key_id: int) -> ApiKey | None:
+    """Mark a key revoked (idempotent); None when there is no such key."""
+    key = session.get(ApiKey, key_id)
+    if key is not None and key.revoked_at is None:
+        key.revoked_at = utcnow()
+    return key

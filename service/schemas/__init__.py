@@ -1,0 +1,1 @@
+"""Pydantic bodies and answers of the API, one module per resource."""

@@ -1,0 +1,32 @@
+"""Body and answer of `POST /v1/devices/{serial}/compensate` (API.md "Compensation")."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, Field
+
+from service.schemas.runs import RunUpload
+
+
+class CompensateRequest(RunUpload):
+    """A run body (nothing is stored) plus the model version and options to use."""
+
+    version: Annotated[int, Field(ge=1)] | None = Field(
+        None, description="Model version to use (default: the device's active version)."
+    )
+    denoise: Literal["off", "batch"] = "off"
+    anchor_s: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = Field(
+        None,
+        description="The body's first anchor_s seconds are static: they give the device's "
+        "turn-on offset (ALGORITHM.md §7).",
+    )
+
+
+class CompensateOut(BaseModel):
+    """Compensated samples, in the request's unit."""
+
+    model_version: int
+    unit: str
+    t_s: list[float]
+    axes: dict[str, list[float]]

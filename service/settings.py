@@ -1,0 +1,52 @@
+"""Service configuration: one `Settings` class, read from `DRIFT_*` environment variables."""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+from pydantic import SecretStr
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+MiB = 1024 * 1024
+
+
+class Settings(BaseSettings):
+    """Every knob and limit of the service (env prefix `DRIFT_`, e.g. `DRIFT_DATABASE_URL`)."""
+
+    model_config = SettingsConfigDict(env_prefix="DRIFT_", extra="ignore")
+
+    database_url: str = "sqlite:///./drift.db"
+    admin_token: SecretStr | None = None
+    host: str = "127.0.0.1"
+    port: int = 8000
+    max_body_bytes: int = 64 * MiB
+    max_samples_per_run: int = 20_000_000
+    max_ws_frame_bytes: int = 1 * MiB
+    max_streams_per_key: int = 256
+    max_streams: int = 2000
+    model_cache_size: int = 64
+    activation_poll_s: float = 0.5
+    job_lease_s: float = 60.0
+    worker_poll_s: float = 0.2
+    in_process_worker: bool | None = None
+    wait_timeout_s: float = 60.0
+    log_level: str = "INFO"
+    cors_origins: list[str] = []
+
+    @property
+    def is_sqlite(self) -> bool:
+        """True when the database is SQLite (embedded)."""
+        return self.database_url.startswith("sqlite")
+
+    @property
+    def use_in_process_worker(self) -> bool:
+        """`in_process_worker` resolved: None means True for SQLite, False otherwise."""
+        if self.in_process_worker is None:
+            return self.is_sqlite
+        return self.in_process_worker
+
+
+@lru_cache(maxsize=1)
+def get_settings() -> Settings:
+    """The process's settings from the environment (cached; tests build `Settings` directly)."""
+    return Settings()

@@ -1,0 +1,332 @@
+"""Training of a model version: load runs → DriftModel.fit → evaluation → persist.
+
+`check_request` validates a training request against the device's runs at POST time (422
+problem, nothing written). `train_job` does the work of one claimed job: it reads the runs in
+a short session, fits and evaluates with no session open, then allocates the version number,
+inserts the immutable ModelVersion, activates it and marks the job succeeded in ONE
+transaction.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.metadata
+import logging
+import platform
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from typing import Any
+
+import numpy as np
+import pywt
+import scipy
+import sklearn
+from sqlalchemy import select
+from sqlalchemy.orm import Session, sessionmaker
+
+from models.drift import DriftModel, Run
+from models.evaluation import evaluate_model_version
+from service.db import session_scope
+from service.errors import ProblemError
+from service.ingest import to_engine_run
+from service.queries import jobs as job_queries
+from service.schemas.versions import DEFAULT_PARAMS, TrainingRequest
+from service.tables import Device, Job, ModelVersion, RunData, RunRecord
+
+log = logging.getLogger(__name__)
+
+
+class LeaseLost(RuntimeError):
+    """The worker's lease on a job expired and another worker took it over."""
+
+
+def merged_params(request: TrainingRequest) -> dict[str, Any]:
+    """The request's params over the defaults (the paper's method)."""
+    params = dict(DEFAULT_PARAMS)
+    params.update(request.params.model_dump(mode="json"))
+    return params
+
+
+def library_versions() -> dict[str, str]:
+    """Versions of what produced an artifact (stored with every model version)."""
+    try:
+        own = importlib.metadata.version("driftcomp")
+    except importlib.metadata.PackageNotFoundError:  # pragma: no cover - source checkout
+        own = "unknown"
+    return {
+        "numpy": np.__version__,
+        "pywt": pywt.__version__,
+        "sklearn": sklearn.__version__,
+        "scipy": scipy.__version__,
+        "driftcomp": own,
+        "python": platform.python_version(),
+    }
+
+
+@dataclass
+class _RunInfo:
+    id: str
+    axes: list[str]
+    has_temperature: bool
+    n_samples: int
+
+
+def _device_runs(session: Session, device_id: int) -> dict[str, _RunInfo]:
+    rows = session.execute(
+        select(RunRecord.id, RunRecord.axes, RunRecord.has_temperature, RunRecord.n_samples).where(
+            RunRecord.device_id == device_id
+        )
+    )
+    return {r.id: _RunInfo(r.id, list(r.axes), bool(r.has_temperature), r.n_samples) for r in rows}
+
+
+def _invalid(detail: str, loc: list, msg: str | None = None) -> ProblemError:
+    return ProblemError(
+        422, "Invalid training request", detail, errors=[{"loc": loc, "msg": msg or detail}]
+    )
+
+
+def resolve_plan(
+    session: Session, device: Device, request: TrainingRequest
+) -> tuple[list[str], str | None, list[str]]:
+    """(training run ids, validation run id, axes) of a request, or a 422 ProblemError.
+
+    Checks that the runs exist on this device, that the validation run is one of its runs
+    (and is left out of training), that the axes are shared by every run used, that
+    temperature is present when a feature needs it, and that runs are long enough.
+    """
+    runs = _device_runs(session, device.id)
+    if request.run_ids is not None:
+        unknown = [(i, rid) for i, rid in enumerate(request.run_ids) if rid not in runs]
+        if unknown:
+            i, rid = unknown[0]
+            raise _invalid(
+                f"run {rid!r} is not a run of device {device.serial!r}", ["body", "run_ids", i]
+            )
+        train_ids = list(request.run_ids)
+    else:
+        train_ids = sorted(runs, key=lambda rid: rid)
+    validation = request.validation_run_id
+    if validation is not None:
+        if validation not in runs:
+            raise _invalid(
+                f"run {validation!r} is not a run of device {device.serial!r}",
+                ["body", "validation_run_id"],
+            )
+        train_ids = [rid for rid in train_ids if rid != validation]
+    if not train_ids:
+        raise _invalid(f"device {device.serial!r} has no runs to train on", ["body", "run_ids"])
+    used = [runs[rid] for rid in train_ids] + ([runs[validation]] if validation else [])
+    common = set(used[0].axes)
+    for info in used[1:]:
+        common &= set(info.axes)
+    if request.axes is None:
+        axes = [a for a in ("x", "y", "z") if a in common]
+        if not axes:
+            raise _invalid("the runs share no axis", ["body", "axes"])
+    else:
+        axes = list(request.axes)
+        missing = [a for a in axes if a not in common]
+        if missing:
+            raise _invalid(
+                f"axis {missing[0]!r} is missing from at least one of the runs used",
+                ["body", "axes"],
+            )
+    if "temperature" in request.params.features:
+        lacking = [info.id for info in used if not info.has_temperature]
+        if lacking:
+            raise _invalid(
+                f"feature 'temperature' needs runs that carry temperature; run {lacking[0]!r} "
+                "has none",
+                ["body", "params", "features"],
+            )
+    min_len = pywt.Wavelet(request.params.wavelet).dec_len
+    short = [info.id for info in used if info.n_samples < min_len]
+    if short:
+        raise _invalid(
+            f"run {short[0]!r} is shorter than one filter of {request.params.wavelet} "
+            f"({min_len} samples)",
+            ["body", "run_ids"],
+        )
+    return train_ids, validation, axes
+
+
+def check_request(session: Session, device: Device, request: TrainingRequest) -> None:
+    """Validate `request` against the device's runs; raises a 422 ProblemError."""
+    resolve_plan(session, device, request)
+
+
+@dataclass
+class TrainingInput:
+    """Everything a fit needs, read from the database."""
+
+    job_id: str
+    device_id: int
+    serial: str
+    runs: list[Run]
+    run_refs: list[dict[str, str]]
+    validation: Run | None
+    validation_run_id: str | None
+    axes: list[str]
+    params: dict[str, Any]
+    activate: bool
+
+
+@dataclass
+class TrainingOutput:
+    """A fitted, evaluated model ready to be stored."""
+
+    params: dict[str, Any]
+    axes: list[str]
+    metrics: dict[str, Any]
+    artifact: bytes
+    artifact_sha256: str
+    library_versions: dict[str, str] = field(default_factory=library_versions)
+
+
+def _load_runs(session: Session, ids: list[str]) -> dict[str, tuple[Run, str]]:
+    rows = session.execute(
+        select(RunRecord, RunData)
+        .join(RunData, RunData.run_id == RunRecord.id)
+        .where(RunRecord.id.in_(ids))
+    )
+    return {rec.id: (to_engine_run(rec, data), rec.sha256) for rec, data in rows}
+
+
+def load_input(session: Session, job_id: str) -> TrainingInput:
+    """Read the job's request and its runs (validated again: data may have changed)."""
+    job = session.get(Job, job_id)
+    if job is None:
+        raise LookupError(f"job {job_id} does not exist")
+    device = session.get(Device, job.device_id)
+    request = TrainingRequest.model_validate(job.request)
+    try:
+        train_ids, validation_id, axes = resolve_plan(session, device, request)
+    except ProblemError as exc:
+        raise ValueError(exc.detail) from exc
+    loaded = _load_runs(session, train_ids + ([validation_id] if validation_id else []))
+    return TrainingInput(
+        job_id=job_id,
+        device_id=device.id,
+        serial=device.serial,
+        runs=[loaded[rid][0] for rid in train_ids],
+        run_refs=[{"id": rid, "sha256": loaded[rid][1]} for rid in train_ids],
+        validation=loaded[validation_id][0] if validation_id else None,
+        validation_run_id=validation_id,
+        axes=axes,
+        params=merged_params(request),
+        activate=request.activate,
+    )
+
+
+def fit_and_evaluate(inp: TrainingInput) -> TrainingOutput:
+    """Fit `DriftModel(**params)` on the training runs and evaluate it (ALGORITHM.md §9)."""
+    model = DriftModel(**inp.params, axes=inp.axes).fit(inp.runs)
+    summary = model.summary()
+    metrics = evaluate_model_version(
+        inp.runs,
+        inp.params,
+        model.axes_,
+        validation_run=inp.validation,
+        anchor_s=inp.params.get("anchor_s"),
+    )
+    params = dict(inp.params)
+    params.update({k: v for k, v in summary.items() if k != "params"})
+    params["axes"] = list(model.axes_)
+    artifact = model.to_bytes()
+    return TrainingOutput(
+        params=params,
+        axes=list(model.axes_),
+        metrics=metrics,
+        artifact=artifact,
+        artifact_sha256=hashlib.sha256(artifact).hexdigest(),
+    )
+
+
+def persist(session: Session, inp: TrainingInput, out: TrainingOutput, worker_id: str) -> int:
+    """Allocate the version, insert it, activate it, finish the job: one transaction.
+
+    Raises LeaseLost (the caller rolls back) when the job is no longer this worker's.
+    """
+    device = session.scalars(
+        select(Device).where(Device.id == inp.device_id).with_for_update()
+    ).one()
+    version = int(device.next_version)
+    device.next_version = version + 1
+    now = datetime.now(UTC)
+    session.add(
+        ModelVersion(
+            device_id=device.id,
+            version=version,
+            status="ready",
+            params=out.params,
+            axes=out.axes,
+            training_runs=inp.run_refs,
+            validation_run_id=inp.validation_run_id,
+            metrics=out.metrics,
+            artifact=out.artifact,
+            artifact_sha256=out.artifact_sha256,
+            library_versions=out.library_versions,
+            job_id=inp.job_id,
+            created_at=now,
+        )
+    )
+    if inp.activate:
+        device.active_version = version
+    session.flush()
+    if not job_queries.finish(
+        session, inp.job_id, worker_id, now, status="succeeded", model_version=version
+    ):
+        raise LeaseLost(f"job {inp.job_id} is no longer held by {worker_id}")
+    return version
+
+
+def train_job(
+    factory: sessionmaker,
+    job_id: str,
+    worker_id: str,
+    *,
+    lease_ok: Callable[[], bool] = lambda: True,
+) -> int:
+    """Train the claimed job `job_id`; returns the new version number.
+
+    Raises on failure (the caller marks the job failed); no session is open during the fit.
+    """
+    with session_scope(factory) as session:
+        inp = load_input(session, job_id)
+    log.info(
+        "training job %s: serial=%s runs=%d axes=%s",
+        job_id,
+        inp.serial,
+        len(inp.runs),
+        ",".join(inp.axes),
+    )
+    out = fit_and_evaluate(inp)
+    if not lease_ok():
+        raise LeaseLost(f"job {job_id}: lease lost during the fit")
+    with session_scope(factory) as session:
+        version = persist(session, inp, out, worker_id)
+    log.info(
+        "job %s succeeded: serial=%s model_version=%d active=%s",
+        job_id,
+        inp.serial,
+        version,
+        inp.activate,
+    )
+    return version
+
+
+__all__ = [
+    "LeaseLost",
+    "TrainingInput",
+    "TrainingOutput",
+    "check_request",
+    "fit_and_evaluate",
+    "library_versions",
+    "load_input",
+    "merged_params",
+    "persist",
+    "resolve_plan",
+    "train_job",
+]

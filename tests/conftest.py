@@ -1,0 +1,226 @@
+"""Shared fixtures: databases (SQLite and PostgreSQL), app, client, keys, uploads, live server."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+import uuid
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+from sqlalchemy import Engine, create_engine, func, select, text
+from sqlalchemy.engine import make_url
+
+ADMIN_TOKEN = "test-admin-token"
+DEFAULT_PG_URL = "postgresql+psycopg://postgres@127.0.0.1:5432/test"
+
+
+def _pg_unavailable(reason: str) -> None:
+    if os.environ.get("CI"):
+        pytest.fail(f"PostgreSQL required in CI: {reason}")
+    print(f"\nskipping PostgreSQL tests: {reason}", file=sys.stderr)
+    pytest.skip(f"PostgreSQL unavailable: {reason}")
+
+
+@pytest.fixture(scope="session")
+def _pg_database() -> Iterator[str]:
+    """A throwaway PostgreSQL database for this test session (dropped at the end)."""
+    base = make_url(os.environ.get("DRIFT_TEST_POSTGRES_URL", DEFAULT_PG_URL))
+    name = f"drift_test_{os.getpid()}_{uuid.uuid4().hex[:8]}"
+    try:
+        admin = create_engine(
+            base, isolation_level="AUTOCOMMIT", connect_args={"connect_timeout": 3}
+        )
+        with admin.connect() as connection:
+            connection.execute(text(f'CREATE DATABASE "{name}"'))
+    except Exception as exc:
+        _pg_unavailable(f"{type(exc).__name__}: {exc}".splitlines()[0])
+    try:
+        yield base.set(database=name).render_as_string(hide_password=False)
+    finally:
+        with admin.connect() as connection:
+            connection.execute(text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
+        admin.dispose()
+
+
+@pytest.fixture(scope="session", params=["sqlite", "postgresql"])
+def db_url(request, tmp_path_factory) -> str:
+    """A migrated database URL, once per backend and test session."""
+    from service.db import upgrade
+
+    if request.param == "sqlite":
+        url = f"sqlite:///{tmp_path_factory.mktemp('db') / 'drift.db'}"
+    else:
+        url = request.getfixturevalue("_pg_database")
+    upgrade(url)
+    return url
+
+
+@pytest.fixture(scope="session")
+def _engines() -> Iterator[dict[str, Engine]]:
+    engines: dict[str, Engine] = {}
+    yield engines
+    for engine in engines.values():
+        engine.dispose()
+
+
+@pytest.fixture
+def db_engine(db_url: str, _engines: dict[str, Engine]) -> Engine:
+    """An engine on the test database (shared per session; for assertions and cleanup)."""
+    from service.db import make_engine
+
+    if db_url not in _engines:
+        _engines[db_url] = make_engine(db_url)
+    return _engines[db_url]
+
+
+def _empty_tables(engine: Engine) -> None:
+    from service.tables import Base
+
+    with engine.begin() as connection:
+        for table in reversed(Base.metadata.sorted_tables):
+            connection.execute(table.delete())
+
+
+@pytest.fixture
+def row_counts(db_engine: Engine) -> Callable[[], dict[str, int]]:
+    """A function returning {table: number of rows} (to check that bad input wrote nothing)."""
+    from service.tables import Base
+
+    def counts() -> dict[str, int]:
+        with db_engine.connect() as connection:
+            return {
+                t.name: connection.scalar(select(func.count()).select_from(t))
+                for t in Base.metadata.sorted_tables
+            }
+
+    return counts
+
+
+@pytest.fixture
+def settings(db_url: str, db_engine: Engine):
+    """Settings for the test database, with the admin token and an in-process worker."""
+    from service.settings import Settings
+
+    _empty_tables(db_engine)
+    yield Settings(database_url=db_url, admin_token=ADMIN_TOKEN, in_process_worker=True)
+    _empty_tables(db_engine)
+
+
+@pytest.fixture
+def app(settings):
+    """The application for `settings` (lifespan not started; use `client`)."""
+    from service.app import create_app
+
+    return create_app(settings)
+
+
+@pytest.fixture
+def client(app):
+    """A TestClient with the lifespan running (WebSockets work through it too)."""
+    from fastapi.testclient import TestClient
+
+    with TestClient(app) as test_client:
+        yield test_client
+
+
+@pytest.fixture
+def admin_headers() -> dict[str, str]:
+    """Headers authenticating with the admin token (every scope)."""
+    return {"Authorization": f"Bearer {ADMIN_TOKEN}"}
+
+
+@pytest.fixture
+def make_key(client) -> Callable[..., str]:
+    """make_key(scopes, serial_pattern=None) -> a new token with those scopes."""
+    from service.db import session_scope
+    from service.queries.keys import create_key
+
+    def make(scopes, serial_pattern: str | None = None, name: str = "test") -> str:
+        if isinstance(scopes, str):
+            scopes = [scopes]
+        with session_scope(client.app.state.session_factory) as session:
+            _key, token = create_key(session, name, list(scopes), serial_pattern)
+        return token
+
+    return make
+
+
+@pytest.fixture
+def upload_run(admin_headers) -> Callable:
+    """upload_run(client, serial, body) -> the response of POST /v1/devices/{serial}/runs."""
+
+    def upload(client, serial: str, body: dict, headers: dict | None = None):
+        return client.post(
+            f"/v1/devices/{serial}/runs",
+            json=body,
+            headers=admin_headers if headers is None else headers,
+        )
+
+    return upload
+
+
+def free_port() -> int:
+    """A TCP port that is free right now on 127.0.0.1."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def drift_command() -> list[str]:
+    """The `drift` executable next to this Python (or `python -m service.cli`)."""
+    exe = Path(sys.executable).with_name("drift")
+    if exe.exists():
+        return [str(exe)]
+    found = shutil.which("drift")
+    return [found] if found else [sys.executable, "-m", "service.cli"]
+
+
+@pytest.fixture
+def live_server(tmp_path) -> Iterator[str]:
+    """A real `drift serve` process on a free port with a temporary SQLite DB; yields its URL."""
+    port = free_port()
+    env = {
+        **os.environ,
+        "DRIFT_DATABASE_URL": f"sqlite:///{tmp_path / 'live.db'}",
+        "DRIFT_ADMIN_TOKEN": ADMIN_TOKEN,
+    }
+    log = open(tmp_path / "serve.log", "wb")  # noqa: SIM115 - closed below
+    proc = subprocess.Popen(
+        [*drift_command(), "serve", "--host", "127.0.0.1", "--port", str(port)],
+        env=env,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+    )
+    url = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 30
+        while True:
+            if proc.poll() is not None:
+                raise RuntimeError(
+                    f"drift serve exited with {proc.returncode}:\n"
+                    + (tmp_path / "serve.log").read_text(errors="replace")
+                )
+            try:
+                if httpx.get(url + "/healthz", timeout=1).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            if time.monotonic() > deadline:
+                raise RuntimeError("drift serve did not become healthy within 30 s")
+            time.sleep(0.1)
+        yield url
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        log.close()

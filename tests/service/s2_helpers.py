@@ -1,0 +1,118 @@
+"""Helpers shared by the training / compensation / streaming tests (workstream S2)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from models.drift import Run
+from models.simulate import simulate_runs
+
+ADMIN = {"Authorization": "Bearer test-admin-token"}
+
+
+def run_body(run: Run, *, temperature: bool = True) -> dict:
+    """The API body of an engine run (mg, explicit t_s)."""
+    body = {
+        "t_s": np.asarray(run.t_s).tolist(),
+        "unit": "mg",
+        "axes": {a: np.asarray(v).tolist() for a, v in run.axes.items()},
+        "reference": {a: float(run.reference_mg.get(a, 0.0)) for a in run.axes},
+    }
+    if temperature and run.temperature_c is not None:
+        body["temperature_c"] = np.asarray(run.temperature_c).tolist()
+    return body
+
+
+def sim_runs(n_runs=3, n_samples=256, axes=("x",), seed=0, temperature=False) -> list[Run]:
+    """Small simulated runs (fast to train)."""
+    return simulate_runs(
+        n_runs, seed=seed, n_samples=n_samples, axes=axes, with_temperature=temperature
+    )
+
+
+def store_runs(app, serial: str, runs: list[Run], *, temperature: bool = False) -> list[str]:
+    """Store runs for `serial` directly through the ingest functions (creates the device)."""
+    from sqlalchemy import select
+
+    from service.db import session_scope
+    from service.ingest import canonicalize, encode_run_data
+    from service.schemas.runs import RunUpload
+    from service.tables import Device, RunData, RunRecord
+
+    ids = []
+    with session_scope(app.state.session_factory) as session:
+        device = session.scalars(select(Device).where(Device.serial == serial)).first()
+        if device is None:
+            device = Device(serial=serial)
+            session.add(device)
+            session.flush()
+        for run in runs:
+            canon = canonicalize(
+                RunUpload.model_validate(run_body(run, temperature=temperature)),
+                app.state.settings,
+            )
+            record = RunRecord(
+                device_id=device.id,
+                sha256=canon.sha256,
+                n_samples=canon.n_samples,
+                duration_s=canon.duration_s,
+                axes=canon.axes,
+                unit=canon.unit,
+                lsb_per_g=canon.lsb_per_g,
+                sample_rate_hz=canon.sample_rate_hz,
+                t0_s=canon.t0_s,
+                reference=canon.reference,
+                has_temperature=canon.temperature_c is not None,
+                label=None,
+                recorded_at=None,
+                stats=canon.stats,
+            )
+            session.add(record)
+            session.flush()
+            blob = encode_run_data(canon)
+            session.add(
+                RunData(run_id=record.id, encoding="npz-deflate-v1", data=blob, n_bytes=len(blob))
+            )
+            ids.append(record.id)
+    return ids
+
+
+def seed_device(client, serial, runs=None, **kwargs) -> list[str]:
+    """Store runs (default: 3 × 256 simulated samples) for `serial`; returns their ids."""
+    runs = runs if runs is not None else sim_runs(**kwargs)
+    return store_runs(client.app, serial, runs, temperature=kwargs.get("temperature", False))
+
+
+def train(client, serial, body=None, *, wait=True, headers=None):
+    """POST …/models (with ?wait=true by default)."""
+    return client.post(
+        f"/v1/devices/{serial}/models" + ("?wait=true" if wait else ""),
+        json=body or {},
+        headers=headers or ADMIN,
+    )
+
+
+def wait_job(client, job_id, timeout=30.0) -> dict:
+    """Poll GET /v1/jobs/{id} until the job is finished."""
+    deadline = time.monotonic() + timeout
+    while True:
+        job = client.get(f"/v1/jobs/{job_id}", headers=ADMIN).json()
+        if job["status"] in ("succeeded", "failed") or time.monotonic() > deadline:
+            return job
+        time.sleep(0.05)
+
+
+def stub_evaluation(runs, params, axes, validation_run=None, **kwargs) -> dict:
+    """A cheap stand-in for models.evaluation.evaluate_model_version (speed)."""
+    return {"schema": "stub", "axes": {a: {"loro": None, "validation": None} for a in axes}}
+
+
+def make_client(settings, **overrides):
+    """A TestClient (context manager) for `settings` with some fields overridden."""
+    from fastapi.testclient import TestClient
+
+    from service.app import create_app
+
+    return TestClient(create_app(settings.model_copy(update=overrides)))

@@ -1,0 +1,102 @@
+"""The `drift` command: parser, migrate, keys create/list/revoke."""
+
+from __future__ import annotations
+
+import pytest
+from sqlalchemy import select
+
+from service import cli
+from service.settings import get_settings
+
+
+@pytest.fixture
+def drift(monkeypatch, tmp_path):
+    """Run `drift ...` in-process against a temporary SQLite DB; returns (code, out, err)."""
+    url = f"sqlite:///{tmp_path / 'cli.db'}"
+    monkeypatch.setenv("DRIFT_DATABASE_URL", url)
+    get_settings.cache_clear()
+
+    def run(*argv: str) -> int:
+        return cli.main(list(argv))
+
+    yield run, url
+    get_settings.cache_clear()
+
+
+def test_parser_subcommands():
+    parser = cli.build_parser()
+    for argv in (
+        ["serve"],
+        ["serve", "--host", "0.0.0.0", "--port", "9"],
+        ["migrate"],
+        ["worker"],
+        ["keys", "list"],
+        ["keys", "revoke", "3"],
+        ["keys", "create", "--name", "n", "--scopes", "read"],
+        ["simulate", "--devices", "2", "--runs", "3", "--train"],
+    ):
+        assert parser.parse_args(argv).func
+    with pytest.raises(SystemExit):
+        parser.parse_args(["frobnicate"])
+
+
+def test_migrate(drift):
+    run, url = drift
+    assert run("migrate") == 0
+    from service.db import current_revision, head_revision, make_engine
+
+    engine = make_engine(url)
+    assert current_revision(engine) == head_revision()
+    engine.dispose()
+
+
+def test_keys_lifecycle(drift, capsys):
+    from service.auth import authenticate, hash_token
+    from service.db import make_engine, make_session_factory, session_scope
+    from service.tables import ApiKey
+
+    run, url = drift
+    assert (
+        run(
+            "keys",
+            "create",
+            "--name",
+            "line3",
+            "--scopes",
+            "runs:write,read",
+            "--serial",
+            "LINE3-*",
+        )
+        == 0
+    )
+    out = capsys.readouterr()
+    token = out.out.strip()
+    assert token.startswith("drk_") and "\n" not in token
+    engine = make_engine(url)
+    with session_scope(make_session_factory(engine)) as s:
+        key = s.scalar(select(ApiKey))
+        assert key.token_hash == hash_token(token) and key.serial_pattern == "LINE3-*"
+        assert key.scopes == ["runs:write", "read"]
+        principal = authenticate(s, token)
+        assert principal is not None and principal.allows_serial("LINE3-9")
+        key_id = key.id
+
+    assert run("keys", "list") == 0
+    listing = capsys.readouterr().out
+    assert "line3" in listing and "LINE3-*" in listing and "active" in listing
+    assert token not in listing
+
+    assert run("keys", "revoke", str(key_id)) == 0
+    assert run("keys", "list") == 0
+    assert "revoked" in capsys.readouterr().out
+    with session_scope(make_session_factory(engine)) as s:
+        assert authenticate(s, token) is None
+    engine.dispose()
+    assert run("keys", "revoke", "999") == 1
+
+
+def test_keys_create_rejects_bad_input(drift, capsys):
+    run, _ = drift
+    assert run("keys", "create", "--name", "x", "--scopes", "root") == 2
+    assert run("keys", "create", "--name", "x", "--scopes", "read", "--serial", "A[1]") == 2
+    assert capsys.readouterr().out == ""

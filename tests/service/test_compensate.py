@@ -1,0 +1,148 @@
+"""POST /v1/devices/{serial}/compensate: equals DriftModel.compensate on the artifact."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from sqlalchemy import select
+
+from models.drift import DriftModel
+from service import training
+from service.db import session_scope
+from service.tables import Device, ModelVersion
+from tests.service.s2_helpers import (
+    ADMIN,
+    seed_device,
+    sim_runs,
+    store_runs,
+    stub_evaluation,
+    train,
+)
+
+
+@pytest.fixture
+def fast(monkeypatch):
+    monkeypatch.setattr(training, "evaluate_model_version", stub_evaluation)
+
+
+def artifact_model(client, serial: str, version: int) -> DriftModel:
+    with session_scope(client.app.state.session_factory) as s:
+        blob = s.scalars(
+            select(ModelVersion.artifact)
+            .join(Device)
+            .where(Device.serial == serial, ModelVersion.version == version)
+        ).one()
+    return DriftModel.from_bytes(bytes(blob))
+
+
+@pytest.fixture
+def trained(client, fast):
+    seed_device(client, "C-1", axes=("x", "y"))
+    assert train(client, "C-1").status_code == 201
+    return artifact_model(client, "C-1", 1)
+
+
+def _fresh(n=300, t0=5.0, axes=("x", "y")):
+    run = sim_runs(1, n_samples=n, axes=axes, seed=7)[0]
+    t = t0 + np.asarray(run.t_s)
+    return t, {a: np.asarray(v) for a, v in run.axes.items()}
+
+
+@pytest.mark.parametrize("denoise, anchor_s", [("off", None), ("off", 30.0), ("batch", None)])
+def test_equals_the_engine_on_the_artifact(client, trained, denoise, anchor_s):
+    t, axes = _fresh()
+    body = {
+        "t_s": t.tolist(),
+        "axes": {a: v.tolist() for a, v in axes.items()},
+        "denoise": denoise,
+        "anchor_s": anchor_s,
+    }
+    r = client.post("/v1/devices/C-1/compensate", json=body, headers=ADMIN)
+    assert r.status_code == 200, r.text
+    out = r.json()
+    assert out["model_version"] == 1 and out["unit"] == "mg" and out["t_s"] == t.tolist()
+    expected = trained.compensate(t, axes, anchor_s=anchor_s, denoise=denoise)
+    for a in ("x", "y"):
+        assert np.array_equal(np.asarray(out["axes"][a]), expected[a])
+
+
+def test_answers_in_the_request_unit(client, trained):
+    t, axes = _fresh(axes=("x",))
+    body = {
+        "sample_rate_hz": 1.0,
+        "t0_s": 5.0,
+        "unit": "g",
+        "axes": {"x": (axes["x"] / 1000).tolist()},
+    }
+    out = client.post("/v1/devices/C-1/compensate", json=body, headers=ADMIN).json()
+    assert out["unit"] == "g"
+    expected = trained.compensate(np.asarray(out["t_s"]), {"x": axes["x"] / 1000 * 1000})
+    assert np.allclose(np.asarray(out["axes"]["x"]) * 1000, expected["x"], atol=1e-9)
+
+
+def test_a_named_version(client, trained):
+    assert train(client, "C-1", {"activate": False, "params": {"sigma": 3.0}}).status_code == 201
+    body = {"sample_rate_hz": 1.0, "axes": {"x": [1.0, 2.0, 3.0]}}
+    assert (
+        client.post("/v1/devices/C-1/compensate", json=body, headers=ADMIN).json()["model_version"]
+        == 1
+    )
+    out = client.post("/v1/devices/C-1/compensate", json={**body, "version": 2}, headers=ADMIN)
+    assert out.json()["model_version"] == 2
+    missing = client.post("/v1/devices/C-1/compensate", json={**body, "version": 7}, headers=ADMIN)
+    assert missing.status_code == 404
+
+
+def test_errors(client, trained, make_key, row_counts):
+    body = {"sample_rate_hz": 1.0, "axes": {"x": [1.0, 2.0, 3.0]}}
+    runs_only = {"Authorization": f"Bearer {make_key(['runs:write'])}"}
+    streamer = {"Authorization": f"Bearer {make_key(['stream'])}"}
+    before = row_counts()
+    assert client.post("/v1/devices/NOPE/compensate", json=body, headers=ADMIN).status_code == 404
+    r = client.post(
+        "/v1/devices/C-1/compensate",
+        json={"sample_rate_hz": 1.0, "axes": {"z": [1.0]}},
+        headers=ADMIN,
+    )
+    assert r.status_code == 422 and "axis 'z'" in r.json()["detail"]
+    bad = {"t_s": [0, 1, 1], "axes": {"x": [1.0, 2.0, 3.0]}}
+    assert client.post("/v1/devices/C-1/compensate", json=bad, headers=ADMIN).status_code == 422
+    assert (
+        client.post(
+            "/v1/devices/C-1/compensate", json={**body, "denoise": "lag"}, headers=ADMIN
+        ).status_code
+        == 422
+    )
+    assert (
+        client.post("/v1/devices/C-1/compensate", json=body, headers=runs_only).status_code == 403
+    )
+    assert client.post("/v1/devices/C-1/compensate", json=body, headers=streamer).status_code == 200
+    assert row_counts() == before
+
+
+def test_no_active_model_is_409(client):
+    seed_device(client, "C-2", n_runs=1)
+    r = client.post(
+        "/v1/devices/C-2/compensate",
+        json={"sample_rate_hz": 1.0, "axes": {"x": [1.0]}},
+        headers=ADMIN,
+    )
+    assert r.status_code == 409
+    assert r.headers["content-type"].startswith("application/problem+json")
+
+
+def test_temperature_models_need_temperature(client, fast):
+    store_runs(client.app, "C-3", sim_runs(temperature=True), temperature=True)
+    assert train(client, "C-3", {"params": {"features": ["t", "temperature"]}}).status_code == 201
+    body = {"sample_rate_hz": 1.0, "axes": {"x": [1.0, 2.0, 3.0]}}
+    r = client.post("/v1/devices/C-3/compensate", json=body, headers=ADMIN)
+    assert r.status_code == 422 and "temperature" in r.json()["detail"]
+    r = client.post(
+        "/v1/devices/C-3/compensate", json={**body, "temperature_c": 25.0}, headers=ADMIN
+    )
+    assert r.status_code == 200
+    model = artifact_model(client, "C-3", 1)
+    expected = model.compensate(
+        np.arange(3.0), {"x": np.array([1.0, 2.0, 3.0])}, temperature_c=np.full(3, 25.0)
+    )
+    assert np.array_equal(np.asarray(r.json()["axes"]["x"]), expected["x"])

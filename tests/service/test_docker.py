@@ -1,0 +1,121 @@
+"""Docker files, checked without a Docker engine: YAML, commands, env vars, ports, COPY."""
+
+from __future__ import annotations
+
+import re
+import shlex
+from pathlib import Path
+
+import pytest
+import yaml
+
+from service.cli import build_parser
+from service.settings import Settings
+
+ROOT = Path(__file__).parents[2]
+
+
+@pytest.fixture(scope="module")
+def compose() -> dict:
+    return yaml.safe_load((ROOT / "docker-compose.yml").read_text())
+
+
+@pytest.fixture(scope="module")
+def dockerfile() -> str:
+    return (ROOT / "Dockerfile").read_text()
+
+
+def _instructions(dockerfile: str) -> list[tuple[str, str]]:
+    text = re.sub(r"\\\n", " ", dockerfile)
+    out = []
+    for line in text.splitlines():
+        line = line.strip()
+        if line and not line.startswith("#"):
+            word, _, rest = line.partition(" ")
+            out.append((word.upper(), rest.strip()))
+    return out
+
+
+def _parse_drift(argv: list[str]):
+    assert argv[0] == "drift", argv
+    return build_parser().parse_args(argv[1:])  # SystemExit on an unknown subcommand/option
+
+
+def test_compose_services(compose):
+    services = compose["services"]
+    assert {"db", "migrate", "api-a", "api-b", "worker"} <= set(services)
+    assert services["db"]["image"].startswith("postgres:16")
+    assert "healthcheck" in services["db"]
+    assert services["migrate"]["depends_on"]["db"]["condition"] == "service_healthy"
+    for name in ("api-a", "api-b", "worker"):
+        assert services[name]["depends_on"]["migrate"]["condition"] == (
+            "service_completed_successfully"
+        )
+
+
+def test_compose_commands_are_drift_subcommands(compose):
+    commands = {}
+    for name, service in compose["services"].items():
+        if "command" in service and name != "db":
+            argv = service["command"]
+            argv = shlex.split(argv) if isinstance(argv, str) else argv
+            commands[name] = _parse_drift(argv).command
+    assert commands == {
+        "migrate": "migrate",
+        "api-a": "serve",
+        "api-b": "serve",
+        "worker": "worker",
+    }
+
+
+def test_compose_env_vars_are_settings(compose):
+    fields = {f"DRIFT_{n.upper()}" for n in Settings.model_fields}
+    for name, service in compose["services"].items():
+        for var in service.get("environment") or {}:
+            if var.startswith("DRIFT_"):
+                assert var in fields, (name, var)
+        if name != "db":
+            url = service["environment"]["DRIFT_DATABASE_URL"]
+            assert url.startswith("postgresql+psycopg://")
+
+
+def test_compose_ports(compose, dockerfile):
+    exposed = {int(rest) for word, rest in _instructions(dockerfile) if word == "EXPOSE"}
+    assert exposed == {Settings().port}
+    host_ports = []
+    for name in ("api-a", "api-b"):
+        service = compose["services"][name]
+        args = _parse_drift(service["command"])
+        (mapping,) = service["ports"]
+        host, container = (int(p) for p in mapping.split(":"))
+        assert container == (args.port or Settings().port) and container in exposed
+        host_ports.append(host)
+    assert len(set(host_ports)) == 2
+
+
+def test_dockerfile(dockerfile):
+    ins = _instructions(dockerfile)
+    words = [w for w, _ in ins]
+    assert ins[0] == ("FROM", "python:3.11-slim")
+    user = [rest for w, rest in ins if w == "USER"]
+    assert user and user[-1] not in ("root", "0")
+    assert words.index("USER") < words.index("CMD")
+    health = next(rest for w, rest in ins if w == "HEALTHCHECK")
+    assert "urllib" in health and "/healthz" in health and "curl" not in health
+    assert any(w == "RUN" and "pip install ." in rest for w, rest in ins)
+    cmd = next(rest for w, rest in ins if w == "CMD")
+    argv = __import__("json").loads(cmd)
+    args = _parse_drift(argv)
+    assert args.command == "serve" and args.host == "0.0.0.0"
+    for var in re.findall(r"\b(DRIFT_[A-Z_]+)=", dockerfile):
+        assert var[len("DRIFT_") :].lower() in Settings.model_fields, var
+
+
+def test_copied_files_exist(dockerfile):
+    ignored = (ROOT / ".dockerignore").read_text().split()
+    for word, rest in _instructions(dockerfile):
+        if word == "COPY":
+            *sources, _dest = rest.split()
+            for src in sources:
+                assert (ROOT / src).exists(), src
+                assert src not in ignored, src

@@ -1,0 +1,69 @@
+"""Operations: /healthz, /readyz, /metrics, OpenAPI."""
+
+from __future__ import annotations
+
+from alembic import command
+
+from service.db import alembic_config, upgrade
+
+
+def test_healthz(client):
+    assert client.get("/healthz").json() == {"status": "ok"}
+
+
+def test_readyz(client, db_url):
+    r = client.get("/readyz")
+    assert r.status_code == 200 and r.json()["status"] == "ready"
+
+
+def test_readyz_503_when_behind(client, db_url):
+    command.downgrade(alembic_config(db_url), "base")
+    try:
+        r = client.get("/readyz")
+        assert r.status_code == 503
+        assert r.headers["content-type"] == "application/problem+json"
+    finally:
+        upgrade(db_url)
+    assert client.get("/readyz").status_code == 200
+
+
+def test_readyz_503_when_unreachable(tmp_path):
+    from fastapi.testclient import TestClient
+
+    from service.app import create_app
+    from service.settings import Settings
+
+    app = create_app(
+        Settings(
+            database_url="postgresql+psycopg://nobody@127.0.0.1:1/none", in_process_worker=False
+        )
+    )
+    with TestClient(app) as c:
+        r = c.get("/readyz")
+    assert r.status_code == 503 and r.json()["status"] == 503
+
+
+def test_metrics(client, admin_headers):
+    client.get("/v1/devices", headers=admin_headers)
+    r = client.get("/metrics")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/plain")
+    text = r.text
+    assert 'drift_http_requests_total{method="GET",route="/v1/devices",status="200"}' in text
+    for name in (
+        "drift_stream_frames_total",
+        "drift_stream_samples_total",
+        "drift_compensation_seconds_bucket",
+        "drift_training_jobs",
+    ):
+        assert name in text
+
+
+def test_openapi_documents_upload(client):
+    spec = client.get("/openapi.json").json()
+    post = spec["paths"]["/v1/devices/{serial}/runs"]["post"]
+    assert set(post["requestBody"]["content"]) == {"application/json", "text/csv"}
+    assert "RunUpload" in spec["components"]["schemas"]
+    assert (
+        "t_s[-1]"
+        in spec["components"]["schemas"]["RunOut"]["properties"]["duration_s"]["description"]
+    )

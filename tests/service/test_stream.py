@@ -1,0 +1,400 @@
+"""WS /v1/devices/{serial}/stream: protocol, equality with /compensate, switches, faults."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pytest
+from starlette.websockets import WebSocketDisconnect
+
+from service import training
+from tests.service.s2_helpers import (
+    ADMIN,
+    make_client,
+    seed_device,
+    sim_runs,
+    store_runs,
+    stub_evaluation,
+    train,
+)
+
+URL = "/v1/devices/S-1/stream"
+
+
+@pytest.fixture
+def fast(monkeypatch):
+    monkeypatch.setattr(training, "evaluate_model_version", stub_evaluation)
+
+
+@pytest.fixture
+def trained(client, fast):
+    seed_device(client, "S-1", axes=("x", "y"))
+    assert train(client, "S-1").status_code == 201
+    return client
+
+
+def samples(n=300, t0=3.0):
+    run = sim_runs(1, n_samples=n, axes=("x", "y"), seed=11)[0]
+    return t0 + np.asarray(run.t_s), {a: np.asarray(v) for a, v in run.axes.items()}
+
+
+def batch(client, t, axes, **extra):
+    body = {"t_s": t.tolist(), "axes": {a: v.tolist() for a, v in axes.items()}, **extra}
+    r = client.post("/v1/devices/S-1/compensate", json=body, headers=ADMIN)
+    assert r.status_code == 200, r.text
+    return r.json()
+
+
+def start(ws, **fields):
+    ws.send_json({"type": "start", "axes": ["x", "y"], **fields})
+    return ws.receive_json()
+
+
+def binary_frame(seq, t, axes, names=("x", "y")):
+    rows = np.column_stack([t] + [axes[a] for a in names]).astype("<f8")
+    return np.uint64(seq).astype("<u8").tobytes() + rows.tobytes()
+
+
+def parse_binary(data, n_axes=2):
+    seq = int(np.frombuffer(data[:8], "<u8")[0])
+    return seq, np.frombuffer(data[8:], "<f8").reshape(-1, 1 + n_axes)
+
+
+def expect_close(ws, code, status=None):
+    if status is not None:
+        message = ws.receive_json()
+        assert message["type"] == "error" and message["status"] == status, message
+        assert message["detail"]
+    with pytest.raises(WebSocketDisconnect) as closed:
+        ws.receive_json()
+    assert closed.value.code == code
+
+
+@pytest.mark.parametrize("anchor_s", [None, 20.0])
+def test_json_frames_equal_compensate(trained, anchor_s):
+    t, axes = samples()
+    expected = batch(trained, t, axes, anchor_s=anchor_s)
+    got = {"t_s": [], "x": [], "y": []}
+    with trained.websocket_connect(URL, headers=ADMIN) as ws:
+        ready = start(ws, anchor_s=anchor_s)
+        assert ready == {
+            "type": "ready",
+            "model_version": 1,
+            "axes": ["x", "y"],
+            "unit": "mg",
+            "lag_samples": 0,
+        }
+        for seq, lo in enumerate(range(0, len(t), 64)):
+            sl = slice(lo, lo + 64)
+            ws.send_json(
+                {
+                    "type": "samples",
+                    "seq": seq,
+                    "t_s": t[sl].tolist(),
+                    "x": axes["x"][sl].tolist(),
+                    "y": axes["y"][sl].tolist(),
+                }
+            )
+            out = ws.receive_json()
+            assert out["type"] == "compensated" and out["seq"] == seq
+            assert out["model_version"] == 1
+            for k in got:
+                got[k] += out[k]
+        ws.send_json({"type": "stop"})
+        expect_close(ws, 1000)
+    assert got["t_s"] == expected["t_s"]
+    assert got["x"] == expected["axes"]["x"] and got["y"] == expected["axes"]["y"]
+
+
+@pytest.mark.parametrize("anchor_s", [None, 20.0])
+def test_binary_frames_equal_compensate(trained, anchor_s):
+    t, axes = samples()
+    expected = batch(trained, t, axes, anchor_s=anchor_s)
+    rows = []
+    with trained.websocket_connect(URL, headers=ADMIN) as ws:
+        assert start(ws, format="binary", anchor_s=anchor_s)["type"] == "ready"
+        for seq, lo in enumerate(range(0, len(t), 100)):
+            sl = slice(lo, lo + 100)
+            ws.send_bytes(binary_frame(seq + 1000, t[sl], {a: v[sl] for a, v in axes.items()}))
+            got_seq, block = parse_binary(ws.receive_bytes())
+            assert got_seq == seq + 1000
+            rows.append(block)
+        ws.send_json({"type": "stop"})
+        expect_close(ws, 1000)
+    rows = np.concatenate(rows)
+    assert np.array_equal(rows[:, 0], expected["t_s"])
+    assert np.array_equal(rows[:, 1], expected["axes"]["x"])
+    assert np.array_equal(rows[:, 2], expected["axes"]["y"])
+
+
+def test_units_and_token_in_the_start_message(trained, make_key):
+    t, axes = samples(50)
+    expected = batch(trained, t, axes)
+    token = make_key(["stream"])
+    with trained.websocket_connect(URL) as ws:
+        assert start(ws, unit="g", token=token)["unit"] == "g"
+        ws.send_json(
+            {
+                "type": "samples",
+                "seq": 0,
+                "t_s": t.tolist(),
+                "x": (axes["x"] / 1000).tolist(),
+                "y": (axes["y"] / 1000).tolist(),
+            }
+        )
+        out = ws.receive_json()
+    assert np.allclose(np.asarray(out["x"]) * 1000, expected["axes"]["x"], atol=1e-9)
+
+
+def test_activation_switches_at_the_next_frame(trained):
+    t, axes = samples(40)
+    assert train(trained, "S-1", {"activate": False, "params": {"sigma": 3.0}}).status_code == 201
+
+    def frame(seq):
+        sl = slice(seq * 10, seq * 10 + 10)
+        return {
+            "type": "samples",
+            "seq": seq,
+            "t_s": t[sl].tolist(),
+            "x": axes["x"][sl].tolist(),
+            "y": axes["y"][sl].tolist(),
+        }
+
+    with (
+        trained.websocket_connect(URL, headers=ADMIN) as ws,
+        trained.websocket_connect(URL, headers=ADMIN) as pinned,
+    ):
+        assert start(ws)["model_version"] == 1
+        assert start(pinned, version=1)["model_version"] == 1
+        ws.send_json(frame(0))
+        assert ws.receive_json()["model_version"] == 1
+        r = trained.post("/v1/devices/S-1/models/2/activate", headers=ADMIN)
+        assert r.status_code == 200
+        ws.send_json(frame(1))
+        assert ws.receive_json() == {"type": "model", "model_version": 2}
+        out = ws.receive_json()
+        assert out["type"] == "compensated" and out["seq"] == 1 and out["model_version"] == 2
+        expected = batch(trained, t[10:20], {a: v[10:20] for a, v in axes.items()}, version=2)
+        assert out["x"] == expected["axes"]["x"]
+        ws.send_json(frame(2))
+        assert ws.receive_json()["type"] == "compensated"  # one notice only
+        pinned.send_json(frame(0))
+        assert pinned.receive_json()["model_version"] == 1  # pinned: no switch
+
+
+def test_lag_mode_holds_back_and_flushes(trained):
+    t, axes = samples(900)
+    n_out = 0
+    with trained.websocket_connect(URL, headers=ADMIN) as ws:
+        ready = start(ws, denoise="lag")
+        assert ready["lag_samples"] >= 694
+        for seq, lo in enumerate(range(0, 800, 200)):
+            sl = slice(lo, lo + 200)
+            ws.send_json(
+                {
+                    "type": "samples",
+                    "seq": seq,
+                    "t_s": t[sl].tolist(),
+                    "x": axes["x"][sl].tolist(),
+                    "y": axes["y"][sl].tolist(),
+                }
+            )
+            out = ws.receive_json()
+            assert out["seq"] == seq
+            n_out += len(out["t_s"])
+        assert n_out == 800 - ready["lag_samples"]
+        ws.send_json({"type": "flush", "seq": 99})
+        out = ws.receive_json()
+        assert out["seq"] == 99 and len(out["t_s"]) == ready["lag_samples"]
+        sl = slice(800, 900)
+        ws.send_json(
+            {
+                "type": "samples",
+                "seq": 4,
+                "t_s": t[sl].tolist(),
+                "x": axes["x"][sl].tolist(),
+                "y": axes["y"][sl].tolist(),
+            }
+        )
+        assert ws.receive_json()["seq"] == 4
+        ws.send_json({"type": "stop"})
+        tail = ws.receive_json()
+        assert tail["type"] == "compensated" and len(tail["t_s"]) > 0
+        expect_close(ws, 1000)
+
+
+# ------------------------------------------------------------------ faults
+
+
+def test_auth_faults_close_1008(trained, make_key):
+    with trained.websocket_connect(URL) as ws:
+        ws.send_json({"type": "start", "axes": ["x"]})
+        expect_close(ws, 1008, 401)
+    with trained.websocket_connect(URL, headers={"Authorization": "Bearer nope"}) as ws:
+        ws.send_json({"type": "start", "axes": ["x"]})
+        expect_close(ws, 1008, 401)
+    read_key = make_key(["read"])
+    with trained.websocket_connect(URL) as ws:
+        ws.send_json({"type": "start", "axes": ["x"], "token": read_key})
+        expect_close(ws, 1008, 403)
+    other = make_key(["stream"], "OTHER-*")
+    with trained.websocket_connect(URL, headers={"Authorization": f"Bearer {other}"}) as ws:
+        ws.send_json({"type": "start", "axes": ["x"]})
+        expect_close(ws, 1008, 403)
+
+
+def test_unknown_device_no_model_and_axes_close_1008(trained):
+    with trained.websocket_connect("/v1/devices/NOPE/stream", headers=ADMIN) as ws:
+        ws.send_json({"type": "start", "axes": ["x"]})
+        expect_close(ws, 1008, 404)
+    store_runs(trained.app, "S-2", sim_runs(1))
+    with trained.websocket_connect("/v1/devices/S-2/stream", headers=ADMIN) as ws:
+        ws.send_json({"type": "start", "axes": ["x"]})
+        expect_close(ws, 1008, 409)
+    with trained.websocket_connect(URL, headers=ADMIN) as ws:
+        ws.send_json({"type": "start", "axes": ["z"]})
+        expect_close(ws, 1008, 422)
+    with trained.websocket_connect(URL, headers=ADMIN) as ws:
+        ws.send_json({"type": "start", "axes": ["x"], "version": 5})
+        expect_close(ws, 1008, 404)
+
+
+def test_wrong_frame_kinds_close_1003(trained):
+    with trained.websocket_connect(URL, headers=ADMIN) as ws:
+        start(ws)
+        ws.send_bytes(b"\x00" * 32)
+        expect_close(ws, 1003, 400)
+    with trained.websocket_connect(URL, headers=ADMIN) as ws:
+        start(ws, format="binary")
+        ws.send_json({"type": "samples", "seq": 0, "t_s": [1.0], "x": [0.0], "y": [0.0]})
+        expect_close(ws, 1003, 400)
+    with trained.websocket_connect(URL, headers=ADMIN) as ws:
+        start(ws)
+        ws.send_json({"type": "dance"})
+        expect_close(ws, 1003, 400)
+    with trained.websocket_connect(URL, headers=ADMIN) as ws:
+        ws.send_bytes(b"\x00" * 8)  # the start must be text
+        expect_close(ws, 1003, 400)
+
+
+@pytest.mark.parametrize(
+    "frame",
+    [
+        '{"type": "samples", "seq": 0, "t_s": [1, 2], "x": [0, NaN], "y": [0, 0]}',
+        '{"type": "samples", "seq": 0, "t_s": [2, 1], "x": [0, 0], "y": [0, 0]}',
+        '{"type": "samples", "seq": 0, "t_s": [1, 2], "x": [0], "y": [0, 0]}',
+        '{"type": "samples", "seq": 0, "t_s": [1, 2], "x": [0, 0]}',
+        '{"type": "samples", "seq": -1, "t_s": [1], "x": [0], "y": [0]}',
+        '{"type": "samples", "seq": 0, "t_s": [[1]], "x": [[0]], "y": [[0]]}',
+        '{"type": "samples", "seq": 0, "t_s": ["a"], "x": [0], "y": [0]}',
+        "not json",
+    ],
+)
+def test_invalid_data_closes_1007(trained, frame):
+    with trained.websocket_connect(URL, headers=ADMIN) as ws:
+        start(ws)
+        ws.send_text(frame)
+        expect_close(ws, 1007, 422)
+
+
+def test_time_must_increase_across_frames_and_binary_shapes(trained):
+    with trained.websocket_connect(URL, headers=ADMIN) as ws:
+        start(ws)
+        ws.send_json({"type": "samples", "seq": 0, "t_s": [5.0], "x": [0.0], "y": [0.0]})
+        ws.receive_json()
+        ws.send_json({"type": "samples", "seq": 1, "t_s": [5.0], "x": [0.0], "y": [0.0]})
+        expect_close(ws, 1007, 422)
+    with trained.websocket_connect(URL, headers=ADMIN) as ws:
+        start(ws, format="binary")
+        ws.send_bytes(b"\x00" * 8 + b"\x00" * 20)
+        expect_close(ws, 1007, 422)
+    with trained.websocket_connect(URL, headers=ADMIN) as ws:
+        start(ws, format="binary")
+        ws.send_bytes(binary_frame(0, np.array([1.0]), {"x": [np.inf], "y": [0.0]}))
+        expect_close(ws, 1007, 422)
+    with trained.websocket_connect(URL, headers=ADMIN) as ws:
+        ws.send_json({"type": "start", "axes": ["x"], "denoise": "sideways"})
+        expect_close(ws, 1007, 422)
+
+
+def test_too_big_frames_close_1009(settings, fast):
+    with make_client(settings, max_ws_frame_bytes=512) as c:
+        seed_device(c, "S-1", axes=("x", "y"))
+        assert train(c, "S-1").status_code == 201
+        with c.websocket_connect(URL, headers=ADMIN) as ws:
+            start(ws)
+            ws.send_text(
+                json.dumps(
+                    {
+                        "type": "samples",
+                        "seq": 0,
+                        "t_s": list(range(200)),
+                        "x": [0.0] * 200,
+                        "y": [0.0] * 200,
+                    }
+                )
+            )
+            expect_close(ws, 1009, 413)
+        with c.websocket_connect(URL, headers=ADMIN) as ws:
+            start(ws, format="binary")
+            ws.send_bytes(b"\x00" * 1024)
+            expect_close(ws, 1009, 413)
+
+
+def test_too_many_streams_close_1013(settings, fast, make_key):
+    with make_client(settings, max_streams_per_key=1, max_streams=2) as c:
+        seed_device(c, "S-1", axes=("x", "y"))
+        assert train(c, "S-1").status_code == 201
+        with c.websocket_connect(URL, headers=ADMIN) as first:
+            assert start(first)["type"] == "ready"
+            with c.websocket_connect(URL, headers=ADMIN) as second:
+                second.send_json({"type": "start", "axes": ["x"]})
+                expect_close(second, 1013, 503)
+            from service.db import session_scope
+            from service.queries.keys import create_key
+
+            tokens = []
+            for name in ("k1", "k2"):
+                with session_scope(c.app.state.session_factory) as s:
+                    tokens.append(create_key(s, name, ["stream"], None)[1])
+            with c.websocket_connect(URL, headers={"Authorization": f"Bearer {tokens[0]}"}) as ws:
+                assert start(ws)["type"] == "ready"  # total 2 of 2
+                with c.websocket_connect(
+                    URL, headers={"Authorization": f"Bearer {tokens[1]}"}
+                ) as third:
+                    third.send_json({"type": "start", "axes": ["x"]})
+                    expect_close(third, 1013, 503)
+        assert c.app.state.streams.total == 0
+
+
+def test_a_client_that_disconnects_leaves_nothing_behind(trained):
+    app = trained.app
+    t, axes = samples(50)
+    for _ in range(3):
+        with trained.websocket_connect(URL, headers=ADMIN) as ws:
+            start(ws)
+            ws.send_json(
+                {
+                    "type": "samples",
+                    "seq": 0,
+                    "t_s": t.tolist(),
+                    "x": axes["x"].tolist(),
+                    "y": axes["y"].tolist(),
+                }
+            )
+            ws.receive_json()
+            assert app.state.streams.total == 1
+        # leaving the block closes the socket without a stop message
+    deadline = time.monotonic() + 5
+    while app.state.streams.total and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert app.state.streams.total == 0 and not app.state.streams.per_key
+    assert app.state.model_cache.watched() == []
+    assert app.state.engine.pool.checkedout() == 0
+    metrics = trained.get("/metrics").text
+    assert "drift_streams_open 0.0" in metrics
+    assert "drift_stream_frames_total 3.0" in metrics
+    assert "drift_stream_samples_total 150.0" in metrics
+    assert "drift_compensation_seconds_count" in metrics

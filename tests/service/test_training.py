@@ -1,0 +1,86 @@
+"""service.training: params, the plan of a request, fit + evaluation, the one transaction."""
+
+from __future__ import annotations
+
+import hashlib
+
+import pytest
+from sqlalchemy import func, select
+
+from models.drift import DriftModel
+from service import training
+from service.db import session_scope
+from service.jobs import claim_next, enqueue_training
+from service.schemas.versions import DEFAULT_PARAMS, TrainingRequest
+from service.tables import Device, ModelVersion
+from service.training import LeaseLost, fit_and_evaluate, load_input, merged_params, persist
+from tests.service.s2_helpers import make_client, seed_device, sim_runs, store_runs
+
+
+def test_params_are_merged_over_the_paper_defaults():
+    assert merged_params(TrainingRequest()) == DEFAULT_PARAMS
+    got = merged_params(TrainingRequest.model_validate({"params": {"alpha": 3.0}}))
+    assert got == {**DEFAULT_PARAMS, "alpha": 3.0}
+
+
+def test_library_versions():
+    versions = training.library_versions()
+    assert set(versions) == {"numpy", "pywt", "sklearn", "scipy", "driftcomp", "python"}
+    assert all(isinstance(v, str) and v for v in versions.values())
+
+
+@pytest.fixture
+def queued(settings):
+    """A client without worker, a device with 2 runs and one claimed job."""
+    with make_client(settings, in_process_worker=False) as c:
+        ids = seed_device(c, "T-1", n_runs=2, axes=("x", "y"))
+        factory = c.app.state.session_factory
+        with session_scope(factory) as s:
+            device = s.scalars(select(Device).where(Device.serial == "T-1")).one()
+            request = TrainingRequest.model_validate(
+                {"axes": ["y"], "validation_run_id": ids[1], "params": {"sigma": 12.0}}
+            )
+            job, created = enqueue_training(s, device, request)
+            assert created
+        with session_scope(factory) as s:
+            claim_next(s, "w", 60)
+        yield c, factory, job.id, ids
+
+
+def test_fit_and_evaluate_uses_the_plan(queued):
+    c, factory, job_id, ids = queued
+    with session_scope(factory) as s:
+        inp = load_input(s, job_id)
+    assert [r.run_id for r in inp.runs] == [ids[0]] and inp.validation.run_id == ids[1]
+    assert inp.axes == ["y"] and inp.params["sigma"] == 12.0
+    out = fit_and_evaluate(inp)
+    assert out.axes == ["y"] and out.params["sigma_per_axis"] == {"y": 12.0}
+    assert out.artifact_sha256 == hashlib.sha256(out.artifact).hexdigest()
+    assert DriftModel.from_bytes(out.artifact).axes_ == ["y"]
+    assert out.metrics["axes"]["y"]["validation"] is not None
+
+
+def test_persist_is_one_transaction(queued):
+    c, factory, job_id, _ids = queued
+    with session_scope(factory) as s:
+        inp = load_input(s, job_id)
+    out = fit_and_evaluate(inp)
+    with pytest.raises(LeaseLost), session_scope(factory) as s:
+        persist(s, inp, out, "another-worker")  # not the job's worker: all rolled back
+    with session_scope(factory) as s:
+        assert s.scalar(select(func.count()).select_from(ModelVersion)) == 0
+        device = s.scalars(select(Device).where(Device.serial == "T-1")).one()
+        assert device.next_version == 1 and device.active_version is None
+    with session_scope(factory) as s:
+        assert persist(s, inp, out, "w") == 1
+    with session_scope(factory) as s:
+        device = s.scalars(select(Device).where(Device.serial == "T-1")).one()
+        assert device.next_version == 2 and device.active_version == 1
+
+
+def test_runs_too_short_for_the_wavelet_are_refused(client):
+    store_runs(client.app, "T-2", sim_runs(2, n_samples=8))
+    r = client.post(
+        "/v1/devices/T-2/models", json={}, headers={"Authorization": "Bearer test-admin-token"}
+    )
+    assert r.status_code == 422 and "shorter than one filter" in r.json()["detail"]
