@@ -78,8 +78,15 @@ def _upload_rows(client: httpx.Client, db: Path, n: int) -> list[dict]:
     rng = np.random.default_rng(0)
     t = np.arange(n) / 100.0
     axes = {a: np.round(rng.normal(0, 5, n), 3) for a in ("x", "y", "z")}
+    # A 100 Hz run given by its rate (API.md); per-sample t_s at full precision would push a
+    # 1 M × 3-axis body past the 64 MiB default limit.
     body = json.dumps(
-        {"t_s": t.tolist(), "unit": "mg", "axes": {a: v.tolist() for a, v in axes.items()}}
+        {
+            "sample_rate_hz": 100.0,
+            "t0_s": 0.0,
+            "unit": "mg",
+            "axes": {a: v.tolist() for a, v in axes.items()},
+        }
     )
     started = time.perf_counter()
     r = client.post(
@@ -92,7 +99,7 @@ def _upload_rows(client: httpx.Client, db: Path, n: int) -> list[dict]:
     csv = io.StringIO()
     csv.write("t_s,x,y,z\n")
     np.savetxt(
-        csv, np.column_stack([t, axes["x"] + 1, axes["y"], axes["z"]]), fmt="%.10g", delimiter=","
+        csv, np.column_stack([t, axes["x"] + 1, axes["y"], axes["z"]]), fmt="%.3f", delimiter=","
     )
     csv_bytes = csv.getvalue().encode()
     started = time.perf_counter()
@@ -134,31 +141,35 @@ def _upload_rows(client: httpx.Client, db: Path, n: int) -> list[dict]:
     ]
 
 
-def _train_row(client: httpx.Client) -> tuple[dict, str]:
-    serial = "BENCH-PAPER"
-    for run in simulate_runs(n_runs=9, seed=0):
-        client.post(
-            f"/v1/devices/{serial}/runs",
-            headers=_headers(),
-            json={
-                "t_s": run.t_s.tolist(),
-                "unit": "mg",
-                "axes": {"x": run.axes["x"].tolist()},
-                "reference": {"x": run.reference_mg["x"]},
-            },
-        ).raise_for_status()
+def _train_row(client: httpx.Client, serial: str, with_temperature: bool) -> dict:
+    for run in simulate_runs(n_runs=9, seed=0, with_temperature=with_temperature):
+        body = {
+            "t_s": run.t_s.tolist(),
+            "unit": "mg",
+            "axes": {"x": run.axes["x"].tolist()},
+            "reference": {"x": run.reference_mg["x"]},
+        }
+        if with_temperature:
+            body["temperature_c"] = run.temperature_c.tolist()
+        client.post(f"/v1/devices/{serial}/runs", headers=_headers(), json=body).raise_for_status()
     started = time.perf_counter()
     r = client.post(f"/v1/devices/{serial}/models?wait=true", headers=_headers(), json={})
     elapsed = time.perf_counter() - started
     ok = r.status_code == 201
+    if with_temperature:
+        what = "with temperature (adds the temperature rows to the evaluation)"
+        target, met = "(reported)", None
+    else:
+        what = "constant temperature, as in the paper"
+        target, met = "≤ 2 s", bool(ok and elapsed <= 2.0)
     return {
-        "benchmark": "training through the API, 9 × 1024 (paper-sized), to a ready version",
+        "benchmark": f"training through the API, 9 × 1024, {what}, to a ready version",
         "measured": elapsed,
         "unit": "s",
-        "reference": f"HTTP {r.status_code}, includes the leave-one-run-out evaluation",
-        "target": "≤ 2 s",
-        "ok": bool(ok and elapsed <= 2.0),
-    }, serial
+        "reference": f"HTTP {r.status_code}; includes the leave-one-run-out evaluation",
+        "target": target,
+        "ok": met,
+    }
 
 
 def _stream_rows(base: str, serial: str, n_frames: int) -> list[dict]:
@@ -220,9 +231,9 @@ def rows(quick: bool = False) -> list[dict]:
         httpx.Client(base_url=base, timeout=120) as client,
     ):
         out = _upload_rows(client, db, 100_000 if quick else 1_000_000)
-        train, serial = _train_row(client)
-        out.append(train)
-        out.extend(_stream_rows(base, serial, 200 if quick else 2000))
+        out.append(_train_row(client, "BENCH-PAPER", with_temperature=False))
+        out.append(_train_row(client, "BENCH-PAPER-T", with_temperature=True))
+        out.extend(_stream_rows(base, "BENCH-PAPER", 200 if quick else 2000))
     return out
 
 

@@ -244,15 +244,20 @@ class DriftModel:
         if not hasattr(self, "grnn_"):
             raise ValueError("this DriftModel is not fitted yet: call fit(runs) first")
 
-    def drift_shape(self, axis: str, t_s, temperature_c=None) -> np.ndarray:
+    def drift_shape(self, axis: str, t_s, temperature_c=None, exact: bool = False) -> np.ndarray:
         """The GRNN's output ĝ_rel (mg): the drift relative to the turn-on offset when the
         model is anchored, the whole drift otherwise. Elementwise, so a stream cut into
-        frames gets bit-identical values to the whole batch."""
+        frames gets bit-identical values to the whole batch.
+
+        A time-only model is evaluated by its tabulated fast predictor (within 1e-6 mg of
+        the exact sum); `exact=True` computes the GRNN sum itself, which is cheaper for a
+        single small offline batch (the evaluation) but not what streams use.
+        """
         self._check_fitted()
         if axis not in self.grnn_:
             raise ValueError(f"the model has no axis {axis!r}; it has {self.axes_}")
         t = np.asarray(t_s, dtype=np.float64)
-        if self.features_ == ["t"]:
+        if self.features_ == ["t"] and not exact:
             fast = self._fast.get(axis)
             if fast is None:
                 fast = self._fast[axis] = self.grnn_[axis].make_fast_predictor()
@@ -281,13 +286,15 @@ class DriftModel:
         temperature_c=None,
         anchor_s: float | None = None,
         denoise: str = "off",
+        exact: bool = False,
     ) -> dict[str, np.ndarray]:
         """Compensated samples (mg) per axis: x − ĝ(t[, T]), optionally denoised ("batch").
 
         With `anchor_s`, the body's first `anchor_s` seconds (t − t[0] < anchor_s) are
         declared static at the training input: they are compensated with the training runs'
         mean offset, and every later sample with the device's own offset measured there,
-        mean(x − reference − ĝ_rel) over the window. A stream gives the same numbers.
+        mean(x − reference − ĝ_rel) over the window. A stream gives the same numbers
+        (with the default `exact=False`; see `drift_shape`).
         """
         self._check_fitted()
         t = _check_times(t_s)
@@ -300,7 +307,7 @@ class DriftModel:
         out: dict[str, np.ndarray] = {}
         for axis, values in axes.items():
             x = _check_values(axis, values, len(t))
-            shape = self.drift_shape(axis, t, temperature)
+            shape = self.drift_shape(axis, t, temperature, exact=exact)
             offsets = self.offsets(axis, t, x, shape, window)
             signal = self.denoise_window(axis, x) if denoise == "batch" else x
             out[axis] = signal - shape - offsets

@@ -246,17 +246,11 @@ def _fit(train: Sequence[Run], axis: str, model_params: Mapping, **kw) -> DriftM
     return DriftModel(**p).fit(train)
 
 
-def _prime_exact_predictor(model: DriftModel, axis: str, n_queries: int) -> None:
-    """For one batch of a small model use the exact GRNN instead of building the streaming
-    FastPredictor (equal to ~1e-8 mg; building it dominates the evaluation's run time).
-    Uses DriftModel's per-axis predictor cache (`_fast`) when it has one; otherwise a no-op."""
-    fast = getattr(model, "_fast", None)
-    grnn = getattr(model, "grnn_", {}).get(axis)
-    if not isinstance(fast, dict) or grnn is None or list(model.features_) != ["t"]:
-        return
-    n_patterns = len(getattr(grnn, "centres_", ()))
-    if axis not in fast and n_patterns * n_queries <= _EXACT_PREDICT_MAX:
-        fast[axis] = lambda t: grnn.predict(np.asarray(t, dtype=np.float64)[:, None])
+def _exact_is_cheap(model: DriftModel, axis: str, n_queries: int) -> bool:
+    """For one batch of a small model the exact GRNN sum is cheaper than building the
+    streaming fast predictor (they agree to ~1e-8 mg)."""
+    grnn = model.grnn_[axis]
+    return len(getattr(grnn, "centres_", ())) * n_queries <= _EXACT_PREDICT_MAX
 
 
 # --------------------------------------------------------------------------- one validation
@@ -332,8 +326,10 @@ def evaluate_validation(
         training reference first, so that an anchored offset is measured against the same
         input even when the runs' references differ (e.g. other orientations)."""
         ref_m = float(model.reference_mg_[axis])
-        _prime_exact_predictor(model, axis, len(t))
-        out = model.compensate(t, {axis: v + ref_m}, temperature_c=temp_v, denoise=denoise, **kw)
+        exact = _exact_is_cheap(model, axis, len(t))
+        out = model.compensate(
+            t, {axis: v + ref_m}, temperature_c=temp_v, denoise=denoise, exact=exact, **kw
+        )
         return np.asarray(out[axis], dtype=np.float64) - ref_m
 
     opt_sigma = sigma_main if option_sigma == "main" and sigma_main is not None else None

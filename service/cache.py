@@ -111,7 +111,9 @@ class ModelCache:
         if hashlib.sha256(artifact).hexdigest() != sha256:
             raise ArtifactError(f"artifact of {serial} v{version} does not match its sha256")
         try:
-            model = DriftModel.from_bytes(artifact)
+            # prepare(): build the fast predictors here, in the loading thread, not on the
+            # first frame of a stream.
+            model = DriftModel.from_bytes(artifact).prepare()
         except ValueError as exc:
             raise ArtifactError(f"artifact of {serial} v{version} cannot be loaded: {exc}") from exc
         self.loads += 1

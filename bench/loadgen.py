@@ -1,0 +1,752 @@
+"""Load generator for `WS /v1/devices/{serial}/stream` (issue 5).
+
+K client processes (multiprocessing), each an asyncio loop with its share of N device
+streams (the `websockets` asyncio client). Every stream sends frames of `frame` samples,
+JSON or binary, either as fast as the server answers (`in_flight` frames pipelined) or
+paced at `rate_hz` samples per second, for `duration_s` seconds after all streams are
+connected; then `stop`. Reported: aggregate samples/s and frames/s, round trip per frame
+(p50/p99/max), server CPU and peak RSS (psutil on the server pid), errors.
+
+Bookkeeping, on every frame: the answer's seq is the next one sent (exactly once, in
+order) and its times are exactly the next samples sent (nothing lost, duplicated or
+reordered, also in `lag` mode where answers trail by G samples); at the end every sent
+sample was answered. Numbers: every `verify_every`-th frame of every stream (denoise
+`off`) is kept and checked after the load against `POST /compensate` of the same samples
+(compensation is elementwise there, so a subset compensates the same); in `lag` mode the
+first streams keep everything and are replayed through `StreamCompensator` with the same
+artifact (loaded from the server's database) and the same frame cuts.
+
+    from bench.loadgen import LoadSpec, drift_server, run_load
+    with drift_server(tmpdir) as srv:
+        serial = srv.train_device("LOAD-1")
+        result = run_load(srv, LoadSpec(streams=64, frame=256), serial)
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import multiprocessing as mp
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+TOKEN = "bench-load-admin-token"
+FS_HZ = 100.0  # nominal sample rate of the generated streams (t_s = index / FS_HZ)
+POOL = 1 << 16  # generated values are slices of one pool of this many mg values
+
+
+# --------------------------------------------------------------------------- servers
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class Server:
+    """A server under test: its base URL, process, and (drift only) database."""
+
+    base: str
+    proc: subprocess.Popen
+    database_url: str | None = None
+    token: str = TOKEN
+
+    @property
+    def ws_base(self) -> str:
+        return self.base.replace("http://", "ws://")
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def headers(self) -> dict:
+        return {"Authorization": f"Bearer {self.token}"}
+
+    def train_device(self, serial: str, n_runs: int = 9, seed: int = 0) -> int:
+        """Upload `n_runs` simulated paper-sized runs and train; returns the version."""
+        from models.simulate import simulate_runs
+
+        with httpx.Client(base_url=self.base, headers=self.headers(), timeout=120) as c:
+            for run in simulate_runs(n_runs=n_runs, seed=seed):
+                c.post(
+                    f"/v1/devices/{serial}/runs",
+                    json={
+                        "t_s": run.t_s.tolist(),
+                        "unit": "mg",
+                        "axes": {"x": run.axes["x"].tolist()},
+                        "reference": {"x": run.reference_mg["x"]},
+                    },
+                ).raise_for_status()
+            r = c.post(f"/v1/devices/{serial}/models?wait=true", json={})
+            if r.status_code != 201:
+                raise RuntimeError(f"training failed: HTTP {r.status_code} {r.text[:300]}")
+            return int(r.json()["version"])
+
+    def load_model(self, serial: str, version: int):
+        """The DriftModel of (serial, version), read from the server's database."""
+        from sqlalchemy import create_engine, text
+
+        from models.drift import DriftModel
+
+        engine = create_engine(self.database_url)
+        try:
+            with engine.connect() as con:
+                blob = con.execute(
+                    text(
+                        "select mv.artifact from model_versions mv join devices d"
+                        " on d.id = mv.device_id where d.serial = :s and mv.version = :v"
+                    ),
+                    {"s": serial, "v": version},
+                ).scalar_one()
+        finally:
+            engine.dispose()
+        return DriftModel.from_bytes(bytes(blob)).prepare()
+
+
+def _wait_ready(base: str, proc: subprocess.Popen, path: str, timeout_s: float = 60) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"server exited with {proc.returncode}")
+        with contextlib.suppress(httpx.HTTPError):
+            if httpx.get(base + path, timeout=1).status_code < 500:
+                return
+        time.sleep(0.1)
+    raise RuntimeError("server did not become ready")
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=10)
+
+
+@contextlib.contextmanager
+def drift_server(
+    workdir: Path | str,
+    *,
+    database_url: str | None = None,
+    env: dict | None = None,
+    uvicorn_args: list[str] | None = None,
+    log_path: Path | str | None = None,
+) -> Iterator[Server]:
+    """A real `drift serve` on a free port (temp SQLite unless `database_url`).
+
+    `uvicorn_args` (experiments only): run `uvicorn service.app:create_app --factory` with
+    these extra options instead, after `drift migrate`, to compare server settings.
+    """
+    port = free_port()
+    url = database_url or f"sqlite:///{Path(workdir) / 'load.db'}"
+    full_env = dict(
+        os.environ,
+        DRIFT_DATABASE_URL=url,
+        DRIFT_ADMIN_TOKEN=TOKEN,
+        DRIFT_LOG_LEVEL="WARNING",
+        DRIFT_MAX_STREAMS="5000",
+        DRIFT_MAX_STREAMS_PER_KEY="5000",
+        **(env or {}),
+    )
+    bindir = Path(sys.executable).parent
+    if uvicorn_args is None:
+        cmd = [str(bindir / "drift"), "serve", "--host", "127.0.0.1", "--port", str(port)]
+    else:
+        subprocess.run([str(bindir / "drift"), "migrate"], env=full_env, check=True)
+        cmd = [
+            sys.executable,
+            "-m",
+            "uvicorn",
+            "service.app:create_app",
+            "--factory",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--log-level",
+            "warning",
+            "--no-access-log",
+            *uvicorn_args,
+        ]
+    out = open(log_path, "ab") if log_path else subprocess.DEVNULL  # noqa: SIM115
+    proc = subprocess.Popen(cmd, env=full_env, stdout=out, stderr=out)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        _wait_ready(base, proc, "/readyz")
+        yield Server(base, proc, url)
+    finally:
+        _stop(proc)
+        if log_path:
+            out.close()
+
+
+@contextlib.contextmanager
+def echo_server(extra_args: list[str] | None = None) -> Iterator[Server]:
+    """bench/echo_server.py under uvicorn with `drift serve`'s settings, on a free port."""
+    port = free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "bench.echo_server", "--port", str(port), *(extra_args or [])],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    base = f"http://127.0.0.1:{port}"
+    try:
+        _wait_ready(base, proc, "/")
+        yield Server(base, proc)
+    finally:
+        _stop(proc)
+
+
+# --------------------------------------------------------------------------- the load
+
+
+@dataclass
+class LoadSpec:
+    """One load: N streams of frames of `frame` samples for `duration_s` seconds."""
+
+    streams: int = 64
+    frame: int = 256
+    fmt: str = "binary"  # "binary" | "json"
+    denoise: str = "off"  # "off" | "causal" | "lag"
+    rate_hz: float | None = None  # samples/s per stream; None: as fast as answered
+    in_flight: int = 4  # frames pipelined per stream (unpaced); a cap when paced
+    duration_s: float = 10.0
+    processes: int = 2
+    verify_every: int = 16  # off: keep every k-th frame for the /compensate check
+    verify_streams: int = 2  # lag/causal: streams kept whole for the replay check
+    echo: bool = False  # the server is the echo: check bookkeeping only
+    connect_concurrency: int = 32  # per process
+    compression: str | None = "deflate"  # what the client offers (websockets' default)
+
+
+@dataclass
+class StreamResult:
+    sid: int
+    frames_sent: int = 0
+    frames_answered: int = 0
+    samples_sent: int = 0
+    samples_answered: int = 0
+    first_send: float = 0.0
+    last_answer: float = 0.0
+    errors: list[str] = field(default_factory=list)
+    kept: list[tuple[int, list[float], list[float]]] = field(default_factory=list)
+    whole: tuple[list, list] | None = None  # lag: (frames' sample counts, answered x)
+
+
+def _values(index: np.ndarray, sid: int, pool: np.ndarray) -> np.ndarray:
+    return pool[(index + 7919 * sid) % POOL]
+
+
+class _Stream:
+    """One device stream of the generator."""
+
+    def __init__(self, spec: LoadSpec, sid: int, pool: np.ndarray) -> None:
+        self.spec, self.sid, self.pool = spec, sid, pool
+        self.r = StreamResult(sid)
+        self.sent_at: dict[int, float] = {}
+        self.rtts: list[float] = []
+        self.next_answer_seq = 0
+        self.keep_whole = spec.denoise != "off" and sid < spec.verify_streams and not spec.echo
+        self.whole_counts: list[int] = []
+        self.whole_out: list[np.ndarray] = []
+
+    def frame_samples(self, seq: int) -> tuple[np.ndarray, np.ndarray]:
+        idx = np.arange(seq * self.spec.frame, (seq + 1) * self.spec.frame)
+        return idx / FS_HZ, _values(idx, self.sid, self.pool)
+
+    def encode(self, seq: int) -> bytes | str:
+        t, x = self.frame_samples(seq)
+        if self.spec.fmt == "binary":
+            block = np.empty((len(t), 2), dtype="<f8")
+            block[:, 0], block[:, 1] = t, x
+            return seq.to_bytes(8, "little") + block.tobytes()
+        return json.dumps(
+            {"type": "samples", "seq": seq, "t_s": t.tolist(), "x": x.tolist()},
+            separators=(",", ":"),
+        )
+
+    def decode(self, reply) -> tuple[int, np.ndarray, np.ndarray] | None:
+        """(seq, t, x) of a data answer; None for a control message (model switch)."""
+        if isinstance(reply, bytes):
+            rows = np.frombuffer(reply, dtype="<f8", offset=8).reshape(-1, 2)
+            return int.from_bytes(reply[:8], "little"), rows[:, 0], rows[:, 1]
+        message = json.loads(reply)
+        kind = message.get("type")
+        if kind == "model":
+            return None
+        if kind == "error":
+            raise RuntimeError(f"server error {message.get('status')}: {message.get('detail')}")
+        if kind not in ("compensated", "samples"):
+            raise RuntimeError(f"unexpected message {kind!r}")
+        return (
+            int(message["seq"]),
+            np.asarray(message["t_s"], dtype=np.float64),
+            np.asarray(message["x"], dtype=np.float64),
+        )
+
+    def check_answer(self, seq: int, t: np.ndarray, x: np.ndarray, *, final: bool) -> None:
+        """Exactly once, in order; the answered times are the next samples sent."""
+        r = self.r
+        if not final:
+            if seq != self.next_answer_seq:
+                raise RuntimeError(f"answer seq {seq}, expected {self.next_answer_seq}")
+            self.next_answer_seq += 1
+            r.frames_answered += 1
+        n = len(t)
+        if n:
+            idx = np.arange(r.samples_answered, r.samples_answered + n)
+            if not np.array_equal(t, idx / FS_HZ):
+                raise RuntimeError(
+                    f"frame {seq}: answered times are not samples {idx[0]}..{idx[-1]} "
+                    "(lost, duplicated or reordered samples)"
+                )
+            r.samples_answered += n
+        if self.keep_whole:
+            self.whole_out.append(np.array(x))
+        elif (
+            not self.spec.echo
+            and not final
+            and self.spec.denoise == "off"
+            and seq % self.spec.verify_every == 0
+        ):
+            _, sent_x = self.frame_samples(seq)
+            r.kept.append((seq, sent_x.tolist(), np.asarray(x).tolist()))
+
+    async def run(self, ws, t_start: float, deadline: float) -> None:
+        spec = self.spec
+        window = asyncio.Semaphore(spec.in_flight)
+        interval = None if spec.rate_hz is None else spec.frame / spec.rate_hz
+        phase = 0.0 if interval is None else interval * ((self.sid * 0.6180339887) % 1.0)
+        loop = asyncio.get_running_loop()
+
+        async def sender() -> None:
+            seq = 0
+            while True:
+                if interval is not None:
+                    due = t_start + phase + seq * interval
+                    if due >= deadline:
+                        break
+                    delay = due - loop.time()
+                    if delay > 0:
+                        await asyncio.sleep(delay)
+                await window.acquire()
+                if loop.time() >= deadline:
+                    window.release()
+                    break
+                frame = self.encode(seq)
+                self.sent_at[seq] = time.perf_counter()
+                if seq == 0:
+                    self.r.first_send = time.monotonic()
+                await ws.send(frame)
+                self.r.frames_sent += 1
+                self.r.samples_sent += spec.frame
+                if self.keep_whole:
+                    self.whole_counts.append(spec.frame)
+                seq += 1
+            for _ in range(spec.in_flight):  # every frame sent is answered
+                await window.acquire()
+
+        async def receiver() -> None:
+            while True:
+                decoded = self.decode(await ws.recv())
+                if decoded is None:
+                    continue
+                seq, t, x = decoded
+                sent = self.sent_at.pop(seq, None)
+                if sent is not None:
+                    self.rtts.append(time.perf_counter() - sent)
+                self.check_answer(seq, t, x, final=False)
+                self.r.last_answer = time.monotonic()
+                window.release()
+
+        send_task = asyncio.ensure_future(sender())
+        recv_task = asyncio.ensure_future(receiver())
+        try:
+            await asyncio.wait({send_task, recv_task}, return_when=asyncio.FIRST_COMPLETED)
+            if recv_task.done():
+                recv_task.result()  # its error
+                raise RuntimeError("the connection ended before every frame was answered")
+            send_task.result()
+        finally:
+            for task in (send_task, recv_task):
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await task
+        # stop: the server flushes what it holds back (lag), then closes 1000
+        await ws.send(json.dumps({"type": "stop"}))
+        with contextlib.suppress(Exception):
+            while True:
+                reply = await asyncio.wait_for(ws.recv(), 30)
+                decoded = self.decode(reply)
+                if decoded is not None:
+                    self.check_answer(decoded[0], decoded[1], decoded[2], final=True)
+        if not spec.echo and self.r.samples_answered != self.r.samples_sent:
+            raise RuntimeError(
+                f"{self.r.samples_sent} samples sent, {self.r.samples_answered} answered"
+            )
+        if self.keep_whole:
+            self.r.whole = (
+                self.whole_counts,
+                np.concatenate(self.whole_out).tolist() if self.whole_out else [],
+            )
+
+
+async def _client_async(spec: LoadSpec, url: str, token: str, sids, start_event, conn) -> None:
+    from websockets.asyncio.client import connect
+
+    pool = np.round(np.random.default_rng(12345).normal(-3.0, 1.5, POOL), 6)
+    loop = asyncio.get_running_loop()
+    streams = [_Stream(spec, sid, pool) for sid in sids]
+    sockets: dict[int, object] = {}
+    gate = asyncio.Semaphore(spec.connect_concurrency)
+    start = json.dumps(
+        {
+            "type": "start",
+            "axes": ["x"],
+            "unit": "mg",
+            "denoise": spec.denoise,
+            "format": spec.fmt,
+        }
+    )
+
+    async def open_one(s: _Stream) -> None:
+        async with gate:
+            try:
+                ws = await connect(
+                    url,
+                    additional_headers={"Authorization": f"Bearer {token}"},
+                    max_size=2**24,
+                    open_timeout=60,
+                    ping_interval=None,
+                    compression=spec.compression,
+                    max_queue=max(16, spec.in_flight * 2),
+                )
+                await ws.send(start)
+                ready = json.loads(await asyncio.wait_for(ws.recv(), 60))
+                if ready.get("type") != "ready":
+                    raise RuntimeError(f"start answered {ready}")
+                sockets[s.sid] = ws
+            except Exception as exc:  # noqa: BLE001 - reported as an error of the stream
+                s.r.errors.append(f"connect: {type(exc).__name__}: {exc}")
+
+    await asyncio.gather(*(open_one(s) for s in streams))
+    conn.send(("connected", len(sockets)))
+    # wait for the parent's go (all processes connected); the start time is shared
+    t_wall_start = await loop.run_in_executor(None, start_event.get)
+    t_start = loop.time() + max(0.0, t_wall_start - time.time())
+    deadline = t_start + spec.duration_s
+    await asyncio.sleep(max(0.0, t_start - loop.time()))
+
+    async def run_one(s: _Stream) -> None:
+        ws = sockets.get(s.sid)
+        if ws is None:
+            return
+        try:
+            await s.run(ws, t_start, deadline)
+        except Exception as exc:  # noqa: BLE001
+            s.r.errors.append(f"{type(exc).__name__}: {exc}")
+        finally:
+            with contextlib.suppress(Exception):
+                await ws.close()
+
+    await asyncio.gather(*(run_one(s) for s in streams))
+    rtts = np.concatenate([np.asarray(s.rtts, dtype=np.float64) for s in streams] or [[]])
+    conn.send(("done", [asdict(s.r) for s in streams], rtts))
+
+
+def _client_main(spec: LoadSpec, url: str, token: str, sids, start_queue, conn) -> None:
+    try:
+        import uvloop
+
+        uvloop.install()
+    except ImportError:  # pragma: no cover
+        pass
+    try:
+        asyncio.run(_client_async(spec, url, token, sids, start_queue, conn))
+    except Exception as exc:  # noqa: BLE001
+        conn.send(("failed", f"{type(exc).__name__}: {exc}"))
+    finally:
+        conn.close()
+
+
+@dataclass
+class LoadResult:
+    spec: LoadSpec
+    elapsed_s: float
+    samples: int
+    frames: int
+    samples_sent: int
+    frames_sent: int
+    rtt_ms: dict[str, float]
+    errors: list[str]
+    streams_ok: int
+    server_cpu_pct: float  # of one core (200 % = both cores of this machine)
+    server_rss_mb: float  # peak
+    client_cpu_pct: float
+    load_avg: tuple[float, float, float]
+    verified_frames: int = 0
+    verified_streams: int = 0
+    mismatches: list[str] = field(default_factory=list)
+
+    @property
+    def samples_per_s(self) -> float:
+        return self.samples / self.elapsed_s if self.elapsed_s > 0 else 0.0
+
+    @property
+    def frames_per_s(self) -> float:
+        return self.frames / self.elapsed_s if self.elapsed_s > 0 else 0.0
+
+    @property
+    def ok(self) -> bool:
+        return not self.errors and not self.mismatches and self.streams_ok == self.spec.streams
+
+    def summary(self) -> str:
+        s = self.spec
+        return (
+            f"{s.streams} streams {s.fmt} frame={s.frame} denoise={s.denoise} "
+            f"rate={s.rate_hz}: {self.samples_per_s:,.0f} samples/s, "
+            f"{self.frames_per_s:,.0f} frames/s, rtt p50 {self.rtt_ms['p50']:.2f} "
+            f"p99 {self.rtt_ms['p99']:.2f} max {self.rtt_ms['max']:.2f} ms, server cpu "
+            f"{self.server_cpu_pct:.0f}% rss {self.server_rss_mb:.0f} MB, client cpu "
+            f"{self.client_cpu_pct:.0f}%, errors {len(self.errors)}, mismatches "
+            f"{len(self.mismatches)}, verified {self.verified_frames} frames, "
+            f"load {self.load_avg[0]:.2f}"
+        )
+
+
+def run_load(server: Server, spec: LoadSpec, serial: str = "LOAD-1") -> LoadResult:
+    """Run `spec` against `server` (drift or echo) and check every answer."""
+    import psutil
+
+    url = f"{server.ws_base}/v1/devices/{serial}/stream"
+    k = max(1, min(spec.processes, spec.streams))
+    shares = [list(range(i, spec.streams, k)) for i in range(k)]
+    ctx = mp.get_context("spawn")
+    start_queues = [ctx.Queue() for _ in range(k)]
+    pipes = [ctx.Pipe(duplex=False) for _ in range(k)]
+    procs = [
+        ctx.Process(
+            target=_client_main,
+            args=(spec, url, server.token, shares[i], start_queues[i], pipes[i][1]),
+            daemon=True,
+        )
+        for i in range(k)
+    ]
+    for p in procs:
+        p.start()
+    for _, w in pipes:
+        w.close()
+    errors: list[str] = []
+    for r, _ in pipes:
+        if not r.poll(180):
+            raise RuntimeError("client processes did not connect in time")
+        kind, payload = r.recv()
+        if kind == "failed":
+            errors.append(f"client process: {payload}")
+    server_proc = psutil.Process(server.pid)
+    family = [server_proc, *server_proc.children(recursive=True)]
+    clients = [psutil.Process(p.pid) for p in procs]
+    peak_rss = [sum(p.memory_info().rss for p in family)]
+    stop_sampling = threading.Event()
+
+    def sample_rss() -> None:
+        while not stop_sampling.wait(0.1):
+            with contextlib.suppress(psutil.Error):
+                peak_rss[0] = max(peak_rss[0], sum(p.memory_info().rss for p in family))
+
+    sampler = threading.Thread(target=sample_rss, daemon=True)
+    cpu0 = sum(sum(p.cpu_times()[:2]) for p in family)
+    ccpu0 = sum(sum(p.cpu_times()[:2]) for p in clients)
+    wall0 = time.monotonic()
+    t_start_wall = time.time() + 0.2
+    t_start_mono = time.monotonic() + 0.2
+    sampler.start()
+    for q in start_queues:
+        q.put(t_start_wall)
+    results: list[dict] = []
+    rtts: list[np.ndarray] = []
+    timeout = spec.duration_s + 120
+    for r, _ in pipes:
+        if not r.poll(timeout):
+            errors.append("a client process did not finish in time")
+            continue
+        message = r.recv()
+        if message[0] == "failed":
+            errors.append(f"client process: {message[1]}")
+            continue
+        results.extend(message[1])
+        rtts.append(message[2])
+    cpu1 = sum(sum(p.cpu_times()[:2]) for p in family)
+    ccpu1 = ccpu0
+    with contextlib.suppress(psutil.Error):
+        ccpu1 = sum(sum(p.cpu_times()[:2]) for p in clients)
+    wall1 = time.monotonic()
+    stop_sampling.set()
+    sampler.join()
+    for p in procs:
+        p.join(timeout=30)
+        if p.is_alive():
+            p.kill()
+    for res in results:
+        errors.extend(f"stream {res['sid']}: {e}" for e in res["errors"])
+    last = max((res["last_answer"] for res in results if res["last_answer"]), default=wall1)
+    elapsed = max(1e-9, last - t_start_mono)
+    all_rtt = np.concatenate(rtts) * 1e3 if rtts else np.zeros(0)
+    rtt = (
+        {
+            "p50": float(np.percentile(all_rtt, 50)),
+            "p99": float(np.percentile(all_rtt, 99)),
+            "max": float(all_rtt.max()),
+        }
+        if all_rtt.size
+        else {"p50": float("nan"), "p99": float("nan"), "max": float("nan")}
+    )
+    result = LoadResult(
+        spec=spec,
+        elapsed_s=elapsed,
+        samples=sum(res["samples_answered"] for res in results),
+        frames=sum(res["frames_answered"] for res in results),
+        samples_sent=sum(res["samples_sent"] for res in results),
+        frames_sent=sum(res["frames_sent"] for res in results),
+        rtt_ms=rtt,
+        errors=errors,
+        streams_ok=sum(1 for res in results if not res["errors"]),
+        server_cpu_pct=100.0 * (cpu1 - cpu0) / max(1e-9, wall1 - wall0),
+        server_rss_mb=peak_rss[0] / 2**20,
+        client_cpu_pct=100.0 * (ccpu1 - ccpu0) / max(1e-9, wall1 - wall0),
+        load_avg=os.getloadavg(),
+    )
+    if not spec.echo:
+        _verify(server, spec, serial, results, result)
+    return result
+
+
+def _verify(server: Server, spec: LoadSpec, serial: str, results, result: LoadResult) -> None:
+    """Compare kept answers with `/compensate` (off) or a StreamCompensator replay (lag)."""
+    if spec.denoise == "off":
+        with httpx.Client(base_url=server.base, headers=server.headers(), timeout=120) as c:
+            for res in results:
+                if not res["kept"]:
+                    continue
+                seqs = [k[0] for k in res["kept"]]
+                idx = np.concatenate(
+                    [np.arange(s * spec.frame, (s + 1) * spec.frame) for s in seqs]
+                )
+                sent_x = [v for k in res["kept"] for v in k[1]]
+                got = np.array([v for k in res["kept"] for v in k[2]])
+                r = c.post(
+                    f"/v1/devices/{serial}/compensate",
+                    json={"t_s": (idx / FS_HZ).tolist(), "unit": "mg", "axes": {"x": sent_x}},
+                )
+                if r.status_code != 200:
+                    result.mismatches.append(f"stream {res['sid']}: /compensate {r.status_code}")
+                    continue
+                want = np.asarray(r.json()["axes"]["x"])
+                if not np.array_equal(want, got):
+                    bad = int(np.flatnonzero(want != got)[0])
+                    result.mismatches.append(
+                        f"stream {res['sid']}: sample {idx[bad]}: stream {got[bad]!r}, "
+                        f"/compensate {want[bad]!r}"
+                    )
+                result.verified_frames += len(seqs)
+                result.verified_streams += 1
+        return
+    from models.streaming import StreamCompensator
+
+    version = _active_version(server, serial)
+    model = server.load_model(serial, version)
+    pool = np.round(np.random.default_rng(12345).normal(-3.0, 1.5, POOL), 6)
+    for res in results:
+        if res["whole"] is None:
+            continue
+        counts, got = res["whole"]
+        sc = StreamCompensator(model, axes=["x"], denoise=spec.denoise)
+        outs, start = [], 0
+        for n in counts:
+            idx = np.arange(start, start + n)
+            outs.append(sc.push(idx / FS_HZ, {"x": _values(idx, res["sid"], pool)}).axes["x"])
+            start += n
+        outs.append(sc.flush().axes["x"])
+        want = np.concatenate(outs)
+        got = np.asarray(got)
+        if want.shape != got.shape or not np.array_equal(want, got):
+            result.mismatches.append(
+                f"stream {res['sid']}: replay differs ({want.shape} vs {got.shape})"
+            )
+        result.verified_frames += len(counts)
+        result.verified_streams += 1
+
+
+def _active_version(server: Server, serial: str) -> int:
+    r = httpx.get(f"{server.base}/v1/devices/{serial}", headers=server.headers(), timeout=30)
+    r.raise_for_status()
+    return int(r.json()["active_version"])
+
+
+def main(argv: list[str] | None = None) -> int:
+    """CLI: one load against a fresh `drift serve` (and the echo with --echo)."""
+    import argparse
+
+    p = argparse.ArgumentParser(description="WebSocket stream load generator")
+    p.add_argument("--streams", type=int, default=64)
+    p.add_argument("--frame", type=int, default=256)
+    p.add_argument("--format", dest="fmt", default="binary", choices=["binary", "json"])
+    p.add_argument("--denoise", default="off", choices=["off", "causal", "lag"])
+    p.add_argument("--rate", type=float, default=None, help="samples/s per stream")
+    p.add_argument("--in-flight", type=int, default=4)
+    p.add_argument("--duration", type=float, default=10.0)
+    p.add_argument("--processes", type=int, default=2)
+    p.add_argument("--echo", action="store_true", help="also run against the echo ceiling")
+    p.add_argument("--uvicorn", default=None, help="extra uvicorn options (experiments)")
+    args = p.parse_args(argv)
+    spec = LoadSpec(
+        streams=args.streams,
+        frame=args.frame,
+        fmt=args.fmt,
+        denoise=args.denoise,
+        rate_hz=args.rate,
+        in_flight=args.in_flight,
+        duration_s=args.duration,
+        processes=args.processes,
+    )
+    extra = args.uvicorn.split() if args.uvicorn else None
+    with tempfile.TemporaryDirectory() as tmp, drift_server(tmp, uvicorn_args=extra) as srv:
+        srv.train_device("LOAD-1")
+        res = run_load(srv, spec)
+        print("drift:", res.summary())
+        for e in (res.errors + res.mismatches)[:10]:
+            print("  ", e)
+    if args.echo:
+        echo_args = []
+        if extra:
+            for opt in ("--ws", "--loop"):
+                if opt in extra:
+                    echo_args += [opt, extra[extra.index(opt) + 1]]
+            if "--ws-per-message-deflate" in extra:
+                value = extra[extra.index("--ws-per-message-deflate") + 1]
+                echo_args.append("--deflate" if value.lower() == "true" else "--no-deflate")
+        with echo_server(echo_args) as e:
+            er = run_load(e, LoadSpec(**{**asdict(spec), "echo": True}))
+            print("echo: ", er.summary())
+            print(f"ratio {res.samples_per_s / max(er.samples_per_s, 1e-9):.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
