@@ -20,6 +20,7 @@ anchor window's samples.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -98,6 +99,7 @@ class StreamCompensator:
             raise ValueError(f"window must be at least 12 samples, got {window}")
         self.axes = list(model.axes_ if axes is None else axes)
         _check_axes(model, self.axes)
+        self._axis_set = frozenset(self.axes)
         self.model = model
         self.denoise = denoise
         self.anchor_s = anchor_s
@@ -168,12 +170,25 @@ class StreamCompensator:
         t = np.asarray(t_s, dtype=np.float64)
         if t.ndim != 1:
             raise ValueError("t_s must be a 1-D sequence")
-        if not np.all(np.isfinite(t)):
-            raise ValueError("t_s contains NaN or infinite values")
-        if len(t) and (t[0] <= self._last_t or np.any(np.diff(t) <= 0)):
-            raise ValueError("t_s must be strictly increasing, within and across frames")
-        extra = sorted(set(values) - set(self.axes))
-        if extra:
+        # Fast path (the common case): t[0] > last and strictly increasing, with finite
+        # ends, implies every time is finite (NaN fails every comparison). Otherwise the
+        # checks below run in their order, for the same error as before.
+        n = len(t)
+        if not (
+            n == 0
+            or (
+                t[0] > self._last_t
+                and math.isfinite(t[0])
+                and math.isfinite(t[-1])
+                and (n == 1 or bool(np.greater(t[1:], t[:-1]).all()))
+            )
+        ):
+            if not np.all(np.isfinite(t)):
+                raise ValueError("t_s contains NaN or infinite values")
+            if n and (t[0] <= self._last_t or np.any(np.diff(t) <= 0)):
+                raise ValueError("t_s must be strictly increasing, within and across frames")
+        if not values.keys() <= self._axis_set:
+            extra = sorted(set(values) - self._axis_set)
             raise ValueError(f"axis {extra[0]!r} is not one of this stream's axes {self.axes}")
         x = {}
         for axis in self.axes:
@@ -182,7 +197,7 @@ class StreamCompensator:
             v = np.asarray(values[axis], dtype=np.float64)
             if v.ndim != 1 or len(v) != len(t):
                 raise ValueError(f"axis {axis!r} has {v.size} values for {len(t)} timestamps")
-            if not np.all(np.isfinite(v)):
+            if not _all_finite(v):
                 raise ValueError(f"axis {axis!r} contains NaN or infinite values")
             x[axis] = v
         temp = None
@@ -192,7 +207,7 @@ class StreamCompensator:
             temp = np.asarray(temperature_c, dtype=np.float64)
             if temp.ndim != 1 or len(temp) != len(t):
                 raise ValueError(f"temperature_c has {temp.size} values for {len(t)} timestamps")
-            if not np.all(np.isfinite(temp)):
+            if not _all_finite(temp):
                 raise ValueError("temperature_c contains NaN or infinite values")
         return _Block(t, x, temp)
 
@@ -267,6 +282,12 @@ def _check_axes(model: DriftModel, axes: Sequence[str]) -> None:
         raise ValueError(f"the model has no axis {missing[0]!r}; it has {model.axes_}")
     if len(set(axes)) != len(axes):
         raise ValueError(f"axes must be distinct, got {list(axes)}")
+
+
+def _all_finite(v: np.ndarray) -> bool:
+    """True when every value is finite: a finite sum proves it (NaN and ±inf propagate);
+    an infinite or NaN sum (possibly an overflow of finite values) is checked exactly."""
+    return math.isfinite(np.add.reduce(v, axis=None)) or bool(np.isfinite(v).all())
 
 
 def _concat(blocks: list[_Block]) -> _Block:

@@ -5,22 +5,20 @@ from __future__ import annotations
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
-from pathlib import Path
 
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
-from fastapi.staticfiles import StaticFiles
 
 from service import background
 from service.api import compensate, dashboard, devices, jobs, ops, runs, stream, versions
 from service.db import make_engine, make_session_factory
-from service.errors import install_handlers
+from service.errors import install_handlers, install_problem_openapi
 from service.metrics import make_metrics
 from service.middleware import BodyLimitMiddleware, RequestLogMiddleware
+from service.ratelimit import RateLimiter
 from service.settings import Settings, get_settings
 
 logger = logging.getLogger("service.app")
-STATIC_DIR = Path(__file__).with_name("static")
 
 DESCRIPTION = """\
 Removes the zero drift of MEMS accelerometers (wavelet packets + GRNN).
@@ -40,7 +38,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        engine = make_engine(settings.database_url)
+        engine = make_engine(settings.database_url, settings.db_connect_timeout_s)
         app.state.engine = engine
         app.state.session_factory = make_session_factory(engine)
         await background.start(app)
@@ -59,17 +57,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     app.state.metrics = make_metrics()
+    app.state.rate_limiter = RateLimiter(settings.rate_limit_per_min, settings.rate_limit_burst)
     install_handlers(app)
 
     # Every router carries its full path (`/v1/...`); none is mounted with a prefix.
     for module in (ops, devices, runs, versions, jobs, compensate, stream, dashboard):
         app.include_router(module.router)
-    if STATIC_DIR.is_dir():
-        app.mount(
-            "/dashboard",
-            StaticFiles(directory=STATIC_DIR, html=True, check_dir=False),
-            name="dashboard",
-        )
 
     if settings.cors_origins:
         app.add_middleware(
@@ -82,4 +75,5 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(RequestLogMiddleware, metrics=app.state.metrics)
     runs.install_openapi(app)
+    install_problem_openapi(app)
     return app

@@ -131,8 +131,26 @@ def current_key(request: Request, session: SessionDep) -> Principal:
     principal = authenticate(session, token, _admin_token(request))
     if principal is None:
         raise ProblemError(401, "Unauthorized", "unknown or revoked token", headers=_BEARER)
+    _check_rate(request, principal)
     request.state.principal = principal
     return principal
+
+
+def _check_rate(request: Request, principal: Principal) -> None:
+    """429 problem with `Retry-After` when the key used up its rate limit."""
+    limiter = getattr(request.app.state, "rate_limiter", None)
+    if limiter is None or not limiter.enabled:
+        return
+    key = f"id:{principal.key_id}" if principal.key_id is not None else principal.name
+    wait_s = limiter.take(key)
+    if wait_s > 0:
+        raise ProblemError(
+            429,
+            "Too Many Requests",
+            f"rate limit of {limiter.rate * 60:g} requests per minute for this key reached",
+            type="https://driftcomp.dev/problems/rate-limited",
+            headers={"Retry-After": limiter.retry_after(wait_s)},
+        )
 
 
 CurrentKey = Annotated[Principal, Depends(current_key)]

@@ -14,6 +14,11 @@ from service.settings import Settings, get_settings
 
 logger = logging.getLogger("service.cli")
 
+#: uvicorn options of `drift serve` (bench/echo_server.py runs its ceiling with the same).
+#: permessage-deflate off: compressing float64 frames (noise, barely compressible) cost
+#: half the stream throughput (bench/bench_load.py, issue 5).
+UVICORN_OPTIONS: dict = {"ws_per_message_deflate": False}
+
 
 def setup_logging(level: str) -> None:
     """One line per record on stderr: time, level, logger, message."""
@@ -59,6 +64,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         log_level=settings.log_level.lower(),
         access_log=False,  # service.access logs one line per request
         log_config=None,
+        **UVICORN_OPTIONS,
     )
     return 0
 

@@ -128,9 +128,116 @@ async def _request_validation_error(_request: Request, exc: Exception) -> JSONRe
     return await _problem_error(_request, validation_problem(exc.errors()))
 
 
+#: SQLAlchemy errors that mean "the database is unreachable right now" (not bad input).
+def _outage_errors() -> tuple[type[BaseException], ...]:
+    from sqlalchemy import exc as sa_exc
+
+    return (
+        sa_exc.OperationalError,
+        sa_exc.InterfaceError,
+        sa_exc.DisconnectionError,
+        sa_exc.TimeoutError,
+    )
+
+
+def is_outage(exc: BaseException) -> bool:
+    """True when `exc` says the database cannot be reached (connection refused, lost, pool
+    timeout); SQLite's "database is locked" is an OperationalError too and is also transient."""
+    return isinstance(exc, _outage_errors())
+
+
+async def _database_unavailable(request: Request, exc: Exception) -> JSONResponse:
+    logger.warning(
+        "database unavailable on %s %s: %s",
+        request.method,
+        request.url.path,
+        str(exc).splitlines()[0] if str(exc) else type(exc).__name__,
+    )
+    retry = str(int(getattr(request.app.state.settings, "db_retry_after_s", 2)))
+    return problem_response(
+        503,
+        "Service Unavailable",
+        "the database is unreachable; nothing was stored; try again later",
+        type=PROBLEM_BASE + "database-unavailable",
+        headers={"Retry-After": retry},
+    )
+
+
 async def _unexpected_error(request: Request, exc: Exception) -> JSONResponse:
     logger.exception("unhandled error on %s %s", request.method, request.url.path, exc_info=exc)
     return problem_response(500, None, "internal error; see the server log")
+
+
+PROBLEM_SCHEMA: dict[str, Any] = {
+    "title": "Problem",
+    "description": "RFC 9457 problem details",
+    "type": "object",
+    "required": ["type", "title", "status", "detail"],
+    "properties": {
+        "type": {"type": "string"},
+        "title": {"type": "string"},
+        "status": {"type": "integer", "minimum": 400, "maximum": 599},
+        "detail": {"type": "string"},
+        "errors": {
+            "type": "array",
+            "items": {
+                "type": "object",
+                "required": ["loc", "msg"],
+                "properties": {
+                    "loc": {
+                        "type": "array",
+                        "items": {"anyOf": [{"type": "string"}, {"type": "integer"}]},
+                    },
+                    "msg": {"type": "string"},
+                },
+            },
+        },
+    },
+}
+_PROBLEM_REF = {"$ref": "#/components/schemas/Problem"}
+_PROBLEM_CONTENT = {PROBLEM_JSON: {"schema": _PROBLEM_REF}}
+
+
+def document_problems(schema: dict[str, Any]) -> dict[str, Any]:
+    """Make the OpenAPI document say what the service does on errors: every 4xx/5xx
+    response is `application/problem+json` (`Problem`), declared ones and the `default`.
+
+    FastAPI documents its own 422 body (`HTTPValidationError`, application/json), which the
+    service never sends; that is replaced. Idempotent.
+    """
+    components = schema.setdefault("components", {}).setdefault("schemas", {})
+    components["Problem"] = PROBLEM_SCHEMA
+    for name in ("HTTPValidationError", "ValidationError"):
+        components.pop(name, None)
+    for path_item in schema.get("paths", {}).values():
+        for operation in path_item.values():
+            if not isinstance(operation, dict) or "responses" not in operation:
+                continue
+            responses = operation["responses"]
+            for status, response in list(responses.items()):
+                if status[:1] in ("4", "5"):
+                    response["content"] = dict(_PROBLEM_CONTENT)
+                    if status == "422":
+                        response["description"] = "Validation failed (problem+json)"
+            responses.setdefault(
+                "default",
+                {"description": "An error (problem+json)", "content": dict(_PROBLEM_CONTENT)},
+            )
+    return schema
+
+
+def install_problem_openapi(app: FastAPI) -> None:
+    """Wrap `app.openapi` so its document carries the problem+json error responses."""
+    inner = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        cached = app.openapi_schema
+        if cached is not None and "Problem" in cached.get("components", {}).get("schemas", {}):
+            return cached
+        app.openapi_schema = document_problems(inner())
+        return app.openapi_schema
+
+    app.openapi = openapi
 
 
 def install_handlers(app: FastAPI) -> None:
@@ -138,4 +245,6 @@ def install_handlers(app: FastAPI) -> None:
     app.add_exception_handler(ProblemError, _problem_error)
     app.add_exception_handler(StarletteHTTPException, _http_error)
     app.add_exception_handler(RequestValidationError, _request_validation_error)
+    for outage in _outage_errors():
+        app.add_exception_handler(outage, _database_unavailable)
     app.add_exception_handler(Exception, _unexpected_error)

@@ -170,7 +170,13 @@ def process_one(
     beat = Heartbeat(factory, job_id, worker_id, settings.job_lease_s)
     beat.start()
     try:
-        train_job(factory, job_id, worker_id, lease_ok=lambda: not beat.lost)
+        train_job(
+            factory,
+            job_id,
+            worker_id,
+            lease_ok=lambda: not beat.lost,
+            delay_s=settings.training_delay_s,
+        )
     except LeaseLost as exc:
         log.warning("job %s: %s; result discarded", job_id, exc)
         return job_id
@@ -204,7 +210,7 @@ def run_worker(
     if session_factory is None:
         from service.db import make_engine, make_session_factory
 
-        engine = make_engine(settings.database_url)
+        engine = make_engine(settings.database_url, settings.db_connect_timeout_s)
         session_factory = make_session_factory(engine)
     worker_id = worker_id or default_worker_id()
     log.info("worker %s started", worker_id)

@@ -31,7 +31,18 @@ class Settings(BaseSettings):
     in_process_worker: bool | None = None
     wait_timeout_s: float = 60.0
     log_level: str = "INFO"
+    #: Origins allowed by CORS; empty (the default) means no CORS headers at all (closed).
     cors_origins: list[str] = []
+    #: Requests per minute per API key (token bucket, per process); 0 turns the limit off.
+    rate_limit_per_min: float = 0.0
+    #: Bucket size of the per-key limit (requests allowed at once); 0 means rate_limit_per_min.
+    rate_limit_burst: int = 0
+    #: `Retry-After` seconds of the 503 answered while the database is unreachable.
+    db_retry_after_s: int = 2
+    #: Seconds to wait for a new PostgreSQL connection (and for a pooled one) before 503.
+    db_connect_timeout_s: float = 5.0
+    #: Fault-injection tests only: every fit sleeps this long first (0 in production).
+    training_delay_s: float = 0.0
 
     @property
     def is_sqlite(self) -> bool:

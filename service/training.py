@@ -13,6 +13,7 @@ import hashlib
 import importlib.metadata
 import logging
 import platform
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -288,10 +289,13 @@ def train_job(
     worker_id: str,
     *,
     lease_ok: Callable[[], bool] = lambda: True,
+    delay_s: float = 0.0,
 ) -> int:
     """Train the claimed job `job_id`; returns the new version number.
 
     Raises on failure (the caller marks the job failed); no session is open during the fit.
+    `delay_s` (settings.training_delay_s, fault-injection tests only) makes the fit last at
+    least that long, so a test can kill a worker in the middle of it.
     """
     with session_scope(factory) as session:
         inp = load_input(session, job_id)
@@ -302,6 +306,8 @@ def train_job(
         len(inp.runs),
         ",".join(inp.axes),
     )
+    if delay_s > 0:
+        time.sleep(delay_s)
     out = fit_and_evaluate(inp)
     if not lease_ok():
         raise LeaseLost(f"job {job_id}: lease lost during the fit")

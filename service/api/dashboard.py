@@ -16,7 +16,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Path as PathParam, Request
+from fastapi import APIRouter, Request
+from fastapi import Path as PathParam
 from fastapi.responses import FileResponse
 from pydantic import BaseModel, Field
 
@@ -54,8 +55,8 @@ def _not_found(what: str) -> ProblemError:
     return ProblemError(404, "Not Found", f"no dashboard file {what!r}")
 
 
-@router.get("/dashboard", include_in_schema=False)
-@router.get("/dashboard/", include_in_schema=False)
+@router.api_route("/dashboard", methods=["GET", "HEAD"], include_in_schema=False)
+@router.api_route("/dashboard/", methods=["GET", "HEAD"], include_in_schema=False)
 def dashboard_page() -> FileResponse:
     """The dashboard page (static HTML; it loads /dashboard/static/app.js)."""
     index = STATIC_DIR / "index.html"
@@ -64,7 +65,9 @@ def dashboard_page() -> FileResponse:
     return FileResponse(index, media_type=_MEDIA_TYPES[".html"], headers=_PAGE_HEADERS)
 
 
-@router.get("/dashboard/static/{file_path:path}", include_in_schema=False)
+@router.api_route(
+    "/dashboard/static/{file_path:path}", methods=["GET", "HEAD"], include_in_schema=False
+)
 def dashboard_static(file_path: str) -> FileResponse:
     """A file of the page (script, styles, vendored libraries); never outside static/."""
     target = (STATIC_DIR / file_path).resolve()
@@ -154,6 +157,4 @@ def sigma_curve(
             sigma_chosen=float(chosen) if chosen is not None else None,
             searched=bool(sig),
         )
-    return SigmaCurves(
-        serial=serial, version=version, features=list(model.features_), axes=axes
-    )
+    return SigmaCurves(serial=serial, version=version, features=list(model.features_), axes=axes)

@@ -450,13 +450,17 @@ class _Stream:
 
     async def _send_out_binary(self, seq: int, out: StreamOutput) -> None:
         n = len(out.t_s)
-        block = np.empty((n, 1 + len(self.start.axes)), dtype="<f8")
+        width = 1 + len(self.start.axes)
+        # One buffer, the seq in its first 8 bytes: a single copy into the frame.
+        buf = np.empty(1 + n * width, dtype="<f8")
+        buf[:1].view("<u8")[0] = seq
         if n:
+            block = buf[1:].reshape(n, width)
             block[:, 0] = out.t_s
             for i, axis in enumerate(self.start.axes):
                 block[:, i + 1] = self._from_mg(out.axes[axis])
         with contextlib.suppress(WebSocketDisconnect, RuntimeError, OSError):
-            await self.ws.send_bytes(seq.to_bytes(8, "little") + block.tobytes())
+            await self.ws.send_bytes(buf.tobytes())
 
 
 @router.websocket("/v1/devices/{serial}/stream")

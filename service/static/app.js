@@ -259,6 +259,10 @@
     await Promise.all([loadRuns(true), loadModels()]);
     renderTrainControls();
     const active = activeModel();
+    const liveAxis = $("live-axis");
+    const axes = active ? active.axes : ["x"];
+    liveAxis.textContent = "";
+    for (const a of axes) liveAxis.append(h("option", { value: a }, a));
     if (active) showEvaluation(active.version);
     else $("eval-panel").hidden = true;
     if (state.runs.length && (!state.run || state.run.serial !== serial)) plotRun(state.runs[0]);
@@ -306,7 +310,7 @@
       });
       const name = r.label || r.id;
       tb.append(h("tr", { dataset: { run: r.id }, class: state.run && state.run.id === r.id ? "selected" : "" },
-        h("td", {}, name, r.label ? h("span", { class: "desc" }, r.id) : null),
+        h("td", {}, name, r.label ? h("span", { class: "desc", title: r.id }, `id ${r.id.slice(0, 8)}…`) : null),
         h("td", {}, fmtTime(r.recorded_at || r.created_at)),
         h("td", { class: "num" }, r.n_samples),
         h("td", { class: "num" }, fmt(r.duration_s, 1)),
@@ -390,6 +394,7 @@
         notes.push(`Compensation unavailable: ${e.message}`);
       }
     }
+    if (state.serial !== serial || state.run !== run) return; // another run was chosen meanwhile
     note.textContent = notes.join(" ");
     drawRunChart(t, s, ref, den, comp);
   }
@@ -584,6 +589,12 @@
     return { m, axis, entry: m && m.metrics && m.metrics.axes ? m.metrics.axes[axis] : null };
   }
 
+  /** A run's label (and short id) for an id the evaluation names, when the run is loaded. */
+  function runName(id) {
+    const r = state.runs.find((x) => x.id === id);
+    return r && r.label ? `${r.label} (${id.slice(0, 8)}…)` : id;
+  }
+
   function fillEvalViews() {
     const { entry } = evalEntry();
     const sel = $("eval-view");
@@ -591,9 +602,9 @@
     sel.textContent = "";
     if (entry && entry.loro) {
       sel.append(h("option", { value: "median" }, `leave-one-run-out: median of ${entry.loro.folds.length} folds`));
-      entry.loro.folds.forEach((f, i) => sel.append(h("option", { value: `fold:${i}` }, `fold ${i + 1}: validated on ${f.validation_run}`)));
+      entry.loro.folds.forEach((f, i) => sel.append(h("option", { value: `fold:${i}` }, `fold ${i + 1}: validated on ${runName(f.validation_run)}`)));
     }
-    if (entry && entry.validation) sel.append(h("option", { value: "validation" }, `validation run ${entry.validation.validation_run}`));
+    if (entry && entry.validation) sel.append(h("option", { value: "validation" }, `validation run ${runName(entry.validation.validation_run)}`));
     if ([...sel.options].some((o) => o.value === prev)) sel.value = prev;
   }
 
@@ -617,10 +628,10 @@
     if (!table) return { rows: [], meta: "Leave-one-run-out needs at least 2 runs; no validation run given.", notes };
     return {
       rows: table.rows,
-      meta: `Axis ${axis}. Validated on ${table.validation_run} (${table.n_samples} samples, ${fmt(table.duration_s, 0)} s), ` +
+      meta: `Axis ${axis}. Validated on ${runName(table.validation_run)} (${table.n_samples} samples, ${fmt(table.duration_s, 0)} s), ` +
         `trained on ${table.training_runs.length} run(s). Anchor window W = ${fmt(table.anchor_s, 1)} s (${table.anchor_s_source}).`,
       notes: notes.concat(table.notes || []),
-      caption: `Axis ${axis}, validation on ${table.validation_run}`,
+      caption: `Axis ${axis}, validation on ${runName(table.validation_run)}`,
     };
   }
 
@@ -658,7 +669,7 @@
   /** Grouped horizontal bars: per method, the max / mean / std reductions (%) against raw. */
   function drawBars(canvas, rows) {
     const keys = [["max_reduction_pct", "max", COLORS.max], ["mean_reduction_pct", "mean", COLORS.mean], ["std_reduction_pct", "std", COLORS.std]];
-    const bh = 7, gap = 10, top = 26, bottom = 24;
+    const bh = 9, gap = 10, top = 26, bottom = 24;
     const left = Math.min(200, Math.max(120, canvas.parentElement.clientWidth * 0.22));
     const width = Math.max(300, canvas.parentElement.clientWidth - 4);
     const height = top + bottom + rows.length * (keys.length * bh + gap);
@@ -670,7 +681,9 @@
     ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
     ctx.clearRect(0, 0, width, height);
     const vals = rows.flatMap((r) => keys.map(([k]) => r[k])).filter((v) => Number.isFinite(v));
-    const lo = Math.max(-100, Math.min(0, ...vals));
+    // Reductions can be very negative (a method worse than raw): the axis stops at −100 %
+    // and longer bars are clipped with a ◀ mark; the table has the exact values.
+    const lo = Math.max(-100, Math.floor((Math.min(0, ...vals) - 5) / 25) * 25);
     const hi = 100;
     const right = 48;
     const x = (v) => left + ((Math.min(hi, Math.max(lo, v)) - lo) / (hi - lo)) * (width - left - right);
@@ -696,7 +709,7 @@
       ctx.fillStyle = "#1b1f24"; ctx.textAlign = "right";
       ctx.font = r.name === "paper" ? "bold 12px system-ui, sans-serif" : "12px system-ui, sans-serif";
       ctx.fillText(LABELS[r.name] || r.name, left - 8, y0 + (keys.length * bh) / 2);
-      ctx.font = "10px system-ui, sans-serif";
+      ctx.font = "9px system-ui, sans-serif";
       keys.forEach(([k, , color], j) => {
         const v = r[k];
         const y = y0 + j * bh;
@@ -704,10 +717,16 @@
         const a = x(0), b = x(v);
         ctx.fillStyle = color;
         ctx.fillRect(Math.min(a, b), y, Math.max(1, Math.abs(b - a)), bh - 1);
+        if (v < lo) {
+          // clipped at the left edge: the value goes inside the bar, in white
+          ctx.fillStyle = "#ffffff";
+          ctx.textAlign = "left";
+          ctx.fillText(`◀ ${v.toFixed(0)}`, b + 3, y + bh / 2);
+          return;
+        }
         ctx.fillStyle = "#5a6472";
         ctx.textAlign = v >= 0 ? "left" : "right";
-        const clipped = v < lo ? "◀ " : "";
-        ctx.fillText(`${clipped}${v.toFixed(0)}`, v >= 0 ? b + 3 : b - 3, y + bh / 2);
+        ctx.fillText(v.toFixed(0), v >= 0 ? b + 3 : b - 3, y + bh / 2);
       });
     });
   }
@@ -782,11 +801,32 @@
     return -3 + 6 * (1 - Math.exp(-t / 250)) + noise + spike;
   }
 
-  function startLive(ev) {
+  async function startLive(ev) {
     ev.preventDefault();
     clearError();
     stopLive();
     const serial = state.serial;
+    let replay = null;
+    if ($("live-source").value === "replay") {
+      const run = state.run;
+      const ax = $("live-axis").value;
+      if (!run || !run.axes.includes(ax)) {
+        showError(new Error(`plot a run with axis ${ax} first`), "Live stream");
+        return;
+      }
+      if (run.n_samples > 200000) {
+        showError(new Error("the run is too long to replay in the browser (over 200 000 samples)"), "Live stream");
+        return;
+      }
+      try {
+        // every sample of the run (max_points = its length, so no envelope), in mg
+        const s = await api(`${devPath(serial)}/runs/${enc(run.id)}/samples`, { query: { axis: ax, max_points: Math.max(2, run.n_samples) } });
+        replay = { t: s.t_s, x: s.values, i: 0, run: run.label || run.id };
+      } catch (e) {
+        showError(e, "Live stream");
+        return;
+      }
+    }
     const axis = $("live-axis").value;
     const denoise = $("live-denoise").value;
     const perFrame = Math.max(1, Math.min(500, Number($("live-rate").value) || 25));
@@ -794,7 +834,7 @@
     const live = {
       serial, axis, denoise, perFrame, ws: null, timer: null, seq: 0, answered: 0,
       t: [], raw: [], comp: [], compIdx: 0, nextT: 0, sent: 0, received: 0, nonFinite: 0,
-      modelVersion: null, lag: 0, closed: null, switches: [], drawPending: false,
+      modelVersion: null, lag: 0, closed: null, switches: [], drawPending: false, replay,
     };
     state.live = live;
     const proto = location.protocol === "https:" ? "wss:" : "ws:";
@@ -852,10 +892,25 @@
     if (!ws || ws.readyState !== WebSocket.OPEN) return;
     if (live.seq - live.answered > 8 || ws.bufferedAmount > 1 << 20) return; // back-pressure
     const t = [], x = [];
+    const rp = live.replay;
+    if (rp && rp.i >= rp.t.length) {
+      // the whole run was sent: stop (the server flushes what it holds back and closes 1000)
+      clearInterval(live.timer);
+      live.timer = null;
+      ws.send(JSON.stringify({ type: "stop" }));
+      return;
+    }
     for (let i = 0; i < live.perFrame; i++) {
-      const ti = live.nextT++;
-      t.push(ti);
-      x.push(simulate(ti));
+      if (rp) {
+        if (rp.i >= rp.t.length) break;
+        t.push(rp.t[rp.i]);
+        x.push(rp.x[rp.i]);
+        rp.i += 1;
+      } else {
+        const ti = live.nextT++;
+        t.push(ti);
+        x.push(simulate(ti));
+      }
     }
     ws.send(JSON.stringify({ type: "samples", seq: live.seq++, t_s: t, [live.axis]: x }));
     live.sent += t.length;
@@ -877,6 +932,7 @@
     const rawDone = live.raw.slice(0, live.compIdx);
     const mean = (a) => (a.length ? a.reduce((s, v) => s + v, 0) / a.length : NaN);
     const parts = [
+      live.replay ? `Replaying ${live.replay.run} (${live.replay.i}/${live.replay.t.length}).` : "Simulated device.",
       live.closed ? `Closed (${live.closed.code}${live.closed.reason ? " " + live.closed.reason : ""}).` : live.timer ? "Streaming." : "Connecting…",
       `model v${live.modelVersion ?? "?"}`,
       `sent ${live.sent}`,
@@ -902,6 +958,7 @@
 
   function drawLive(live, create) {
     const box = $("live-chart");
+    box.hidden = false;
     const comp = live.t.map((_, i) => (i < live.compIdx ? live.comp[i] : null));
     const data = [live.t.slice(), live.raw.slice(), comp];
     if (create || !state.charts.live) {

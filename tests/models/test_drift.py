@@ -204,3 +204,11 @@ def test_unit_factors():
         to_mg([1.0], "lsb")
     with pytest.raises(ValueError, match="unknown unit"):
         to_mg([1.0], "furlong")
+
+
+def test_single_run_with_auto_sigma_uses_blocked_folds_in_time():
+    # ALGORITHM.md §6: with one run, sigma="auto" validates on contiguous blocks in time.
+    run = simulate_runs(n_runs=1, seed=9, n_samples=1024)[0]
+    model = DriftModel().fit([run])
+    assert model.grnn_["x"].cv_scheme_.startswith("blocked")
+    assert np.isfinite(model.sigma_["x"]) and model.sigma_["x"] > 0

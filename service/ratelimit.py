@@ -1,0 +1,49 @@
+"""Per-key request rate limit: an in-process token bucket per API key (429 + Retry-After).
+
+`settings.rate_limit_per_min` tokens are added per minute, up to `rate_limit_burst` (0 means
+the per-minute figure); every authenticated HTTP request takes one. The buckets live in the
+process: with several replicas each enforces the limit on its own share of the traffic.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+
+class RateLimiter:
+    """Token buckets keyed by API key id (thread-safe)."""
+
+    def __init__(self, per_min: float, burst: int = 0, max_keys: int = 100_000) -> None:
+        self.rate = float(per_min) / 60.0  # tokens per second
+        self.capacity = float(burst if burst > 0 else max(per_min, 1.0))
+        self.max_keys = max_keys
+        self._buckets: dict[str, tuple[float, float]] = {}  # key -> (tokens, updated)
+        self._lock = threading.Lock()
+
+    @property
+    def enabled(self) -> bool:
+        return self.rate > 0
+
+    def take(self, key: str) -> float:
+        """0.0 when a request of `key` may go ahead (one token taken), else the seconds until
+        the next token."""
+        if not self.enabled:
+            return 0.0
+        now = time.monotonic()
+        with self._lock:
+            tokens, updated = self._buckets.get(key, (self.capacity, now))
+            tokens = min(self.capacity, tokens + (now - updated) * self.rate)
+            if tokens >= 1.0:
+                self._buckets[key] = (tokens - 1.0, now)
+                return 0.0
+            self._buckets[key] = (tokens, now)
+            if len(self._buckets) > self.max_keys:  # forget the fullest buckets' owners
+                self._buckets = {k: v for k, v in self._buckets.items() if v[0] < self.capacity}
+            return (1.0 - tokens) / self.rate
+
+    @staticmethod
+    def retry_after(wait_s: float) -> str:
+        """The `Retry-After` header value (whole seconds, at least 1)."""
+        return str(max(1, math.ceil(wait_s)))

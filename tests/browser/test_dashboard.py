@@ -1,0 +1,293 @@
+"""End to end: the dashboard in headless Chromium against a real `drift serve`.
+
+One device is simulated (4 runs of 512 samples), uploaded and trained through the API; the
+page then has to show it, plot a run with data, show the Table-1 evaluation with the very
+numbers of the version's `metrics`, train and activate a version, stream live samples, and
+say clearly when a token is wrong or lacks a scope. A screenshot per step goes to
+test-output/browser/.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+import pytest
+
+from tests.browser.conftest import SERIAL, Server
+from tests.conftest import ADMIN_TOKEN
+
+pytestmark = pytest.mark.usefixtures("seeded")
+
+#: decimals the page shows per column of the evaluation table (see app.js METRIC_COLS)
+COLUMNS = {
+    "max_abs": 3,
+    "mean": 3,
+    "std": 3,
+    "max_reduction_pct": 1,
+    "mean_reduction_pct": 1,
+    "std_reduction_pct": 1,
+}
+
+#: JS: how many pixels of a canvas are neither transparent nor (near) white
+INK_JS = """(canvas) => {
+  const ctx = canvas.getContext("2d");
+  const d = ctx.getImageData(0, 0, canvas.width, canvas.height).data;
+  let ink = 0;
+  for (let i = 0; i < d.length; i += 4) {
+    if (d[i + 3] > 0 && (d[i] < 235 || d[i + 1] < 235 || d[i + 2] < 235)) ink++;
+  }
+  return ink;
+}"""
+
+
+def connect(page, server: Server, token: str) -> None:
+    """Open the dashboard and sign in with `token` from the keyboard (Enter submits)."""
+    page.goto(server.url + "/dashboard")
+    page.get_by_label("API token").fill(token)
+    page.get_by_label("API token").press("Enter")
+
+
+def read_eval_table(page) -> list[dict]:
+    """The evaluation table as shown: [{name, max_abs: "1.234", ...}]."""
+    return page.eval_on_selector_all(
+        "#eval-table tbody tr",
+        """trs => trs.map(tr => {
+             const row = {name: tr.dataset.row};
+             for (const td of tr.querySelectorAll("td[data-key]")) {
+               row[td.dataset.key] = td.textContent;
+             }
+             return row;
+           })""",
+    )
+
+
+def check_table(shown: list[dict], rows: list[dict]) -> None:
+    """The page shows exactly the API's rows, each value rounded as the column says."""
+    assert [r["name"] for r in shown] == [r["name"] for r in rows]
+    for got, want in zip(shown, rows, strict=True):
+        for key, decimals in COLUMNS.items():
+            value = want.get(key)
+            if value is None:
+                assert got[key] == "—", (want["name"], key, got[key])
+                continue
+            text = got[key]
+            assert re.fullmatch(r"-?\d+\.\d+", text), (want["name"], key, text)
+            assert abs(float(text) - value) <= 0.5 * 10**-decimals + 1e-9, (
+                want["name"],
+                key,
+                text,
+                value,
+            )
+
+
+def test_dashboard_end_to_end(page, server: Server, seeded: dict, shot) -> None:
+    # 1. the page is open without a token and says what to do
+    page.goto(server.url + "/dashboard")
+    page.wait_for_selector("#token")
+    assert "Connect with a token" in page.text_content("#placeholder")
+    shot(page, "01-open")
+
+    # 2. sign in (keyboard): the key's name and scopes are shown
+    connect(page, server, ADMIN_TOKEN)
+    page.wait_for_selector("#whoami strong")
+    assert "admin-token" in page.text_content("#whoami")
+    page.wait_for_selector(f"#device-list button[data-serial='{SERIAL}']")
+    shot(page, "02-connected")
+
+    # 3. search by serial prefix (server-side `q`): only SIM-* devices remain
+    page.get_by_label("Serial prefix").fill("SIM")
+    page.get_by_role("button", name="Search").click()
+    page.wait_for_function(
+        "() => [...document.querySelectorAll('#device-list button.device')]"
+        ".map(b => b.dataset.serial).join(',') === 'SIM-0001,SIM-0002'"
+    )
+    meta = page.text_content(f"#device-list button[data-serial='{SERIAL}'] .meta")
+    assert "4 runs" in meta and "active v1" in meta
+    page.click(f"#device-list button[data-serial='{SERIAL}']")
+    page.wait_for_selector("#runs-table tbody tr")
+    assert page.locator("#runs-table tbody tr").count() == 4
+    shot(page, "03-device")
+
+    # 4. plot a run: the chart holds raw, denoised and compensated series with data, and drew ink
+    page.get_by_role("button", name="Plot run line 3 run 2").click()
+    page.wait_for_function(
+        "() => { const u = window.driftDashboard.charts.run;"
+        " return u && u.data.length === 4 && document.querySelector('#run-plot-name')"
+        ".textContent === 'line 3 run 2'; }"
+    )
+    lengths = page.evaluate(
+        "() => window.driftDashboard.charts.run.data.map("
+        "s => s.filter(v => v !== null && Number.isFinite(v)).length)"
+    )
+    assert lengths == [512, 512, 512, 512], lengths
+    labels = page.evaluate("() => window.driftDashboard.charts.run.series.map(s => s.label)")
+    assert labels[1:] == ["raw drift", "BM-denoised", "compensated"], labels
+    ink = page.eval_on_selector("#run-chart canvas", INK_JS)
+    assert ink > 2000, f"the run chart drew only {ink} non-background pixels"
+    assert "Compensated by active version v1" in page.text_content("#run-plot-note")
+    page.locator("#run-chart").scroll_into_view_if_needed()
+    shot(page, "04-run-plot")
+
+    # 5. Table 1 of v1 equals the API's metrics: LORO median, then one fold
+    metrics = server.get(f"/v1/devices/{SERIAL}/models/1").json()["metrics"]
+    loro = metrics["axes"]["x"]["loro"]
+    page.wait_for_selector("#eval-table tbody tr[data-row='paper']")
+    assert page.text_content("#eval-version") == "v1"
+    check_table(read_eval_table(page), loro["median"])
+    page.get_by_label("Evaluation table").select_option("fold:1")
+    page.wait_for_function(
+        "() => document.querySelector('#eval-caption').textContent.includes('validation on')"
+    )
+    check_table(read_eval_table(page), loro["folds"][1]["rows"])
+    assert page.eval_on_selector("#eval-bars", INK_JS) > 1000, "the reductions chart is empty"
+    page.wait_for_function("() => window.driftDashboard.charts.sigma !== null")
+    sigma = page.evaluate("() => window.driftDashboard.charts.sigma.data")
+    assert len(sigma[0]) > 3 and all(math.isfinite(v) and v > 0 for v in sigma[0])
+    page.locator("#eval-panel").scroll_into_view_if_needed()
+    shot(page, "05-evaluation")
+
+    # 6. train a new version from the page (not activated) and see it appear
+    page.get_by_label("activate when ready").uncheck()
+    page.get_by_role("button", name="Train a new version").click()
+    page.wait_for_selector("#models-table tbody tr[data-version='2']", timeout=45_000)
+    assert "Version 2 is ready" in page.text_content("#job-status")
+    versions = server.get(f"/v1/devices/{SERIAL}/models").json()["items"]
+    assert [(v["version"], v["active"]) for v in versions] == [(2, False), (1, True)]
+    page.locator("#models-table").scroll_into_view_if_needed()
+    shot(page, "06-trained")
+
+    # 7. activate it from the page; the API reports it active
+    page.get_by_role("button", name="Activate version 2").click()
+    page.wait_for_selector("#models-table tbody tr[data-version='2'] .badge.active")
+    assert server.get(f"/v1/devices/{SERIAL}").json()["active_version"] == 2
+    assert page.get_by_role("button", name="Activate version 1").is_visible()
+    shot(page, "07-activated")
+
+    # 8. live: simulated samples go out over the WebSocket, compensated ones come back
+    page.get_by_role("button", name="Start").click()
+    page.wait_for_function(
+        "() => window.driftDashboard.live && window.driftDashboard.live.received >= 100"
+    )
+    live = page.evaluate(
+        """() => { const l = window.driftDashboard.live;
+                   return {received: l.received, nonFinite: l.nonFinite, version: l.modelVersion,
+                           values: l.comp.slice(0, l.compIdx)}; }"""
+    )
+    assert live["received"] >= 100 and live["nonFinite"] == 0
+    assert live["version"] == 2
+    assert live["values"] and all(math.isfinite(v) for v in live["values"])
+    page.get_by_role("button", name="Stop").click()
+    page.wait_for_function("() => window.driftDashboard.live.closed !== null")
+    assert page.evaluate("() => window.driftDashboard.live.closed.code") == 1000
+    assert int(page.get_attribute("#live-stats", "data-received")) >= 100
+    page.locator("#live-chart").scroll_into_view_if_needed()
+    shot(page, "08-live")
+
+    # 9. a long run is drawn from the min/max envelope (max_points=2000), never every sample
+    from models.simulate import simulate_runs
+
+    (long_run,) = simulate_runs(n_runs=1, seed=12, n_samples=6000)
+    body = {
+        "t_s": long_run.t_s.tolist(),
+        "unit": "mg",
+        "axes": {"x": long_run.axes["x"].tolist()},
+        "label": "long run",
+    }
+    assert server.post(f"/v1/devices/{SERIAL}/runs", json=body).status_code == 201
+    page.click(f"#device-list button[data-serial='{SERIAL}']")
+    page.get_by_role("button", name="Plot run long run").click()
+    page.wait_for_function(
+        "() => { const u = window.driftDashboard.charts.run;"
+        " return u && u.data.length === 6 && document.querySelector('#run-plot-name')"
+        ".textContent === 'long run'; }"
+    )
+    lengths = page.evaluate(
+        "() => window.driftDashboard.charts.run.data.map("
+        "s => s.filter(v => v !== null && Number.isFinite(v)).length)"
+    )
+    assert len(set(lengths)) == 1 and 0 < lengths[0] <= 1000, lengths
+    labels = page.evaluate("() => window.driftDashboard.charts.run.series.map(s => s.label)")
+    assert labels[1:] == [
+        "raw drift (min)",
+        "raw drift (max)",
+        "BM-denoised (approx.)",
+        "compensated (min)",
+        "compensated (max)",
+    ], labels
+    assert "min/max envelope" in page.text_content("#run-plot-note")
+    assert page.eval_on_selector("#run-chart canvas", INK_JS) > 2000
+    page.locator("#run-chart").scroll_into_view_if_needed()
+    shot(page, "09-long-run-envelope")
+
+    # 10. tablet: one column, nothing wider than the screen
+    page.set_viewport_size({"width": 820, "height": 1180})
+    page.wait_for_timeout(300)  # the charts follow the resize (debounced 150 ms)
+    overflow = page.evaluate(
+        "() => document.documentElement.scrollWidth - document.documentElement.clientWidth"
+    )
+    assert overflow <= 0, f"the page is {overflow} px wider than a tablet screen"
+    chart_width = page.evaluate("() => window.driftDashboard.charts.run.width")
+    assert chart_width <= 820
+    page.evaluate("() => window.scrollTo(0, 0)")
+    shot(page, "10-tablet")
+
+
+def test_wrong_token_shows_the_problem(page, server: Server, shot) -> None:
+    connect(page, server, "not-a-valid-token")
+    error = page.locator("#error")
+    error.wait_for(state="visible")
+    text = error.text_content()
+    assert "401 Unauthorized" in text and "unknown or revoked token" in text
+    assert "Not connected" in page.text_content("#whoami")
+    assert page.locator("#device-list button.device").count() == 0
+    shot(page, "11-wrong-token")
+
+
+def test_read_only_key_sees_no_write_controls(page, server: Server, shot) -> None:
+    token = server.create_key("viewer", "read")
+    connect(page, server, token)
+    page.wait_for_selector(f"#device-list button[data-serial='{SERIAL}']")
+    # keyboard only: prefix field → Search → the first device (ABC-1) → the next (SIM-0001)
+    page.focus("#device-q")
+    for _ in range(3):
+        page.keyboard.press("Tab")
+    assert page.evaluate("() => document.activeElement.dataset.serial") == "SIM-0001"
+    page.keyboard.press("Enter")
+    page.wait_for_selector("#models-table tbody tr[data-version]")
+    assert page.text_content("#device-serial") == SERIAL
+    assert page.locator("#train-form").is_hidden()
+    assert "models:write" in page.text_content("#train-denied")
+    assert page.locator("#models-table button.activate").count() == 0
+    page.wait_for_function(
+        "() => document.querySelector('#run-plot-note').textContent.includes('stream')"
+    )
+    assert page.evaluate("() => window.driftDashboard.charts.run.data.length") == 2  # raw only
+    # a stream with this key is refused by the service, and the page says so
+    page.get_by_role("button", name="Start").click()
+    page.locator("#error").wait_for(state="visible")
+    assert "403" in page.text_content("#error") and "stream" in page.text_content("#error")
+    shot(page, "12-read-only-key")
+
+
+def test_page_files_are_open_and_helpers_answer(server: Server) -> None:
+    """No browser needed: the page and its files need no token, nothing outside static/ is
+    served, and the two read-only endpoints the page uses answer."""
+    import httpx
+
+    page = httpx.get(server.url + "/dashboard")
+    assert page.status_code == 200 and page.headers["content-type"].startswith("text/html")
+    assert "default-src 'self'" in page.headers["content-security-policy"]
+    for path in ("app.js", "style.css", "vendor/uplot/uPlot.iife.min.js", "vendor/uplot/LICENSE"):
+        assert httpx.get(f"{server.url}/dashboard/static/{path}").status_code == 200, path
+    for path in ("../app.py", "%2e%2e/app.py", "..%2fapp.py", "nope.js"):
+        assert httpx.get(f"{server.url}/dashboard/static/{path}").status_code == 404, path
+    assert httpx.get(server.url + "/v1/whoami").status_code == 401
+    me = server.get("/v1/whoami").json()
+    assert me["name"] == "admin-token" and "admin" in me["scopes"]
+    curves = server.get(f"/v1/devices/{SERIAL}/models/1/sigma-curve").json()
+    x = curves["axes"]["x"]
+    assert x["searched"] and len(x["sigma"]) == len(x["mse"]) > 3
+    params = server.get(f"/v1/devices/{SERIAL}/models/1").json()["params"]
+    assert x["sigma_chosen"] == pytest.approx(params["sigma_per_axis"]["x"])
+    assert server.get(f"/v1/devices/{SERIAL}/models/99/sigma-curve").status_code == 404

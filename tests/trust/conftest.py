@@ -1,0 +1,295 @@
+"""Trust tests (issue 6): fixtures for real processes, throwaway databases, and a tally.
+
+Every test counts what it tried and what happened through the `tally` fixture; the counts
+are printed at the end of the session ("trust tally") and, when DRIFT_TRUST_REPORT names a
+file, written there as JSON.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import uuid
+from collections import defaultdict
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+from sqlalchemy import create_engine, text
+from sqlalchemy.engine import make_url
+
+from tests.conftest import ADMIN_TOKEN, DEFAULT_PG_URL, drift_command, free_port
+
+ADMIN = {"Authorization": f"Bearer {ADMIN_TOKEN}"}
+PG_BIN = Path(os.environ.get("DRIFT_TEST_PG_BIN", "/usr/lib/postgresql/15/bin"))
+
+# ------------------------------------------------------------------------------- tally
+
+_TALLY: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
+
+
+class Tally:
+    """tally(kind, outcome, n=1): count `n` inputs/faults of `kind` that ended in `outcome`."""
+
+    def __call__(self, kind: str, outcome: str, n: int = 1) -> None:
+        _TALLY[kind][outcome] += n
+
+    def get(self, kind: str, outcome: str) -> int:
+        return _TALLY.get(kind, {}).get(outcome, 0)
+
+
+@pytest.fixture(scope="session")
+def tally() -> Tally:
+    return Tally()
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config) -> None:
+    if not _TALLY:
+        return
+    tr = terminalreporter
+    tr.section("trust tally (inputs tried / faults injected → outcomes)")
+    for kind in sorted(_TALLY):
+        outcomes = ", ".join(f"{o}={n}" for o, n in sorted(_TALLY[kind].items()))
+        total = sum(_TALLY[kind].values())
+        tr.write_line(f"{kind:<44} total={total:<6} {outcomes}")
+    path = os.environ.get("DRIFT_TRUST_REPORT")
+    if path:
+        Path(path).write_text(json.dumps(_TALLY, indent=2, sort_keys=True))
+
+
+# ---------------------------------------------------------------------------- processes
+
+
+def wait_until(predicate: Callable[[], object], timeout: float, what: str, step: float = 0.05):
+    """Poll `predicate` until it returns something truthy; AssertionError after `timeout`."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(step)
+
+
+class Proc:
+    """A `drift serve` or `drift worker` child process with its log file."""
+
+    def __init__(self, args: list[str], env: dict[str, str], log_path: Path, url: str | None):
+        self.args, self.env, self.log_path, self.url = args, env, log_path, url
+        self._log = open(log_path, "ab")  # noqa: SIM115 - closed in stop()
+        self.proc = subprocess.Popen(
+            [*drift_command(), *args], env=env, stdout=self._log, stderr=subprocess.STDOUT
+        )
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def log(self) -> str:
+        return self.log_path.read_text(errors="replace")
+
+    def wait_healthy(self, timeout: float = 40.0) -> None:
+        def healthy() -> bool:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"{self.args} exited {self.proc.returncode}:\n{self.log()}")
+            try:
+                return httpx.get(self.url + "/healthz", timeout=1).status_code == 200
+            except httpx.HTTPError:
+                return False
+
+        wait_until(healthy, timeout, f"{self.args} to become healthy", step=0.1)
+
+    def signal(self, sig: int) -> None:
+        if self.proc.poll() is None:
+            os.kill(self.proc.pid, sig)
+
+    def stop(self, timeout: float = 15.0) -> int | None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._log.close()
+        return self.proc.returncode
+
+
+@pytest.fixture
+def procs(tmp_path) -> Iterator[Callable[..., Proc]]:
+    """procs("serve"|"worker", database_url, **settings) -> a started Proc (stopped at the end).
+
+    Settings are given as DRIFT_* names without the prefix, e.g. job_lease_s=2.
+    """
+    started: list[Proc] = []
+
+    def start(kind: str, database_url: str, *, wait: bool = True, **settings) -> Proc:
+        env = {
+            **os.environ,
+            "DRIFT_DATABASE_URL": database_url,
+            "DRIFT_ADMIN_TOKEN": ADMIN_TOKEN,
+            "DRIFT_LOG_LEVEL": "INFO",
+            "PYTHONUNBUFFERED": "1",
+        }
+        env.update({f"DRIFT_{k.upper()}": str(v) for k, v in settings.items()})
+        n = len(started)
+        if kind == "serve":
+            port = free_port()
+            proc = Proc(
+                ["serve", "--host", "127.0.0.1", "--port", str(port)],
+                env,
+                tmp_path / f"serve{n}.log",
+                f"http://127.0.0.1:{port}",
+            )
+        else:
+            proc = Proc(["worker"], env, tmp_path / f"worker{n}.log", None)
+        started.append(proc)
+        if wait and kind == "serve":
+            proc.wait_healthy()
+        return proc
+
+    yield start
+    for proc in reversed(started):
+        proc.stop()
+
+
+# ---------------------------------------------------------------------------- databases
+
+
+def _pg_admin_engine():
+    base = make_url(os.environ.get("DRIFT_TEST_POSTGRES_URL", DEFAULT_PG_URL))
+    return base, create_engine(
+        base, isolation_level="AUTOCOMMIT", connect_args={"connect_timeout": 3}
+    )
+
+
+@pytest.fixture
+def pg_url() -> Iterator[str]:
+    """A fresh, migrated database on the shared PostgreSQL, dropped afterwards."""
+    from service.db import upgrade
+
+    base, admin = _pg_admin_engine()
+    name = f"drift_trust_{uuid.uuid4().hex[:10]}"
+    try:
+        with admin.connect() as connection:
+            connection.execute(text(f'CREATE DATABASE "{name}"'))
+    except Exception as exc:
+        if os.environ.get("CI"):
+            pytest.fail(f"PostgreSQL required in CI: {exc}")
+        print(f"\nskipping: PostgreSQL unavailable: {exc}", file=sys.stderr)
+        pytest.skip(f"PostgreSQL unavailable: {type(exc).__name__}")
+    url = base.set(database=name).render_as_string(hide_password=False)
+    upgrade(url)
+    try:
+        yield url
+    finally:
+        with admin.connect() as connection:
+            connection.execute(text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
+        admin.dispose()
+
+
+@pytest.fixture
+def sqlite_url(tmp_path) -> str:
+    return f"sqlite:///{tmp_path / 'trust.db'}"
+
+
+class PgCluster:
+    """A throwaway PostgreSQL cluster of our own (initdb + pg_ctl, run as `postgres`)."""
+
+    def __init__(self, root: Path, port: int) -> None:
+        self.root, self.port = root, port
+        self.data = root / "data"
+        self.logfile = root / "pg.log"
+        self.url = f"postgresql+psycopg://postgres@127.0.0.1:{port}/postgres"
+
+    def _run(self, *args: str, check: bool = True) -> subprocess.CompletedProcess:
+        cmd = [str(a) for a in args]
+        if os.geteuid() == 0:
+            cmd = ["runuser", "-u", "postgres", "--", *cmd]
+        return subprocess.run(cmd, check=check, capture_output=True, text=True, timeout=60)
+
+    def init(self) -> None:
+        self._run(PG_BIN / "initdb", "-D", self.data, "-U", "postgres", "--auth=trust", "-E", "UTF8")
+
+    def start(self) -> None:
+        self._run(
+            PG_BIN / "pg_ctl", "-D", self.data, "-l", self.logfile, "-w", "-t", "30",
+            "-o", f"-p {self.port} -c listen_addresses=127.0.0.1 -k {self.root} "
+            "-c fsync=off -c max_connections=200",
+            "start",
+        )  # fmt: skip
+
+    def stop(self, mode: str = "fast") -> None:
+        self._run(PG_BIN / "pg_ctl", "-D", self.data, "-m", mode, "-w", "-t", "30", "stop",
+                  check=False)  # fmt: skip
+
+    def running(self) -> bool:
+        return self._run(PG_BIN / "pg_ctl", "-D", self.data, "status", check=False).returncode == 0
+
+
+@pytest.fixture
+def own_pg() -> Iterator[PgCluster]:
+    """Our own PostgreSQL cluster on a free port (skipped when the binaries are absent)."""
+    if not (PG_BIN / "initdb").exists() or not (PG_BIN / "pg_ctl").exists():
+        print(f"\nskipping: no PostgreSQL binaries in {PG_BIN}", file=sys.stderr)
+        pytest.skip(f"no initdb/pg_ctl in {PG_BIN}")
+    if os.geteuid() == 0 and not shutil.which("runuser"):
+        pytest.skip("running as root without runuser: cannot start postgres")
+    root = Path(tempfile.mkdtemp(prefix="drift-pg-"))
+    if os.geteuid() == 0:
+        shutil.chown(root, "postgres", "postgres")
+    cluster = PgCluster(root, free_port())
+    try:
+        cluster.init()
+        cluster.start()
+        yield cluster
+    finally:
+        if cluster.running():
+            cluster.stop("immediate")
+        shutil.rmtree(root, ignore_errors=True)
+
+
+# ------------------------------------------------------------------ one shared live server
+
+OWN, OTHER = "LINE3-001", "OTHER-001"
+
+
+@pytest.fixture(scope="module")
+def trained_server(tmp_path_factory) -> Iterator[Proc]:
+    """A real `drift serve` (SQLite, in-process worker) with two trained devices (x, y):
+    `LINE3-001` and `OTHER-001`. Module-scoped; the log must hold no traceback."""
+    from tests.trust.helpers import seed_runs, train
+
+    tmp = tmp_path_factory.mktemp("served")
+    port = free_port()
+    env = {
+        **os.environ,
+        "DRIFT_DATABASE_URL": f"sqlite:///{tmp / 'served.db'}",
+        "DRIFT_ADMIN_TOKEN": ADMIN_TOKEN,
+        "PYTHONUNBUFFERED": "1",
+    }
+    proc = Proc(
+        ["serve", "--host", "127.0.0.1", "--port", str(port)],
+        env,
+        tmp / "serve.log",
+        f"http://127.0.0.1:{port}",
+    )
+    proc.db_url = env["DRIFT_DATABASE_URL"]
+    try:
+        proc.wait_healthy()
+        for serial in (OWN, OTHER):
+            seed_runs(proc.url, serial)
+            assert train(proc.url, serial)["status"] == "succeeded"
+        yield proc
+    finally:
+        proc.stop()
+    log = proc.log()
+    assert "Traceback" not in log, log[-4000:]
