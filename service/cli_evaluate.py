@@ -16,7 +16,6 @@ JSON with --json) to stdout. The numbers are printed as measured, nothing is cla
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import sys
 from pathlib import Path
@@ -24,13 +23,9 @@ from pathlib import Path
 import numpy as np
 
 from models import evaluation
-from models.drift import Run
+from models.drift import AXES, Run
 from models.units import to_mg
-
-AXES = ("x", "y", "z")
-_SUFFIX_UNITS = {"g": "g", "mg": "mg", "ms2": "m/s2", "mps2": "m/s2", "m/s2": "m/s2", "lsb": "lsb"}
-_TEMP_COLUMNS = ("temp_c", "temperature_c", "temp", "temperature", "t_c")
-_TIME_COLUMNS = ("t_s", "t", "time_s", "time")
+from service.recordings import read_recording
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -77,65 +72,26 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 # --------------------------------------------------------------------------- inputs
 
 
-def _axis_columns(header: list[str], unit: str | None) -> dict[str, tuple[str, str]]:
-    """axis -> (column, unit) for the axis columns present in `header`."""
-    out = {}
-    for axis in AXES:
-        for col in header:
-            name = col.strip().lower()
-            if name == axis:
-                if unit is None:
-                    raise ValueError(f"column {col!r} has no unit suffix: give --unit")
-                out[axis] = (col, unit)
-                break
-            for prefix in (f"{axis}_", f"a{axis}_", f"acc_{axis}_", f"accel_{axis}_"):
-                if name.startswith(prefix) and name[len(prefix) :] in _SUFFIX_UNITS:
-                    out[axis] = (col, unit or _SUFFIX_UNITS[name[len(prefix) :]])
-                    break
-            if axis in out:
-                break
-    return out
-
-
 def read_csv_run(path: str | Path, unit: str | None = None, lsb_per_g: float | None = None):
     """One run from a CSV file. Returns (Run, info) with the nominal reference per axis."""
-    path = Path(path)
-    with path.open(newline="") as fh:
-        header = next(csv.reader(fh))
-    data = np.loadtxt(path, delimiter=",", skiprows=1, dtype=np.float64, ndmin=2)
-    lower = [h.strip().lower() for h in header]
-    tcol = next((lower.index(c) for c in _TIME_COLUMNS if c in lower), None)
-    if tcol is None:
-        raise ValueError(f"{path.name}: no time column ({', '.join(_TIME_COLUMNS)})")
-    axcols = _axis_columns(header, unit)
-    if not axcols:
-        raise ValueError(f"{path.name}: no axis columns (x, y, z or ax_g, ay_g, az_g)")
-    t = data[:, tcol]
-    keep = np.concatenate([[True], np.diff(t) > 0])
-    dropped = int((~keep).sum())
-    t = t[keep]
-    axes, ref, units = {}, {}, {}
-    for axis, (col, u) in axcols.items():
-        mg = to_mg(data[keep, header.index(col)], u, lsb_per_g)
-        axes[axis] = mg
-        ref[axis] = float(np.round(np.mean(mg) / 1000.0) * 1000.0) + 0.0
-        units[axis] = u
-    temp = None
-    for c in _TEMP_COLUMNS:
-        if c in lower:
-            temp = data[keep, lower.index(c)]
-            break
-    run = Run(t_s=t, axes=axes, reference_mg=ref, temperature_c=temp, run_id=path.stem)
+    rec = read_recording(path, unit)
+    axes = {axis: to_mg(v, rec.units[axis], lsb_per_g) for axis, v in rec.axes.items()}
+    # The nominal input of a level rig: the mean rounded to the nearest whole g.
+    ref = {axis: float(np.round(np.mean(mg) / 1000.0) * 1000.0) + 0.0 for axis, mg in axes.items()}
+    t = rec.t_s
+    run = Run(
+        t_s=t, axes=axes, reference_mg=ref, temperature_c=rec.temperature_c, run_id=rec.path.stem
+    )
     info = {
-        "file": str(path),
-        "run_id": path.stem,
+        "file": str(rec.path),
+        "run_id": rec.path.stem,
         "n_samples": int(len(t)),
         "duration_s": float(t[-1] - t[0]),
-        "units": units,
+        "units": dict(rec.units),
         "reference_mg": ref,
         "reference_rule": "nominal input: the run's mean rounded to the nearest whole g",
-        "dropped_non_increasing_samples": dropped,
-        "has_temperature": temp is not None,
+        "dropped_non_increasing_samples": rec.dropped,
+        "has_temperature": rec.temperature_c is not None,
     }
     return run, info
 

@@ -11,7 +11,6 @@ https://) or the full stream URL.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import sys
 import time
@@ -20,9 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-AXIS_NAMES = {"x": "x", "y": "y", "z": "z", "ax_g": "x", "ay_g": "y", "az_g": "z"}
-TIME_NAMES = ("t_s", "t", "time_s")
-TEMP_NAMES = ("temp_c", "temperature_c")
+from service.recordings import read_recording
 
 
 @dataclass
@@ -36,23 +33,9 @@ class Replay:
 
 
 def read_csv(path: Path) -> Replay:
-    """Read a replay CSV (see the module docstring)."""
-    with open(path, newline="") as fh:
-        header = [h.strip() for h in next(csv.reader(fh))]
-    data = np.loadtxt(path, delimiter=",", skiprows=1, dtype=np.float64, ndmin=2)
-    if data.shape[1] != len(header):
-        raise ValueError(f"{path}: {data.shape[1]} columns for a header of {len(header)}")
-    columns = {name: data[:, i] for i, name in enumerate(header)}
-    t_name = next((n for n in TIME_NAMES if n in columns), None)
-    if t_name is None:
-        raise ValueError(f"{path}: no time column (one of {', '.join(TIME_NAMES)})")
-    axes = {AXIS_NAMES[n]: columns[n] for n in header if n in AXIS_NAMES}
-    if not axes:
-        raise ValueError(f"{path}: no axis column (x, y, z or ax_g, ay_g, az_g)")
-    temp_name = next((n for n in TEMP_NAMES if n in columns), None)
-    hint = "g" if any(n.endswith("_g") for n in header if n in AXIS_NAMES) else "mg"
-    ordered = {a: axes[a] for a in ("x", "y", "z") if a in axes}
-    return Replay(columns[t_name], ordered, columns[temp_name] if temp_name else None, hint)
+    """Read a replay CSV (see the module docstring); axes without a unit suffix are mg."""
+    rec = read_recording(path, default_unit="mg")
+    return Replay(rec.t_s, rec.axes, rec.temperature_c, rec.single_unit())
 
 
 def stream_url(url: str, serial: str) -> str:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import socket
@@ -182,16 +183,22 @@ def drift_command() -> list[str]:
     return [found] if found else [sys.executable, "-m", "service.cli"]
 
 
-@pytest.fixture
-def live_server(tmp_path) -> Iterator[str]:
-    """A real `drift serve` process on a free port with a temporary SQLite DB; yields its URL."""
+@contextlib.contextmanager
+def drift_serve_process(workdir: Path, extra_env: dict | None = None) -> Iterator[dict]:
+    """A real `drift serve` on a free port with a SQLite DB in `workdir`, until healthy.
+
+    Yields {"url", "database_url", "env", "log_path"}; the process is stopped on exit.
+    """
     port = free_port()
+    database_url = f"sqlite:///{workdir / 'live.db'}"
     env = {
         **os.environ,
-        "DRIFT_DATABASE_URL": f"sqlite:///{tmp_path / 'live.db'}",
+        "DRIFT_DATABASE_URL": database_url,
         "DRIFT_ADMIN_TOKEN": ADMIN_TOKEN,
+        **(extra_env or {}),
     }
-    log = open(tmp_path / "serve.log", "wb")  # noqa: SIM115 - closed below
+    log_path = workdir / "serve.log"
+    log = open(log_path, "wb")  # noqa: SIM115 - closed below
     proc = subprocess.Popen(
         [*drift_command(), "serve", "--host", "127.0.0.1", "--port", str(port)],
         env=env,
@@ -205,7 +212,7 @@ def live_server(tmp_path) -> Iterator[str]:
             if proc.poll() is not None:
                 raise RuntimeError(
                     f"drift serve exited with {proc.returncode}:\n"
-                    + (tmp_path / "serve.log").read_text(errors="replace")
+                    + log_path.read_text(errors="replace")
                 )
             try:
                 if httpx.get(url + "/healthz", timeout=1).status_code == 200:
@@ -215,7 +222,7 @@ def live_server(tmp_path) -> Iterator[str]:
             if time.monotonic() > deadline:
                 raise RuntimeError("drift serve did not become healthy within 30 s")
             time.sleep(0.1)
-        yield url
+        yield {"url": url, "database_url": database_url, "env": env, "log_path": log_path}
     finally:
         proc.terminate()
         try:
@@ -224,3 +231,10 @@ def live_server(tmp_path) -> Iterator[str]:
             proc.kill()
             proc.wait()
         log.close()
+
+
+@pytest.fixture
+def live_server(tmp_path) -> Iterator[str]:
+    """A real `drift serve` process on a free port with a temporary SQLite DB; yields its URL."""
+    with drift_serve_process(tmp_path) as server:
+        yield server["url"]

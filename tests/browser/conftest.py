@@ -11,7 +11,6 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,7 +18,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.conftest import ADMIN_TOKEN, drift_command, free_port
+from tests.conftest import ADMIN_TOKEN, drift_command, drift_serve_process
 
 CHROMIUM = Path(os.environ.get("DRIFT_TEST_CHROMIUM", "/usr/bin/chromium"))
 CHROMIUM_ARGS = [
@@ -92,44 +91,13 @@ class Server:
 @pytest.fixture(scope="module")
 def server(tmp_path_factory) -> Iterator[Server]:
     """`drift serve` on a free port with a temporary SQLite DB and DRIFT_ADMIN_TOKEN."""
-    tmp = tmp_path_factory.mktemp("dashboard")
-    port = free_port()
-    db_url = f"sqlite:///{tmp / 'live.db'}"
-    env = {**os.environ, "DRIFT_DATABASE_URL": db_url, "DRIFT_ADMIN_TOKEN": ADMIN_TOKEN}
-    log_path = tmp / "serve.log"
-    log = open(log_path, "wb")  # noqa: SIM115 - closed below
-    proc = subprocess.Popen(
-        [*drift_command(), "serve", "--host", "127.0.0.1", "--port", str(port)],
-        env=env,
-        stdout=log,
-        stderr=subprocess.STDOUT,
-    )
-    url = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + 30
-        while True:
-            if proc.poll() is not None:
-                raise RuntimeError(
-                    f"drift serve exited with {proc.returncode}:\n"
-                    + log_path.read_text(errors="replace")
-                )
-            try:
-                if httpx.get(url + "/healthz", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if time.monotonic() > deadline:
-                raise RuntimeError("drift serve did not become healthy within 30 s")
-            time.sleep(0.1)
-        yield Server(url=url, database_url=db_url, env=env, log_path=log_path)
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-        log.close()
+    with drift_serve_process(tmp_path_factory.mktemp("dashboard")) as proc:
+        yield Server(
+            url=proc["url"],
+            database_url=proc["database_url"],
+            env=proc["env"],
+            log_path=proc["log_path"],
+        )
 
 
 def _run_body(run, label: str) -> dict:
