@@ -140,15 +140,7 @@ class DriftModel:
                 drift = run.drift(axis)
                 target = drift
                 if self.denoise:
-                    res = wp_denoise(
-                        drift,
-                        wavelet=self.wavelet,
-                        level=self.level,
-                        alpha=self.alpha,
-                        mode=self.mode,
-                        best_basis=self.best_basis,
-                        threshold=self.threshold,
-                    )
+                    res = wp_denoise(drift, **self._denoiser_params())
                     target = res.signal
                     thresholds.append(np.asarray(res.threshold, dtype=np.float64))
                     noise.append(float(res.sigma))
@@ -335,16 +327,18 @@ class DriftModel:
         threshold = self.threshold_[axis]
         if isinstance(threshold, list):
             threshold = np.asarray(threshold, dtype=np.float64)
-        return wp_denoise(
-            x,
-            wavelet=self.wavelet,
-            level=self.level,
-            alpha=self.alpha,
-            mode=self.mode,
-            best_basis=self.best_basis,
-            threshold=self.threshold,
-            threshold_value=threshold,
-        ).signal
+        return wp_denoise(x, **self._denoiser_params(), threshold_value=threshold).signal
+
+    def _denoiser_params(self) -> dict:
+        """The parameters of `wp_denoise` that this model was configured with."""
+        return {
+            "wavelet": self.wavelet,
+            "level": self.level,
+            "alpha": self.alpha,
+            "mode": self.mode,
+            "best_basis": self.best_basis,
+            "threshold": self.threshold,
+        }
 
     def extrapolating(self, axis: str, t_s, temperature_c=None) -> np.ndarray:
         """True where a query lies outside the training range (prediction tends to the
