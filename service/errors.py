@@ -195,6 +195,11 @@ PROBLEM_SCHEMA: dict[str, Any] = {
     },
 }
 _PROBLEM_REF = {"$ref": "#/components/schemas/Problem"}
+_AUTH_RESPONSES = {
+    "401": "No token, or an unknown or revoked one",
+    "403": "The key lacks the scope, or is bound to other serials",
+    "429": "Rate limit of the key exceeded (`Retry-After` says when to retry)",
+}
 _PROBLEM_CONTENT = {PROBLEM_JSON: {"schema": _PROBLEM_REF}}
 
 
@@ -209,11 +214,22 @@ def document_problems(schema: dict[str, Any]) -> dict[str, Any]:
     components["Problem"] = PROBLEM_SCHEMA
     for name in ("HTTPValidationError", "ValidationError"):
         components.pop(name, None)
-    for path_item in schema.get("paths", {}).values():
+    schema["components"].setdefault("securitySchemes", {})["bearer"] = {
+        "type": "http",
+        "scheme": "bearer",
+        "description": "An API key: `Authorization: Bearer <token>` (API.md, Rules).",
+    }
+    for path, path_item in schema.get("paths", {}).items():
         for operation in path_item.values():
             if not isinstance(operation, dict) or "responses" not in operation:
                 continue
             responses = operation["responses"]
+            if path.startswith("/v1/"):  # every /v1 route needs a key (API.md, Rules)
+                operation.setdefault("security", [{"bearer": []}])
+                for status, description in _AUTH_RESPONSES.items():
+                    responses.setdefault(status, {"description": description})
+                if "{" in path:
+                    responses.setdefault("404", {"description": "No such resource"})
             for status, response in list(responses.items()):
                 if status[:1] in ("4", "5"):
                     response["content"] = dict(_PROBLEM_CONTENT)
