@@ -51,6 +51,16 @@ class LoadedModel:
         return bool(self.model.has_temperature_)
 
 
+def _revoked_keys(session, key_ids: list[int]) -> set[int]:
+    """The ids among `key_ids` of keys that are revoked."""
+    from sqlalchemy import select
+
+    from service.tables import ApiKey
+
+    stmt = select(ApiKey.id).where(ApiKey.id.in_(key_ids), ApiKey.revoked_at.is_not(None))
+    return set(session.scalars(stmt))
+
+
 class ModelCache:
     """LRU of loaded models plus the active version of watched serials."""
 
@@ -63,6 +73,8 @@ class ModelCache:
         self._load_locks: dict[tuple[str, int], threading.Lock] = {}
         self._active: dict[str, int | None] = {}
         self._watchers: Counter[str] = Counter()
+        self._keys: Counter[int] = Counter()  # API key ids behind open streams
+        self._revoked: set[int] = set()  # ... of which these were revoked
         self._task: asyncio.Task | None = None
         self.loads = 0  # artifacts loaded from the database (for tests and logs)
 
@@ -139,6 +151,22 @@ class ModelCache:
                 del self._watchers[serial]
                 self._active.pop(serial, None)
 
+    def watch_key(self, key_id: int) -> None:
+        """A stream opened with key `key_id`: the poller checks whether it gets revoked."""
+        with self._lock:
+            self._keys[key_id] += 1
+
+    def unwatch_key(self, key_id: int) -> None:
+        with self._lock:
+            self._keys[key_id] -= 1
+            if self._keys[key_id] <= 0:
+                del self._keys[key_id]
+                self._revoked.discard(key_id)
+
+    def is_revoked(self, key_id: int | None) -> bool:
+        """True once the poller saw key `key_id` revoked (no I/O)."""
+        return key_id in self._revoked
+
     def watched(self) -> list[str]:
         with self._lock:
             return list(self._watchers)
@@ -157,10 +185,17 @@ class ModelCache:
     def refresh_active(self) -> None:
         """Read `devices.active_version` of the watched serials (blocking)."""
         serials = self.watched()
-        if not serials:
+        with self._lock:
+            keys = [k for k in self._keys if k not in self._revoked]
+        if not serials and not keys:
             return
         with session_scope(self.factory) as session:
-            found = queries.active_versions(session, serials)
+            found = queries.active_versions(session, serials) if serials else {}
+            revoked = _revoked_keys(session, keys) if keys else set()
+        if revoked:
+            with self._lock:
+                self._revoked |= {k for k in revoked if k in self._keys}
+            log.info("keys revoked, their streams close: key_ids=%s", sorted(revoked))
         with self._lock:
             for serial, active in found.items():
                 if serial in self._watchers and self._active.get(serial) != active:
@@ -174,8 +209,17 @@ class ModelCache:
             await asyncio.sleep(self.poll_s)
             try:
                 await anyio.to_thread.run_sync(self.refresh_active)
-            except Exception:
-                log.exception("activation poll failed")
+            except Exception as exc:  # the poller outlives database outages
+                from service.errors import is_outage
+
+                if is_outage(exc):
+                    log.warning(
+                        "activation poll failed (database unavailable; streams keep their "
+                        "cached models): %s",
+                        str(exc).splitlines()[0] if str(exc) else type(exc).__name__,
+                    )
+                else:
+                    log.exception("activation poll failed")
 
     async def start(self) -> None:
         """Start the activation poller (on the running event loop)."""

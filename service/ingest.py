@@ -306,10 +306,16 @@ def _upload_from_arrays(fields: dict[str, Any]) -> RunUpload:
 # --- storage -----------------------------------------------------------------------------
 
 
+#: Bytes of an array deflated to decide whether deflating it pays. 64 KiB decides like
+#: 1 MiB did on measured data (sample-size ratios agree within 0.03; the bar is 0.9) for a
+#: sixteenth of the cost: the trial was a fifth of the upload's CPU (issue 5 profile).
+DEFLATE_SAMPLE_BYTES = 1 << 16
+
+
 def _deflate_pays(raw: bytes) -> bool:
     """True when deflate shrinks a sample of `raw` by more than 10 % (noise-like floats
     barely compress, and deflating them would dominate the upload time)."""
-    sample = raw[: 1 << 20]
+    sample = raw[:DEFLATE_SAMPLE_BYTES]
     return len(zlib.compress(sample, 1)) < 0.9 * len(sample)
 
 

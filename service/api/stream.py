@@ -23,6 +23,7 @@ import asyncio
 import contextlib
 import json
 import logging
+import math
 import threading
 import time
 from collections import Counter
@@ -40,8 +41,13 @@ from service.api.compensate import resolve_model
 from service.auth import SERIAL_RE, authenticate, bearer_token
 from service.cache import LoadedModel
 from service.db import session_scope
-from service.errors import ProblemError
+from service.errors import ProblemError, is_outage
 from service.schemas.stream import StartMessage
+
+try:  # a fast JSON codec for the data frames; the standard library otherwise
+    import orjson
+except ImportError:  # pragma: no cover
+    orjson = None
 
 log = logging.getLogger(__name__)
 router = APIRouter(tags=["compensation"])
@@ -49,8 +55,12 @@ router = APIRouter(tags=["compensation"])
 #: Seconds a client has to send its start message.
 START_TIMEOUT_S = 30.0
 #: Frames up to this many samples (denoise off) are compensated on the event loop; bigger
-#: ones, and every denoised frame, in a worker thread.
+#: ones in a worker thread.
 INLINE_SAMPLES = 4096
+#: Denoised frames (causal, lag) up to this many samples too: their window is at most
+#: 2 G + 1024 samples, well under a millisecond of work, and the hop to a thread (plus the
+#: GIL handover) cost more than the denoising itself (bench/bench_load.py, issue 5).
+INLINE_DENOISED_SAMPLES = 1024
 
 CLOSE_NORMAL, CLOSE_UNSUPPORTED, CLOSE_INVALID = 1000, 1003, 1007
 CLOSE_POLICY, CLOSE_TOO_BIG, CLOSE_OVERLOADED = 1008, 1009, 1013
@@ -105,6 +115,7 @@ class _Stream:
         self.metrics = getattr(self.app.state, "metrics", None)
         self.max_frame = int(self.settings.max_ws_frame_bytes)
         self.key_name: str | None = None
+        self.key_id: int | None = None
         self.watching = False
         self.loaded: LoadedModel | None = None
         self.sc: StreamCompensator | None = None
@@ -179,12 +190,23 @@ class _Stream:
             loc = ".".join(str(p) for p in first["loc"])
             raise _invalid(f"invalid start message: {loc}: {first['msg']}") from exc
         token = bearer_token(self.ws.headers.get("authorization")) or start.token
-        loaded, active, key_name = await anyio.to_thread.run_sync(self._resolve, token, start)
+        try:
+            loaded, active, key_name = await anyio.to_thread.run_sync(self._resolve, token, start)
+        except Exception as exc:
+            if not is_outage(exc):
+                raise
+            log.warning("stream refused: serial=%s: database unavailable: %s", self.serial, exc)
+            raise _Close(
+                CLOSE_OVERLOADED, 503, "the database is unreachable; try again later"
+            ) from exc
         if not self.registry.try_open(
             key_name, self.settings.max_streams, self.settings.max_streams_per_key
         ):
             raise _Close(CLOSE_OVERLOADED, 503, "too many open streams; try again later")
         self.key_name = key_name
+        if key_name.startswith("id:"):  # a stored key (not the admin token): watch for revocation
+            self.key_id = int(key_name[3:])
+            self.cache.watch_key(self.key_id)
         if self.metrics is not None:
             self.metrics.streams_open.inc()
         self.pinned = start.version is not None
@@ -257,6 +279,9 @@ class _Stream:
         if self.watching:
             self.cache.unwatch(self.serial)
             self.watching = False
+        if self.key_id is not None:
+            self.cache.unwatch_key(self.key_id)
+            self.key_id = None
 
     # ----------------------------------------------------------------- I/O
 
@@ -284,7 +309,7 @@ class _Stream:
 
     def _parse_json(self, text: str) -> dict:
         try:
-            message = json.loads(text)
+            message = _loads(text)
         except ValueError as exc:
             raise _invalid(f"invalid JSON: {exc}") from exc
         if not isinstance(message, dict):
@@ -311,7 +336,10 @@ class _Stream:
         return seq
 
     async def _maybe_switch(self) -> None:
-        """Switch to a newly activated version at this frame boundary."""
+        """Switch to a newly activated version at this frame boundary (and end the stream
+        when its key was revoked since it started)."""
+        if self.key_id is not None and self.cache.is_revoked(self.key_id):
+            raise _Close(CLOSE_POLICY, 401, "the key of this stream was revoked")
         if self.pinned:
             return
         active = self.cache.active_version(self.serial)
@@ -347,7 +375,8 @@ class _Stream:
         n = len(t)
         started = time.perf_counter()
         try:
-            if self.start.denoise == "off" and n <= INLINE_SAMPLES:
+            limit = INLINE_SAMPLES if self.start.denoise == "off" else INLINE_DENOISED_SAMPLES
+            if n <= limit:
                 out = self.sc.push(t, values_mg, temperature_c=temperature)
             else:
                 out = await anyio.to_thread.run_sync(
@@ -443,10 +472,23 @@ class _Stream:
             "model_version": self.loaded.version,
             "t_s": np.asarray(out.t_s, dtype=np.float64).tolist(),
         }
+        finite = True
         for axis in self.start.axes:
             values = out.axes.get(axis)
-            message[axis] = [] if values is None else self._from_mg(values).tolist()
-        await self._send_json(message)
+            if values is None:
+                message[axis] = []
+                continue
+            values = self._from_mg(values)
+            finite = finite and math.isfinite(np.add.reduce(values, axis=None))
+            message[axis] = values.tolist()
+        if orjson is None or not finite:  # orjson writes null for inf/NaN, json Infinity
+            await self._send_json(message)
+            return
+        if self.ws.application_state != WebSocketState.CONNECTED:
+            return
+        with contextlib.suppress(WebSocketDisconnect, RuntimeError, OSError):
+            # the same numbers as json.dumps (shortest round-trip repr), ~20× faster
+            await self.ws.send_text(orjson.dumps(message).decode())
 
     async def _send_out_binary(self, seq: int, out: StreamOutput) -> None:
         n = len(out.t_s)
@@ -461,6 +503,17 @@ class _Stream:
                 block[:, i + 1] = self._from_mg(out.axes[axis])
         with contextlib.suppress(WebSocketDisconnect, RuntimeError, OSError):
             await self.ws.send_bytes(buf.tobytes())
+
+
+def _loads(text: str) -> Any:
+    """json.loads, through orjson when it accepts the text (the same values; anything it
+    refuses, e.g. NaN literals or huge integers, goes to json.loads, errors included)."""
+    if orjson is not None:
+        try:
+            return orjson.loads(text)
+        except orjson.JSONDecodeError:
+            pass
+    return json.loads(text)
 
 
 @router.websocket("/v1/devices/{serial}/stream")

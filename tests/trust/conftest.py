@@ -217,19 +217,30 @@ class PgCluster:
         return subprocess.run(cmd, check=check, capture_output=True, text=True, timeout=60)
 
     def init(self) -> None:
-        self._run(PG_BIN / "initdb", "-D", self.data, "-U", "postgres", "--auth=trust", "-E", "UTF8")
+        self._run(
+            PG_BIN / "initdb", "-D", self.data, "-U", "postgres", "--auth=trust", "-E", "UTF8"
+        )
 
     def start(self) -> None:
         self._run(
-            PG_BIN / "pg_ctl", "-D", self.data, "-l", self.logfile, "-w", "-t", "30",
-            "-o", f"-p {self.port} -c listen_addresses=127.0.0.1 -k {self.root} "
+            PG_BIN / "pg_ctl",
+            "-D",
+            self.data,
+            "-l",
+            self.logfile,
+            "-w",
+            "-t",
+            "30",
+            "-o",
+            f"-p {self.port} -c listen_addresses=127.0.0.1 -k {self.root} "
             "-c fsync=off -c max_connections=200",
             "start",
-        )  # fmt: skip
+        )
 
     def stop(self, mode: str = "fast") -> None:
-        self._run(PG_BIN / "pg_ctl", "-D", self.data, "-m", mode, "-w", "-t", "30", "stop",
-                  check=False)  # fmt: skip
+        self._run(
+            PG_BIN / "pg_ctl", "-D", self.data, "-m", mode, "-w", "-t", "30", "stop", check=False
+        )
 
     def running(self) -> bool:
         return self._run(PG_BIN / "pg_ctl", "-D", self.data, "status", check=False).returncode == 0

@@ -48,7 +48,9 @@ def devices(client, monkeypatch):
     with client.app.state.session_factory() as session:
         for serial in info:
             info[serial]["job_id"] = session.scalar(
-                select(Job.id).join(Device, Device.id == Job.device_id).where(Device.serial == serial)
+                select(Job.id)
+                .join(Device, Device.id == Job.device_id)
+                .where(Device.serial == serial)
             )
     return info
 
@@ -163,13 +165,21 @@ def test_revoked_key_stops_at_once_on_every_replica(client, settings, make_key, 
     from service.tables import ApiKey
 
     token = make_key(["read", "stream"], name="soon-revoked")
-    with TestClient(create_app(settings)) as replica:
+    with (
+        TestClient(create_app(settings)) as replica,
+        client.websocket_connect(f"/v1/devices/{OWN}/stream", headers=bearer(token)) as open_a,
+        replica.websocket_connect(f"/v1/devices/{OWN}/stream", headers=bearer(token)) as open_b,
+    ):
         for app_client in (client, replica):
             assert app_client.get(f"/v1/devices/{OWN}", headers=bearer(token)).status_code == 200
             assert _ws_outcome(app_client, OWN, token, in_start=True)[0] == 0
+        for ws in (open_a, open_b):
+            ws.send_json({"type": "start", "axes": ["x"]})
+            assert ws.receive_json()["type"] == "ready"
         with session_scope(client.app.state.session_factory) as session:
             key_id = session.scalar(select(ApiKey.id).where(ApiKey.name == "soon-revoked"))
             revoke_key(session, key_id)
+        revoked_at = time.monotonic()
         for name, app_client in (("replica A", client), ("replica B", replica)):
             r = app_client.get(f"/v1/devices/{OWN}", headers=bearer(token))
             tally("keys: revoked key, next request", f"{name} {r.status_code}")
@@ -177,6 +187,27 @@ def test_revoked_key_stops_at_once_on_every_replica(client, settings, make_key, 
             code, msg = _ws_outcome(app_client, OWN, token, in_start=True)
             tally("keys: revoked key, next stream", f"{name} closed {code}")
             assert code == 1008 and msg["status"] == 401
+        # streams opened before the revocation end within a poll (0.5 s) at their next frame
+        for name, ws in (("replica A", open_a), ("replica B", open_b)):
+            t = 10.0
+            while True:
+                t += 1.0
+                ws.send_json({"type": "samples", "seq": 1, "t_s": [t], "x": [0.0]})
+                out = ws.receive_json()
+                if out["type"] == "error":
+                    break
+                assert out["type"] == "compensated"
+                assert time.monotonic() - revoked_at < 3.0, "open stream not ended"
+                time.sleep(0.05)
+            elapsed = time.monotonic() - revoked_at
+            with pytest.raises(WebSocketDisconnect) as closed:
+                ws.receive_json()
+            tally(
+                "keys: stream open before its key was revoked",
+                f"{name} closed {closed.value.code} + error {out['status']}",
+            )
+            assert out["status"] == 401 and closed.value.code == 1008
+            assert elapsed < 1.5, elapsed
 
 
 def _all_text(engine) -> str:
@@ -195,9 +226,12 @@ def _all_text(engine) -> str:
 
 def test_tokens_never_in_database_or_logs(client, make_key, devices, db_engine, caplog, tally):
     caplog.set_level(logging.DEBUG)
-    tokens = [make_key(s, p, name=f"k{i}") for i, (s, p) in enumerate(
-        [(["read"], None), (["stream"], PATTERN), (["runs:write", "read"], "OTHER-*")]
-    )]  # fmt: skip
+    tokens = [
+        make_key(s, p, name=f"k{i}")
+        for i, (s, p) in enumerate(
+            [(["read"], None), (["stream"], PATTERN), (["runs:write", "read"], "OTHER-*")]
+        )
+    ]
     for token in tokens:
         client.get(f"/v1/devices/{OWN}", headers=bearer(token))
         client.get(f"/v1/devices/{OWN}?token={token}", headers=bearer(token))
@@ -207,7 +241,12 @@ def test_tokens_never_in_database_or_logs(client, make_key, devices, db_engine, 
         _ws_outcome(client, OTHER, token, in_start=False)
         client.get("/v1/devices", headers=bearer(token + "x"))  # a wrong token is not logged
     text = _all_text(db_engine)
-    logs = caplog.text
+    # the service's own records (httpx, the test client's library, logs the URLs it sends)
+    logs = "\n".join(
+        f"{r.name} {r.getMessage()} {r.args!r}"
+        for r in caplog.records
+        if not r.name.startswith(("httpx", "httpcore"))
+    )
     for token in tokens:
         secret = token[12:]  # the first 12 characters are the stored, displayed prefix
         tally("keys: tokens searched in the database", "absent" if secret not in text else "FOUND")
@@ -246,14 +285,21 @@ def test_tokens_never_in_a_served_process_log(trained_server, tally):
         except ConnectionClosed:
             pass
     listed = subprocess.run(
-        [*drift_command(), "keys", "list"], env=trained_server.env, capture_output=True,
-        text=True, timeout=60, check=True,
-    )  # fmt: skip
+        [*drift_command(), "keys", "list"],
+        env=trained_server.env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    )
     time.sleep(0.3)  # let the server flush its last log lines
     log = trained_server.log()
     for where, text in (("serve log", log), ("keys list output", listed.stdout + listed.stderr)):
         found = token[12:] in text
-        tally("keys: token searched in a served process's output", f"{where}: {'FOUND' if found else 'absent'}")  # noqa: E501
+        tally(
+            "keys: token searched in a served process's output",
+            f"{where}: {'FOUND' if found else 'absent'}",
+        )
         assert not found, where
 
 

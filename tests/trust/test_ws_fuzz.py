@@ -54,33 +54,60 @@ CASES = [
     ("text frame on a binary stream", _start(format="binary"), [GOOD_JSON], CLOSE_UNSUPPORTED, 400),
     ("unknown message type", _start(), ['{"type": "dance"}'], CLOSE_UNSUPPORTED, 400),
     ("data text not JSON", _start(), ["not json"], CLOSE_INVALID, 422),
-    ("binary truncated inside the seq", _start(format="binary"), [GOOD_BIN[:5]], CLOSE_INVALID, 422),
+    (
+        "binary truncated inside the seq",
+        _start(format="binary"),
+        [GOOD_BIN[:5]],
+        CLOSE_INVALID,
+        422,
+    ),
     ("binary empty", _start(format="binary"), [b""], CLOSE_INVALID, 422),
     ("binary truncated inside a row", _start(format="binary"), [GOOD_BIN[:-4]], CLOSE_INVALID, 422),
     (
         "binary rows 2 wide instead of 3",
         _start(format="binary"),
-        [int(1).to_bytes(8, "little") + np.arange(1.0, 9.0).astype("<f8").tobytes()],
+        [(1).to_bytes(8, "little") + np.arange(1.0, 9.0).astype("<f8").tobytes()],
         CLOSE_INVALID,
         422,
     ),
     (
         "binary rows 4 wide instead of 3",
         _start(format="binary"),
-        [int(1).to_bytes(8, "little") + np.arange(1.0, 17.0).astype("<f8").tobytes()],
+        [(1).to_bytes(8, "little") + np.arange(1.0, 17.0).astype("<f8").tobytes()],
         CLOSE_INVALID,
         422,
     ),
-    ("JSON axis shorter than t_s", _start(), [_samples(0, [1, 2, 3], [0, 0], [0, 0, 0])], 1007, 422),
+    (
+        "JSON axis shorter than t_s",
+        _start(),
+        [_samples(0, [1, 2, 3], [0, 0], [0, 0, 0])],
+        1007,
+        422,
+    ),
     ("JSON axis missing", _start(), ['{"type":"samples","seq":0,"t_s":[1],"x":[0]}'], 1007, 422),
     ("JSON values not numbers", _start(), [_samples(0, [1, 2], ["a", "b"], [0, 0])], 1007, 422),
     ("JSON nested rows", _start(), [_samples(0, [[1]], [[0]], [[0]])], 1007, 422),
-    ("JSON NaN value", _start(), ['{"type":"samples","seq":0,"t_s":[1,2],"x":[0,NaN],"y":[0,0]}'],
-     1007, 422),  # fmt: skip
-    ("JSON inf value", _start(), ['{"type":"samples","seq":0,"t_s":[1,2],"x":[0,Infinity],"y":[0,0]}'],
-     1007, 422),  # fmt: skip
-    ("JSON inf time", _start(), ['{"type":"samples","seq":0,"t_s":[1,Infinity],"x":[0,0],"y":[0,0]}'],
-     1007, 422),  # fmt: skip
+    (
+        "JSON NaN value",
+        _start(),
+        ['{"type":"samples","seq":0,"t_s":[1,2],"x":[0,NaN],"y":[0,0]}'],
+        1007,
+        422,
+    ),
+    (
+        "JSON inf value",
+        _start(),
+        ['{"type":"samples","seq":0,"t_s":[1,2],"x":[0,Infinity],"y":[0,0]}'],
+        1007,
+        422,
+    ),
+    (
+        "JSON inf time",
+        _start(),
+        ['{"type":"samples","seq":0,"t_s":[1,Infinity],"x":[0,0],"y":[0,0]}'],
+        1007,
+        422,
+    ),
     (
         "binary NaN value",
         _start(format="binary"),
@@ -165,14 +192,14 @@ def canary(trained_server):
     c.ws.close()
 
 
-@pytest.mark.parametrize(("name", "start", "frames", "code", "status"), CASES, ids=[c[0] for c in CASES])
+@pytest.mark.parametrize(
+    ("name", "start", "frames", "code", "status"), CASES, ids=[c[0] for c in CASES]
+)
 def test_bad_stream_input_gets_its_close_code(
     trained_server, canary, tally, name, start, frames, code, status
 ):
     headers = {} if start and "token" in json.loads(start) else ADMIN
-    with connect(
-        ws_url(trained_server.url, OWN), additional_headers=headers, max_size=None
-    ) as ws:
+    with connect(ws_url(trained_server.url, OWN), additional_headers=headers, max_size=None) as ws:
         messages = []
         if start is not None:
             ws.send(start)
@@ -242,4 +269,3 @@ def test_many_bad_streams_at_once_leave_good_ones_answered(trained_server, canar
         for g in good:
             g.ws.close()
     canary.ping()
-
