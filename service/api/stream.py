@@ -57,6 +57,7 @@ START_TIMEOUT_S = 30.0
 #: Frames up to this many samples (denoise off) are compensated on the event loop; bigger
 #: ones in a worker thread.
 INLINE_SAMPLES = 4096
+RETRY_SWITCH_S = 2.0  # after a failed switch caused by a database outage
 #: Denoised frames (causal, lag) up to this many samples too: their window is at most
 #: 2 G + 1024 samples, well under a millisecond of work, and the hop to a thread (plus the
 #: GIL handover) cost more than the denoising itself (bench/bench_load.py, issue 5).
@@ -121,7 +122,8 @@ class _Stream:
         self.sc: StreamCompensator | None = None
         self.start: StartMessage | None = None
         self.pinned = False
-        self.rejected: set[int] = set()
+        self.rejected: set[int] = set()  # versions this stream cannot use (axes, temperature)
+        self.retry_switch_at = 0.0  # monotonic time of the next try after an outage
         self.last_seq = 0
         self.frames = 0
 
@@ -345,6 +347,8 @@ class _Stream:
         active = self.cache.active_version(self.serial)
         if active is None or active == self.loaded.version or active in self.rejected:
             return
+        if time.monotonic() < self.retry_switch_at:
+            return
         try:
             new = await self.cache.get(self.serial, active)
             if new is None:
@@ -353,6 +357,18 @@ class _Stream:
                 raise ValueError("the new version differs in its use of temperature")
             self.sc.set_model(new.model)
         except Exception as exc:
+            if is_outage(exc):
+                # The database is down for now: keep the cached model and try again later,
+                # rather than refusing the version for the rest of the stream.
+                self.retry_switch_at = time.monotonic() + RETRY_SWITCH_S
+                log.warning(
+                    "stream keeps model_version=%d: serial=%s, version %s not loadable now: %s",
+                    self.loaded.version,
+                    self.serial,
+                    active,
+                    exc,
+                )
+                return
             self.rejected.add(active)
             log.warning(
                 "stream keeps model_version=%d: serial=%s cannot switch to %s: %s",

@@ -184,6 +184,46 @@ def test_activation_switches_at_the_next_frame(trained):
         assert pinned.receive_json()["model_version"] == 1  # pinned: no switch
 
 
+def test_a_switch_that_fails_in_an_outage_is_retried_not_refused(trained, monkeypatch):
+    from sqlalchemy.exc import OperationalError
+
+    import service.api.stream as stream_module
+
+    t, axes = samples(40)
+    assert train(trained, "S-1", {"activate": False, "params": {"sigma": 3.0}}).status_code == 201
+    cache = trained.app.state.model_cache
+    real_get = cache.get
+    calls = {"n": 0}
+
+    async def get_failing_once(serial, version):
+        calls["n"] += 1
+        if version == 2 and calls["n"] == 1:
+            raise OperationalError("SELECT artifact", {}, Exception("connection refused"))
+        return await real_get(serial, version)
+
+    monkeypatch.setattr(cache, "get", get_failing_once)
+    monkeypatch.setattr(stream_module, "RETRY_SWITCH_S", 0.0)
+
+    def frame(seq):
+        sl = slice(seq * 10, seq * 10 + 10)
+        return {
+            "type": "samples",
+            "seq": seq,
+            "t_s": t[sl].tolist(),
+            "x": axes["x"][sl].tolist(),
+            "y": axes["y"][sl].tolist(),
+        }
+
+    with trained.websocket_connect(URL, headers=ADMIN) as ws:
+        assert start(ws)["model_version"] == 1
+        assert trained.post("/v1/devices/S-1/models/2/activate", headers=ADMIN).status_code == 200
+        ws.send_json(frame(0))
+        assert ws.receive_json()["model_version"] == 1  # the load failed: old model kept
+        ws.send_json(frame(1))
+        assert ws.receive_json() == {"type": "model", "model_version": 2}  # retried
+        assert ws.receive_json()["model_version"] == 2
+
+
 def test_lag_mode_holds_back_and_flushes(trained):
     t, axes = samples(900)
     n_out = 0
