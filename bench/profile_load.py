@@ -47,8 +47,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--format", dest="fmt", default="binary")
     p.add_argument("--denoise", default="off")
     p.add_argument("--streams", type=int, default=64)
+    p.add_argument("--frame", type=int, default=256)
+    p.add_argument("--rate", type=float, default=None, help="samples/s per stream")
     p.add_argument("--duration", type=float, default=8.0)
     p.add_argument("--uvicorn", default=None)
+    p.add_argument("--delay", type=float, default=0.0, help="start py-spy after (connects)")
     p.add_argument("--out", default="profile.txt")
     args = p.parse_args(argv)
     out = Path(args.out)
@@ -58,13 +61,23 @@ def main(argv: list[str] | None = None) -> int:
         srv.train_device("LOAD-1")
         cmd = [str(spy), "record", "--pid", str(srv.pid), "--format", "raw", "-o", str(out)]
         cmd += ["--duration", str(int(args.duration)), "--rate", "200", "--nonblocking"]
-        recorder = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        recorder: list[subprocess.Popen] = []
+        timer = threading.Timer(
+            args.delay,
+            lambda: recorder.append(
+                subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            ),
+        )
+        timer.start()
         if args.what == "stream":
             spec = LoadSpec(
                 streams=args.streams,
+                frame=args.frame,
+                rate_hz=args.rate,
+                in_flight=8 if args.rate else 4,
                 fmt=args.fmt,
                 denoise=args.denoise,
-                duration_s=args.duration + 2,
+                duration_s=args.duration + 2 + args.delay,
             )
             print(run_load(srv, spec).summary())
         else:
@@ -72,7 +85,8 @@ def main(argv: list[str] | None = None) -> int:
 
             stop = threading.Event()
             print(upload_load(srv, n_runs=50, n_samples=100_000, stop=stop))
-        recorder.wait(timeout=120)
+        timer.join()
+        recorder[0].wait(timeout=120)
     print(top(out))
     return 0
 

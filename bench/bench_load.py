@@ -1,0 +1,448 @@
+"""Load benchmarks (issue 5): one `drift serve` process on this machine, the load
+generator (bench/loadgen.py) on the same cores.
+
+- streams: 64 binary streams of 256-sample frames (and the echo ceiling, same frames and
+  server settings), 64 JSON streams, 1,000 streams at 100 Hz in frames of 10, 64 `lag`
+  streams; every answer checked (bench/loadgen.py);
+- uploads: 50 concurrent uploads of 100 k-sample three-axis runs (PostgreSQL);
+- training: 100 paper-sized devices queued at once, one `drift worker` then two (PostgreSQL).
+
+    python -m bench.bench_load [--quick] [--only streams,uploads,training]
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import uuid
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+from bench.loadgen import TOKEN, LoadResult, LoadSpec, Server, drift_server, echo_server, run_load
+
+PG_ADMIN = os.environ.get("DRIFT_BENCH_POSTGRES", "postgresql://postgres@127.0.0.1:5432/postgres")
+
+
+def _load() -> str:
+    one, five, _ = os.getloadavg()
+    return f"load {one:.1f}/{five:.1f}"
+
+
+def _detail(r: LoadResult) -> str:
+    return (
+        f"{r.frames_per_s:,.0f} frames/s; rtt p50 {r.rtt_ms['p50']:.1f} / p99 "
+        f"{r.rtt_ms['p99']:.1f} / max {r.rtt_ms['max']:.1f} ms; server CPU "
+        f"{r.server_cpu_pct:.0f} %, RSS {r.server_rss_mb:.0f} MB; errors "
+        f"{len(r.errors) + len(r.mismatches)}; {r.verified_frames} frames checked"
+    )
+
+
+# --------------------------------------------------------------------------- streams
+
+
+def stream_rows(quick: bool = False) -> list[dict]:
+    duration = 3.0 if quick else 10.0
+    n_conc = 100 if quick else 1000
+    out: list[dict] = []
+    results: dict[str, LoadResult] = {}
+    specs = {
+        "binary": LoadSpec(streams=64, frame=256, fmt="binary", duration_s=duration),
+        "json": LoadSpec(streams=64, frame=256, fmt="json", duration_s=duration),
+        "fleet": LoadSpec(
+            streams=n_conc,
+            frame=10,
+            fmt="binary",
+            rate_hz=100.0,
+            in_flight=8,
+            duration_s=duration,
+            processes=2,
+            verify_every=8,
+        ),
+        "lag": LoadSpec(streams=64, frame=256, denoise="lag", duration_s=duration),
+    }
+    with tempfile.TemporaryDirectory() as tmp:
+        with drift_server(tmp) as srv:
+            srv.train_device("LOAD-1")
+            for name, spec in specs.items():
+                results[name] = run_load(srv, spec)
+                print(f"[load] {name}: {results[name].summary()}", file=sys.stderr)
+        with echo_server() as echo:
+            for name in ("binary", "json", "fleet"):
+                spec = LoadSpec(**{**specs[name].__dict__, "echo": True})
+                results[f"echo-{name}"] = run_load(echo, spec)
+                print(f"[load] echo {name}: {results[f'echo-{name}'].summary()}", file=sys.stderr)
+    b, eb = results["binary"], results["echo-binary"]
+    ratio = b.samples_per_s / max(eb.samples_per_s, 1e-9)
+    out.append(
+        {
+            "benchmark": "64 streams, binary frames of 256, denoise off",
+            "measured": b.samples_per_s,
+            "unit": "samples/s",
+            "reference": f"{_detail(b)}; {_load()}",
+            "target": "≥ 1e6 samples/s",
+            "ok": bool(b.ok and b.samples_per_s >= 1e6),
+        }
+    )
+    out.append(
+        {
+            "benchmark": "… the same over the echo ceiling (bare Starlette echo, same frames)",
+            "measured": ratio,
+            "unit": "× echo",
+            "reference": f"echo {eb.samples_per_s:,.0f} samples/s, rtt p50 "
+            f"{eb.rtt_ms['p50']:.1f} ms, server CPU {eb.server_cpu_pct:.0f} %",
+            "target": "≥ 0.5",
+            "ok": bool(b.ok and eb.ok and ratio >= 0.5),
+        }
+    )
+    j, ej = results["json"], results["echo-json"]
+    out.append(
+        {
+            "benchmark": "64 streams, JSON frames of 256, denoise off",
+            "measured": j.samples_per_s,
+            "unit": "samples/s",
+            "reference": f"{_detail(j)}; echo {ej.samples_per_s:,.0f} samples/s "
+            f"(× {j.samples_per_s / max(ej.samples_per_s, 1e-9):.2f})",
+            "target": "≥ 2e5 samples/s",
+            "ok": bool(j.ok and j.samples_per_s >= 2e5),
+        }
+    )
+    f = results["fleet"]
+    out.append(
+        {
+            "benchmark": f"{n_conc:,} streams at 100 Hz, binary frames of 10: p99 round trip",
+            "measured": f.rtt_ms["p99"],
+            "unit": "ms",
+            "reference": f"{f.samples_per_s:,.0f} samples/s; {_detail(f)}; echo p99 "
+            f"{results['echo-fleet'].rtt_ms['p99']:.1f} ms at "
+            f"{results['echo-fleet'].samples_per_s:,.0f} samples/s",
+            "target": "p99 ≤ 20 ms, 0 errors, RSS ≤ 1 GB",
+            "ok": bool(f.ok and f.rtt_ms["p99"] <= 20.0 and f.server_rss_mb <= 1024),
+        }
+    )
+    lag = results["lag"]
+    out.append(
+        {
+            "benchmark": "64 streams, binary frames of 256, denoise lag",
+            "measured": lag.samples_per_s,
+            "unit": "samples/s",
+            "reference": f"{_detail(lag)}; {_load()}",
+            "target": "≥ 3e5 samples/s",
+            "ok": bool(lag.ok and lag.samples_per_s >= 3e5),
+        }
+    )
+    return out
+
+
+# --------------------------------------------------------------------------- PostgreSQL
+
+
+@contextlib.contextmanager
+def pg_database():
+    """A fresh PostgreSQL database for one benchmark (dropped afterwards)."""
+    import psycopg
+
+    name = f"driftcomp_bench_{uuid.uuid4().hex[:10]}"
+    with psycopg.connect(PG_ADMIN, autocommit=True) as con:
+        con.execute(f'CREATE DATABASE "{name}"')
+    base = PG_ADMIN.rsplit("/", 1)[0]
+    try:
+        yield f"{base.replace('postgresql://', 'postgresql+psycopg://')}/{name}"
+    finally:
+        with psycopg.connect(PG_ADMIN, autocommit=True) as con:
+            con.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
+@contextlib.contextmanager
+def workers(database_url: str, n: int):
+    """`n` `drift worker` processes on `database_url`."""
+    drift = str(Path(sys.executable).with_name("drift"))
+    env = dict(os.environ, DRIFT_DATABASE_URL=database_url, DRIFT_LOG_LEVEL="WARNING")
+    procs = [
+        subprocess.Popen(
+            [drift, "worker"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+        )
+        for _ in range(n)
+    ]
+    try:
+        yield procs
+    finally:
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+class _Sampler:
+    """CPU seconds and peak RSS of a process tree while in use."""
+
+    def __init__(self, pid: int) -> None:
+        import psutil
+
+        self.proc = psutil.Process(pid)
+        self.peak = 0
+        self._stop = threading.Event()
+
+    def __enter__(self):
+        self.cpu0 = sum(self.proc.cpu_times()[:2])
+        self.t0 = time.monotonic()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.1):
+            with contextlib.suppress(Exception):
+                self.peak = max(self.peak, self.proc.memory_info().rss)
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.cpu_pct = (
+            100
+            * (sum(self.proc.cpu_times()[:2]) - self.cpu0)
+            / max(1e-9, time.monotonic() - self.t0)
+        )
+
+
+# --------------------------------------------------------------------------- uploads
+
+
+def _run_body(i: int, n: int) -> bytes:
+    rng = np.random.default_rng(1000 + i)
+    t = np.arange(n) / 100.0
+    axes = {a: np.round(rng.normal(0, 5, n), 4).tolist() for a in ("x", "y", "z")}
+    return json.dumps(
+        {"t_s": t.tolist(), "unit": "mg", "axes": axes, "label": f"bench run {i}"}
+    ).encode()
+
+
+def upload_load(srv: Server, n_runs: int = 50, n_samples: int = 100_000, stop=None) -> dict:
+    """`n_runs` concurrent uploads (10 devices), then the same again; checks each run is
+    stored exactly once. Returns the figures."""
+    bodies = [_run_body(i, n_samples) for i in range(n_runs)]
+    serials = [f"LINE-{i % 10:02d}" for i in range(n_runs)]
+    headers = {"Authorization": f"Bearer {TOKEN}", "Content-Type": "application/json"}
+
+    async def post_all() -> tuple[list[int], list[str], float]:
+        limits = httpx.Limits(max_connections=n_runs, max_keepalive_connections=n_runs)
+        async with httpx.AsyncClient(base_url=srv.base, timeout=600, limits=limits) as c:
+            started = time.perf_counter()
+            rs = await asyncio.gather(
+                *(
+                    c.post(f"/v1/devices/{s}/runs", content=b, headers=headers)
+                    for s, b in zip(serials, bodies, strict=True)
+                )
+            )
+            elapsed = time.perf_counter() - started
+        ids = [r.json().get("id", "") if r.status_code < 300 else "" for r in rs]
+        return [r.status_code for r in rs], ids, elapsed
+
+    with _Sampler(srv.pid) as sampler:
+        codes, ids, elapsed = asyncio.run(post_all())
+    codes2, ids2, elapsed2 = asyncio.run(post_all())
+    stored = []
+    with httpx.Client(base_url=srv.base, headers=headers, timeout=60) as c:
+        for s in sorted(set(serials)):
+            stored += [r["id"] for r in c.get(f"/v1/devices/{s}/runs?limit=100").json()["items"]]
+    ok = (
+        codes == [201] * n_runs
+        and codes2 == [200] * n_runs
+        and ids2 == ids
+        and sorted(stored) == sorted(ids)
+        and len(set(ids)) == n_runs
+    )
+    return {
+        "ok": ok,
+        "elapsed_s": elapsed,
+        "runs_per_s": n_runs / elapsed,
+        "samples_per_s": n_runs * n_samples / elapsed,
+        "mb_per_s": sum(map(len, bodies)) / elapsed / 1e6,
+        "again_s": elapsed2,
+        "codes": sorted(set(codes)),
+        "codes_again": sorted(set(codes2)),
+        "stored": len(stored),
+        "server_cpu_pct": sampler.cpu_pct,
+        "server_rss_mb": sampler.peak / 2**20,
+        "body_mb": len(bodies[0]) / 1e6,
+    }
+
+
+def upload_rows(quick: bool = False) -> list[dict]:
+    n_runs, n_samples = (10, 20_000) if quick else (50, 100_000)
+    with (
+        tempfile.TemporaryDirectory() as tmp,
+        pg_database() as url,
+        drift_server(tmp, database_url=url) as srv,
+    ):
+        u = upload_load(srv, n_runs, n_samples)
+    print(f"[load] uploads: {u}", file=sys.stderr)
+    return [
+        {
+            "benchmark": f"{n_runs} concurrent uploads, JSON, {n_samples:,} samples × 3 axes "
+            "(PostgreSQL)",
+            "measured": u["samples_per_s"],
+            "unit": "samples/s",
+            "reference": f"{u['runs_per_s']:.2f} runs/s, {u['mb_per_s']:.0f} MB/s of JSON, "
+            f"{u['elapsed_s']:.1f} s; stored {u['stored']} (each once; the same again: "
+            f"HTTP {u['codes_again']} in {u['again_s']:.1f} s); server CPU "
+            f"{u['server_cpu_pct']:.0f} %, RSS {u['server_rss_mb']:.0f} MB; {_load()}",
+            "target": "all stored once; throughput reported",
+            "ok": bool(u["ok"]),
+        }
+    ]
+
+
+# --------------------------------------------------------------------------- training
+
+
+def _upload_devices(srv: Server, serials: list[str]) -> None:
+    from models.simulate import simulate_runs
+
+    headers = {"Authorization": f"Bearer {TOKEN}"}
+
+    async def go() -> None:
+        gate = asyncio.Semaphore(16)
+        async with httpx.AsyncClient(base_url=srv.base, headers=headers, timeout=120) as c:
+
+            async def one(serial: str, body: dict) -> None:
+                async with gate:
+                    (await c.post(f"/v1/devices/{serial}/runs", json=body)).raise_for_status()
+
+            tasks = []
+            for d, serial in enumerate(serials):
+                for run in simulate_runs(n_runs=9, seed=d):
+                    body = {
+                        "t_s": run.t_s.tolist(),
+                        "unit": "mg",
+                        "axes": {"x": run.axes["x"].tolist()},
+                        "reference": {"x": run.reference_mg["x"]},
+                    }
+                    tasks.append(one(serial, body))
+            await asyncio.gather(*tasks)
+
+    asyncio.run(go())
+
+
+def _train_all(srv: Server, serials: list[str]) -> dict:
+    """Queue one job per device at once; wait until every version is ready."""
+    headers = {"Authorization": f"Bearer {TOKEN}"}
+
+    async def go() -> dict:
+        async with httpx.AsyncClient(base_url=srv.base, headers=headers, timeout=120) as c:
+            started = time.perf_counter()
+            rs = await asyncio.gather(
+                *(c.post(f"/v1/devices/{s}/models", json={}) for s in serials)
+            )
+            queued = time.perf_counter() - started
+            jobs = {
+                r.json()["job"]["id"]: s
+                for s, r in zip(serials, rs, strict=True)
+                if r.status_code == 202
+            }
+            status: dict[str, dict] = {}
+            deadline = time.perf_counter() + 1800
+            while len(status) < len(jobs) and time.perf_counter() < deadline:
+                await asyncio.sleep(0.5)
+                pending = [j for j in jobs if j not in status]
+                replies = await asyncio.gather(*(c.get(f"/v1/jobs/{j}") for j in pending))
+                for j, r in zip(pending, replies, strict=True):
+                    body = r.json()
+                    if body.get("status") in ("succeeded", "failed"):
+                        status[j] = body
+            elapsed = time.perf_counter() - started
+            versions = await asyncio.gather(
+                *(
+                    c.get(f"/v1/devices/{jobs[j]}/models/{b['model_version']}")
+                    for j, b in status.items()
+                    if b.get("model_version") is not None
+                )
+            )
+        ready = sum(1 for v in versions if v.status_code == 200 and v.json()["status"] == "ready")
+        return {
+            "jobs": len(jobs),
+            "queued_s": queued,
+            "elapsed_s": elapsed,
+            "succeeded": sum(1 for b in status.values() if b["status"] == "succeeded"),
+            "ready": ready,
+            "jobs_per_s": len(jobs) / elapsed,
+        }
+
+    return asyncio.run(go())
+
+
+def training_rows(quick: bool = False) -> list[dict]:
+    n = 10 if quick else 100
+    serials = [f"FLEET-{i:04d}" for i in range(n)]
+    results = {}
+    env = {"DRIFT_IN_PROCESS_WORKER": "false"}
+    with (
+        tempfile.TemporaryDirectory() as tmp,
+        pg_database() as url,
+        drift_server(tmp, database_url=url, env=env) as srv,
+    ):
+        _upload_devices(srv, serials)
+        for k in (1, 2):  # round 2 retrains the same devices (version 2)
+            with workers(url, k) as procs:
+                time.sleep(5.0)  # the workers' start (imports) is not training time
+                if any(p.poll() is not None for p in procs):
+                    raise RuntimeError("a drift worker exited at start")
+                results[k] = _train_all(srv, serials)
+            print(f"[load] training, {k} worker(s): {results[k]}", file=sys.stderr)
+    rows = []
+    for k, r in results.items():
+        rows.append(
+            {
+                "benchmark": f"training {n} paper-sized devices queued at once, {k} worker"
+                f"{'s' if k > 1 else ''} (PostgreSQL)",
+                "measured": r["jobs_per_s"],
+                "unit": "jobs/s",
+                "reference": f"{r['ready']}/{r['jobs']} versions ready in {r['elapsed_s']:.1f} s"
+                + (
+                    f"; × {r['jobs_per_s'] / results[1]['jobs_per_s']:.2f} of one worker"
+                    if k > 1
+                    else ""
+                )
+                + f"; {_load()}",
+                "target": "all versions ready; jobs/s reported",
+                "ok": bool(r["ready"] == r["jobs"] == n),
+            }
+        )
+    return rows
+
+
+PARTS = {"streams": stream_rows, "uploads": upload_rows, "training": training_rows}
+
+
+def rows(quick: bool = False, only: str | None = None) -> list[dict]:
+    out: list[dict] = []
+    for name, part in PARTS.items():
+        if only and name not in only.split(","):
+            continue
+        out.extend(part(quick=quick))
+    machine_load = os.getloadavg()
+    for row in out:
+        row.setdefault("machine_load", machine_load)
+    return out
+
+
+if __name__ == "__main__":
+    from bench.run import format_rows
+
+    only = None
+    if "--only" in sys.argv:
+        only = sys.argv[sys.argv.index("--only") + 1]
+    print(f"load average before: {os.getloadavg()}")
+    print(format_rows(rows(quick="--quick" in sys.argv, only=only)))
+    print(f"load average after: {os.getloadavg()}")
