@@ -314,7 +314,8 @@ def _upload_devices(srv: Server, serials: list[str]) -> None:
 
     async def go() -> None:
         gate = asyncio.Semaphore(16)
-        async with httpx.AsyncClient(base_url=srv.base, headers=headers, timeout=120) as c:
+        async with httpx.AsyncClient(base_url=srv.base, headers=headers, timeout=120) as raw:
+            c = _Retrying(raw)  # a repeated upload of the same content answers 200
 
             async def one(serial: str, body: dict) -> None:
                 async with gate:
@@ -340,7 +341,8 @@ def _train_all(srv: Server, serials: list[str]) -> dict:
     headers = {"Authorization": f"Bearer {TOKEN}"}
 
     async def go() -> dict:
-        async with httpx.AsyncClient(base_url=srv.base, headers=headers, timeout=120) as c:
+        async with httpx.AsyncClient(base_url=srv.base, headers=headers, timeout=120) as raw:
+            c = _Retrying(raw)
             started = time.perf_counter()
             rs = await asyncio.gather(
                 *(c.post(f"/v1/devices/{s}/models", json={}) for s in serials)
@@ -380,6 +382,35 @@ def _train_all(srv: Server, serials: list[str]) -> dict:
         }
 
     return asyncio.run(go())
+
+
+class _Retrying:
+    """An httpx.AsyncClient that repeats a request after a transport error.
+
+    A keep-alive connection that the server closes (idle timeout) just as the client reuses
+    it fails with ReadError; every request made here is safe to repeat (a second training
+    request for a device returns its queued job).
+    """
+
+    def __init__(self, client: httpx.AsyncClient, attempts: int = 3) -> None:
+        self.client = client
+        self.attempts = attempts
+
+    async def _send(self, method: str, url: str, **kw) -> httpx.Response:
+        for attempt in range(self.attempts):
+            try:
+                return await self.client.request(method, url, **kw)
+            except httpx.TransportError:
+                if attempt == self.attempts - 1:
+                    raise
+                await asyncio.sleep(0.1)
+        raise AssertionError("unreachable")
+
+    async def get(self, url: str, **kw) -> httpx.Response:
+        return await self._send("GET", url, **kw)
+
+    async def post(self, url: str, **kw) -> httpx.Response:
+        return await self._send("POST", url, **kw)
 
 
 def training_rows(quick: bool = False) -> list[dict]:

@@ -871,11 +871,13 @@ class FastPredictor:
         u_min, u_max = float(u.min()), float(u.max())
         if not (math.isfinite(u_min) and math.isfinite(u_max)):
             raise ValueError("inputs must be finite.")
-        if u_min >= 0.0 and u_max < self._n_int and self._bad is None:
+        if u_min >= 0.0 and u_max < self._n_int:
             i = u.astype(np.intp)
-            s = u - i
-            k = self._coef[i]
-            return k[:, 0] + s * (k[:, 1] + s * (k[:, 2] + s * k[:, 3]))
+            # Only the intervals these queries use need to have passed the check.
+            if self._bad is None or not self._bad[i].any():
+                s = u - i
+                k = self._coef[i]
+                return k[:, 0] + s * (k[:, 1] + s * (k[:, 2] + s * k[:, 3]))
         i = np.clip(np.floor(u), 0, self._n_int - 1).astype(np.intp)
         s = np.clip(u - i, 0.0, 1.0)
         k = self._coef[i]
