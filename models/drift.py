@@ -352,12 +352,7 @@ class DriftModel:
     def get_params(self) -> dict:
         """The constructor's parameters, as given."""
         return {
-            "wavelet": self.wavelet,
-            "level": self.level,
-            "alpha": self.alpha,
-            "mode": self.mode,
-            "best_basis": self.best_basis,
-            "threshold": self.threshold,
+            **self._denoiser_params(),
             "sigma": self.sigma,
             "features": list(self.features),
             "anchor_s": self.anchor_s,

@@ -7,7 +7,6 @@ import pytest
 from sqlalchemy import select
 
 from models.drift import DriftModel
-from service import training
 from service.db import session_scope
 from service.tables import Device, ModelVersion
 from tests.service.s2_helpers import (
@@ -15,14 +14,8 @@ from tests.service.s2_helpers import (
     seed_device,
     sim_runs,
     store_runs,
-    stub_evaluation,
     train,
 )
-
-
-@pytest.fixture
-def fast(monkeypatch):
-    monkeypatch.setattr(training, "evaluate_model_version", stub_evaluation)
 
 
 def artifact_model(client, serial: str, version: int) -> DriftModel:

@@ -25,11 +25,6 @@ from tests.service.s2_helpers import (
 
 
 @pytest.fixture
-def fast(monkeypatch):
-    monkeypatch.setattr(training, "evaluate_model_version", stub_evaluation)
-
-
-@pytest.fixture
 def no_worker(settings):
     """A client whose app runs no in-process worker (the test drives the queue)."""
     with make_client(settings, in_process_worker=False) as c:

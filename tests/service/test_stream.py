@@ -9,23 +9,16 @@ import numpy as np
 import pytest
 from starlette.websockets import WebSocketDisconnect
 
-from service import training
 from tests.service.s2_helpers import (
     ADMIN,
     make_client,
     seed_device,
     sim_runs,
     store_runs,
-    stub_evaluation,
     train,
 )
 
 URL = "/v1/devices/S-1/stream"
-
-
-@pytest.fixture
-def fast(monkeypatch):
-    monkeypatch.setattr(training, "evaluate_model_version", stub_evaluation)
 
 
 @pytest.fixture

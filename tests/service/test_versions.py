@@ -4,20 +4,13 @@ from __future__ import annotations
 
 import pytest
 
-from service import training
 from tests.service.s2_helpers import (
     ADMIN,
     seed_device,
     sim_runs,
     store_runs,
-    stub_evaluation,
     train,
 )
-
-
-@pytest.fixture
-def fast(monkeypatch):
-    monkeypatch.setattr(training, "evaluate_model_version", stub_evaluation)
 
 
 def test_train_wait_answers_201_with_the_version(client):

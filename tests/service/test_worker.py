@@ -4,16 +4,8 @@ from __future__ import annotations
 
 import threading
 
-import pytest
-
-from service import training
 from service.jobs import default_worker_id, run_worker
-from tests.service.s2_helpers import make_client, seed_device, stub_evaluation, train, wait_job
-
-
-@pytest.fixture
-def fast(monkeypatch):
-    monkeypatch.setattr(training, "evaluate_model_version", stub_evaluation)
+from tests.service.s2_helpers import make_client, seed_device, train, wait_job
 
 
 def test_a_separate_worker_trains_and_stops(settings, fast):

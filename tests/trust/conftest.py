@@ -89,6 +89,21 @@ class Proc:
             [*drift_command(), *args], env=env, stdout=self._log, stderr=subprocess.STDOUT
         )
 
+    @classmethod
+    def serve_sqlite(cls, workdir: Path, name: str) -> Proc:
+        """`drift serve` on a free port with its own SQLite file `workdir/<name>.db`."""
+        port = free_port()
+        env = {
+            **os.environ,
+            "DRIFT_DATABASE_URL": f"sqlite:///{workdir / f'{name}.db'}",
+            "DRIFT_ADMIN_TOKEN": ADMIN_TOKEN,
+            "PYTHONUNBUFFERED": "1",
+        }
+        args = ["serve", "--host", "127.0.0.1", "--port", str(port)]
+        proc = cls(args, env, workdir / "serve.log", f"http://127.0.0.1:{port}")
+        proc.db_url = env["DRIFT_DATABASE_URL"]
+        return proc
+
     @property
     def pid(self) -> int:
         return self.proc.pid
@@ -279,21 +294,7 @@ def trained_server(tmp_path_factory) -> Iterator[Proc]:
     `LINE3-001` and `OTHER-001`. Module-scoped; the log must hold no traceback."""
     from tests.trust.helpers import seed_runs, train
 
-    tmp = tmp_path_factory.mktemp("served")
-    port = free_port()
-    env = {
-        **os.environ,
-        "DRIFT_DATABASE_URL": f"sqlite:///{tmp / 'served.db'}",
-        "DRIFT_ADMIN_TOKEN": ADMIN_TOKEN,
-        "PYTHONUNBUFFERED": "1",
-    }
-    proc = Proc(
-        ["serve", "--host", "127.0.0.1", "--port", str(port)],
-        env,
-        tmp / "serve.log",
-        f"http://127.0.0.1:{port}",
-    )
-    proc.db_url = env["DRIFT_DATABASE_URL"]
+    proc = Proc.serve_sqlite(tmp_path_factory.mktemp("served"), "served")
     try:
         proc.wait_healthy()
         for serial in (OWN, OTHER):

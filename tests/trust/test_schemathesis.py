@@ -18,7 +18,6 @@ from schemathesis import GenerationMode
 from schemathesis.checks import not_a_server_error
 from schemathesis.specs.openapi.checks import response_schema_conformance
 
-from tests.conftest import ADMIN_TOKEN
 from tests.trust.conftest import ADMIN, Proc
 from tests.trust.helpers import seed_runs, train
 
@@ -27,22 +26,7 @@ MAX_EXAMPLES = int(os.environ.get("DRIFT_TRUST_MAX_EXAMPLES", "15"))
 
 @pytest.fixture(scope="module")
 def fuzz_server(tmp_path_factory):
-    from tests.conftest import free_port
-
-    tmp = tmp_path_factory.mktemp("fuzz")
-    port = free_port()
-    env = {
-        **os.environ,
-        "DRIFT_DATABASE_URL": f"sqlite:///{tmp / 'fuzz.db'}",
-        "DRIFT_ADMIN_TOKEN": ADMIN_TOKEN,
-        "PYTHONUNBUFFERED": "1",
-    }
-    proc = Proc(
-        ["serve", "--host", "127.0.0.1", "--port", str(port)],
-        env,
-        tmp / "serve.log",
-        f"http://127.0.0.1:{port}",
-    )
+    proc = Proc.serve_sqlite(tmp_path_factory.mktemp("fuzz"), "fuzz")
     try:
         proc.wait_healthy()
         run_ids = seed_runs(proc.url, "S-1")
