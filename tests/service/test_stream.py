@@ -45,6 +45,15 @@ def start(ws, **fields):
     return ws.receive_json()
 
 
+def json_frame(seq, t, axes, names=("x", "y")):
+    return {
+        "type": "samples",
+        "seq": seq,
+        "t_s": np.asarray(t).tolist(),
+        **{a: np.asarray(axes[a]).tolist() for a in names},
+    }
+
+
 def binary_frame(seq, t, axes, names=("x", "y")):
     rows = np.column_stack([t] + [axes[a] for a in names]).astype("<f8")
     return np.uint64(seq).astype("<u8").tobytes() + rows.tobytes()
@@ -81,15 +90,7 @@ def test_json_frames_equal_compensate(trained, anchor_s):
         }
         for seq, lo in enumerate(range(0, len(t), 64)):
             sl = slice(lo, lo + 64)
-            ws.send_json(
-                {
-                    "type": "samples",
-                    "seq": seq,
-                    "t_s": t[sl].tolist(),
-                    "x": axes["x"][sl].tolist(),
-                    "y": axes["y"][sl].tolist(),
-                }
-            )
+            ws.send_json(json_frame(seq, t[sl], {a: v[sl] for a, v in axes.items()}))
             out = ws.receive_json()
             assert out["type"] == "compensated" and out["seq"] == seq
             assert out["model_version"] == 1
@@ -128,15 +129,7 @@ def test_units_and_token_in_the_start_message(trained, make_key):
     token = make_key(["stream"])
     with trained.websocket_connect(URL) as ws:
         assert start(ws, unit="g", token=token)["unit"] == "g"
-        ws.send_json(
-            {
-                "type": "samples",
-                "seq": 0,
-                "t_s": t.tolist(),
-                "x": (axes["x"] / 1000).tolist(),
-                "y": (axes["y"] / 1000).tolist(),
-            }
-        )
+        ws.send_json(json_frame(0, t, {a: v / 1000 for a, v in axes.items()}))
         out = ws.receive_json()
     assert np.allclose(np.asarray(out["x"]) * 1000, expected["axes"]["x"], atol=1e-9)
 
@@ -147,13 +140,7 @@ def test_activation_switches_at_the_next_frame(trained):
 
     def frame(seq):
         sl = slice(seq * 10, seq * 10 + 10)
-        return {
-            "type": "samples",
-            "seq": seq,
-            "t_s": t[sl].tolist(),
-            "x": axes["x"][sl].tolist(),
-            "y": axes["y"][sl].tolist(),
-        }
+        return json_frame(seq, t[sl], {a: v[sl] for a, v in axes.items()})
 
     with (
         trained.websocket_connect(URL, headers=ADMIN) as ws,
@@ -199,13 +186,7 @@ def test_a_switch_that_fails_in_an_outage_is_retried_not_refused(trained, monkey
 
     def frame(seq):
         sl = slice(seq * 10, seq * 10 + 10)
-        return {
-            "type": "samples",
-            "seq": seq,
-            "t_s": t[sl].tolist(),
-            "x": axes["x"][sl].tolist(),
-            "y": axes["y"][sl].tolist(),
-        }
+        return json_frame(seq, t[sl], {a: v[sl] for a, v in axes.items()})
 
     with trained.websocket_connect(URL, headers=ADMIN) as ws:
         assert start(ws)["model_version"] == 1
@@ -225,15 +206,7 @@ def test_lag_mode_holds_back_and_flushes(trained):
         assert ready["lag_samples"] >= 694
         for seq, lo in enumerate(range(0, 800, 200)):
             sl = slice(lo, lo + 200)
-            ws.send_json(
-                {
-                    "type": "samples",
-                    "seq": seq,
-                    "t_s": t[sl].tolist(),
-                    "x": axes["x"][sl].tolist(),
-                    "y": axes["y"][sl].tolist(),
-                }
-            )
+            ws.send_json(json_frame(seq, t[sl], {a: v[sl] for a, v in axes.items()}))
             out = ws.receive_json()
             assert out["seq"] == seq
             n_out += len(out["t_s"])
@@ -242,15 +215,7 @@ def test_lag_mode_holds_back_and_flushes(trained):
         out = ws.receive_json()
         assert out["seq"] == 99 and len(out["t_s"]) == ready["lag_samples"]
         sl = slice(800, 900)
-        ws.send_json(
-            {
-                "type": "samples",
-                "seq": 4,
-                "t_s": t[sl].tolist(),
-                "x": axes["x"][sl].tolist(),
-                "y": axes["y"][sl].tolist(),
-            }
-        )
+        ws.send_json(json_frame(4, t[sl], {a: v[sl] for a, v in axes.items()}))
         assert ws.receive_json()["seq"] == 4
         ws.send_json({"type": "stop"})
         tail = ws.receive_json()
@@ -408,15 +373,7 @@ def test_a_client_that_disconnects_leaves_nothing_behind(trained):
     for _ in range(3):
         with trained.websocket_connect(URL, headers=ADMIN) as ws:
             start(ws)
-            ws.send_json(
-                {
-                    "type": "samples",
-                    "seq": 0,
-                    "t_s": t.tolist(),
-                    "x": axes["x"].tolist(),
-                    "y": axes["y"].tolist(),
-                }
-            )
+            ws.send_json(json_frame(0, t, axes))
             ws.receive_json()
             assert app.state.streams.total == 1
         # leaving the block closes the socket without a stop message
