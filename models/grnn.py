@@ -702,6 +702,10 @@ class GRNN(RegressorMixin, BaseEstimator):
 # --------------------------------------------------------------------- fast predictor
 
 
+#: Calls with at most this many inputs take FastPredictor's plain-Python path.
+_SMALL_CALL = 16
+
+
 class FastPredictor:
     """Fast evaluation of a fitted 1-D GRNN by cubic Hermite interpolation.
 
@@ -783,6 +787,12 @@ class FastPredictor:
         self._inv_step = 1.0 / step
         self._n_int = n_int
         self._coef = coef
+        # u = t·_mul − _off: position in the table, in intervals (one expression for the
+        # array and the small-call paths, so both give bit-identical values).
+        self._mul = self._inv_step / self.scale
+        self._off = x0 * self._inv_step
+        # Columns of coef, contiguous, for np.take in the array path.
+        self._cols = tuple(np.ascontiguousarray(coef[:, j]) for j in range(4))
         if bad.any():  # neighbours too: the midpoint check only samples each interval
             bad = bad | np.concatenate([[False], bad[:-1]]) | np.concatenate([bad[1:], [False]])
             self._bad = bad
@@ -865,25 +875,27 @@ class FastPredictor:
         t = np.asarray(t, dtype=np.float64)
         if t.ndim != 1:
             raise ValueError(f"expected a 1-D array of inputs, got shape {t.shape}.")
-        if t.shape[0] == 0:
+        n = t.shape[0]
+        if n == 0:
             return np.empty(0)
-        u = t * (self._inv_step / self.scale) - self._x0 * self._inv_step
-        u_min, u_max = float(u.min()), float(u.max())
+        if n <= _SMALL_CALL:
+            out = self._small_call(t)
+            if out is not None:
+                return out
+        u = t * self._mul
+        u -= self._off
+        u_min, u_max = float(np.minimum.reduce(u)), float(np.maximum.reduce(u))
         if not (math.isfinite(u_min) and math.isfinite(u_max)):
             raise ValueError("inputs must be finite.")
         if u_min >= 0.0 and u_max < self._n_int:
             i = u.astype(np.intp)
             # Only the intervals these queries use need to have passed the check.
             if self._bad is None or not self._bad[i].any():
-                s = u - i
-                k = self._coef[i]
-                return k[:, 0] + s * (k[:, 1] + s * (k[:, 2] + s * k[:, 3]))
+                return self._horner(i, u - i)
         i = np.clip(np.floor(u), 0, self._n_int - 1).astype(np.intp)
-        s = np.clip(u - i, 0.0, 1.0)
-        k = self._coef[i]
-        out = k[:, 0] + s * (k[:, 1] + s * (k[:, 2] + s * k[:, 3]))
+        out = self._horner(i, np.clip(u - i, 0.0, 1.0))
         left, right = u < 0.0, u >= self._n_int
-        slow = np.zeros(t.shape[0], dtype=bool)
+        slow = np.zeros(n, dtype=bool)
         for side, mask in ((0, left), (1, right)):
             if not mask.any():
                 continue
@@ -900,3 +912,43 @@ class FastPredictor:
         if slow.any():
             out[slow] = self.exact(t[slow])
         return out
+
+    def _horner(self, i: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """c0 + s(c1 + s(c2 + s c3)) of intervals i, in place on one buffer."""
+        c0, c1, c2, c3 = self._cols
+        out = c3.take(i)
+        out *= s
+        out += c2.take(i)
+        out *= s
+        out += c1.take(i)
+        out *= s
+        out += c0.take(i)
+        return out
+
+    def _small_call(self, t: np.ndarray) -> np.ndarray | None:
+        """The table lookup of a few inputs in plain Python, where numpy's per-call cost
+        would dominate (a stream's frame of ten samples). The same operations in the same
+        order as the array path, so the same bits. None when an input needs more than the
+        table or an end value (a tail table, an interval left exact, NaN): the caller
+        then takes the array path."""
+        mul, off, n_int, bad = self._mul, self._off, self._n_int, self._bad
+        coef = memoryview(self._coef).cast("B").cast("d")  # flat: row i at 4i … 4i + 3
+        out = []
+        for q in t.tolist():
+            u = q * mul - off
+            if not math.isfinite(u):
+                return None
+            if 0.0 <= u < n_int:
+                i = int(u)
+                if bad is not None and bad[i]:
+                    return None
+                s = u - i
+                j = 4 * i
+                out.append(coef[j] + s * (coef[j + 1] + s * (coef[j + 2] + s * coef[j + 3])))
+            elif u < 0.0 and self._clamp[0]:
+                out.append(self._end_values[0])
+            elif u >= n_int and self._clamp[1]:
+                out.append(self._end_values[1])
+            else:
+                return None
+        return np.array(out, dtype=np.float64)

@@ -174,15 +174,7 @@ class StreamCompensator:
         # ends, implies every time is finite (NaN fails every comparison). Otherwise the
         # checks below run in their order, for the same error as before.
         n = len(t)
-        if not (
-            n == 0
-            or (
-                t[0] > self._last_t
-                and math.isfinite(t[0])
-                and math.isfinite(t[-1])
-                and (n == 1 or bool(np.greater(t[1:], t[:-1]).all()))
-            )
-        ):
+        if not (n == 0 or (_increasing_from(t, self._last_t) and math.isfinite(t[-1]))):
             if not np.all(np.isfinite(t)):
                 raise ValueError("t_s contains NaN or infinite values")
             if n and (t[0] <= self._last_t or np.any(np.diff(t) <= 0)):
@@ -282,6 +274,19 @@ def _check_axes(model: DriftModel, axes: Sequence[str]) -> None:
         raise ValueError(f"the model has no axis {missing[0]!r}; it has {model.axes_}")
     if len(set(axes)) != len(axes):
         raise ValueError(f"axes must be distinct, got {list(axes)}")
+
+
+def _increasing_from(t: np.ndarray, last: float) -> bool:
+    """True when last < t[0] < t[1] < … (False for any NaN). A few values are compared in
+    plain Python, where numpy's per-call cost would dominate (frames of ten samples)."""
+    if len(t) <= 16:
+        prev = last
+        for v in t.tolist():
+            if not v > prev:
+                return False
+            prev = v
+        return True
+    return bool(t[0] > last) and bool(np.greater(t[1:], t[:-1]).all())
 
 
 def _all_finite(v: np.ndarray) -> bool:

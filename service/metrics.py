@@ -2,12 +2,96 @@
 
 from __future__ import annotations
 
+import bisect
+import threading
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
+from prometheus_client.core import CounterMetricFamily, HistogramMetricFamily
 from prometheus_client.exposition import CONTENT_TYPE_LATEST
 
-__all__ = ["CONTENT_TYPE_LATEST", "Metrics", "make_metrics"]
+__all__ = ["CONTENT_TYPE_LATEST", "CompensationStats", "FrameTally", "Metrics", "make_metrics"]
+
+#: Upper bounds (s) of the compensation-time histogram.
+COMPENSATION_BUCKETS = (1e-4, 2.5e-4, 5e-4, 1e-3, 2.5e-3, 5e-3, 0.01, 0.025, 0.05, 0.1, 0.25, 1, 5)
+
+
+class FrameTally:
+    """One stream's frames not yet added to the process's CompensationStats: plain
+    counters, no lock, so counting a frame costs a fraction of a microsecond (a
+    prometheus_client counter or histogram takes a lock on every call)."""
+
+    __slots__ = ("frames", "samples", "seconds", "buckets", "_bounds")
+
+    def __init__(self, bounds: Sequence[float] = COMPENSATION_BUCKETS) -> None:
+        self._bounds = tuple(bounds)
+        self.frames = self.samples = 0
+        self.seconds = 0.0
+        self.buckets = [0] * (len(self._bounds) + 1)  # the last one: above every bound
+
+    def count(self, samples: int, seconds: float) -> None:
+        """One frame of `samples` samples, compensated in `seconds`."""
+        self.frames += 1
+        self.samples += samples
+        self.seconds += seconds
+        self.buckets[bisect.bisect_left(self._bounds, seconds)] += 1
+
+
+class CompensationStats:
+    """`drift_compensation_seconds` (requests and stream frames) and the stream frame
+    and sample counters, as one Prometheus collector. Requests are observed one by one;
+    streams add their FrameTally in batches (`add`), about once a second and at close."""
+
+    def __init__(self, buckets: Sequence[float] = COMPENSATION_BUCKETS) -> None:
+        self.bounds = tuple(buckets)
+        self._lock = threading.Lock()
+        self._total = FrameTally(self.bounds)  # frames and samples: streams only
+        self._requests = FrameTally(self.bounds)
+
+    def observe(self, seconds: float) -> None:
+        """One compensation request that took `seconds`."""
+        with self._lock:
+            self._requests.count(0, seconds)
+
+    def add(self, tally: FrameTally) -> None:
+        """Add a stream's tally and reset it."""
+        if not tally.frames:
+            return
+        with self._lock:
+            total = self._total
+            total.frames += tally.frames
+            total.samples += tally.samples
+            total.seconds += tally.seconds
+            for i, c in enumerate(tally.buckets):
+                total.buckets[i] += c
+        tally.frames = tally.samples = 0
+        tally.seconds = 0.0
+        tally.buckets = [0] * len(tally.buckets)
+
+    def collect(self) -> Iterator:
+        with self._lock:
+            frames, samples = self._total.frames, self._total.samples
+            buckets = [a + b for a, b in zip(self._total.buckets, self._requests.buckets, strict=True)]
+            seconds = self._total.seconds + self._requests.seconds
+        yield CounterMetricFamily("drift_stream_frames", "WebSocket data frames answered", frames)
+        yield CounterMetricFamily(
+            "drift_stream_samples", "samples compensated over WebSockets", samples
+        )
+        cumulative, running = [], 0
+        for bound, c in zip([*map(_le, self.bounds), "+Inf"], buckets, strict=True):
+            running += c
+            cumulative.append((bound, running))
+        yield HistogramMetricFamily(
+            "drift_compensation_seconds",
+            "time to compensate one request or frame",
+            buckets=cumulative,
+            sum_value=seconds,
+        )
+
+
+def _le(bound: float) -> str:
+    return str(float(bound))
 
 
 @dataclass
@@ -17,10 +101,8 @@ class Metrics:
     registry: CollectorRegistry
     requests: Counter
     request_seconds: Histogram
-    stream_frames: Counter
-    stream_samples: Counter
     streams_open: Gauge
-    compensation_seconds: Histogram
+    compensation: CompensationStats
     jobs: Counter
     runs_ingested: Counter
     samples_ingested: Counter
@@ -33,6 +115,8 @@ class Metrics:
 def make_metrics() -> Metrics:
     """A fresh set of metrics on its own registry (one per app, so tests do not collide)."""
     r = CollectorRegistry(auto_describe=True)
+    compensation = CompensationStats()
+    r.register(compensation)
     return Metrics(
         registry=r,
         requests=Counter(
@@ -47,17 +131,8 @@ def make_metrics() -> Metrics:
             ["route"],
             registry=r,
         ),
-        stream_frames=Counter("drift_stream_frames", "WebSocket data frames answered", registry=r),
-        stream_samples=Counter(
-            "drift_stream_samples", "samples compensated over WebSockets", registry=r
-        ),
         streams_open=Gauge("drift_streams_open", "open compensation streams", registry=r),
-        compensation_seconds=Histogram(
-            "drift_compensation_seconds",
-            "time to compensate one request or frame",
-            buckets=(1e-4, 2.5e-4, 5e-4, 1e-3, 2.5e-3, 5e-3, 0.01, 0.025, 0.05, 0.1, 0.25, 1, 5),
-            registry=r,
-        ),
+        compensation=compensation,
         jobs=Counter(
             "drift_training_jobs", "training jobs by status reached", ["status"], registry=r
         ),

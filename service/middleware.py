@@ -126,7 +126,8 @@ class RequestLogMiddleware:
             await send(message)
 
         try:
-            await self.app(scope, receive, send_with_id)
+            # A WebSocket's messages need no header added: its frames skip the wrapper.
+            await self.app(scope, receive, send_with_id if scope["type"] == "http" else send)
         finally:
             elapsed = time.perf_counter() - start
             route = scope.get("route")

@@ -113,7 +113,7 @@ def compensate(
     elapsed = time.perf_counter() - started
     metrics = getattr(request.app.state, "metrics", None)
     if metrics is not None:
-        metrics.compensation_seconds.observe(elapsed)
+        metrics.compensation.observe(elapsed)
     log.debug(
         "compensated %d samples: serial=%s model_version=%d in %.1f ms",
         len(canon.t_s),

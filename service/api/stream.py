@@ -42,6 +42,7 @@ from service.auth import SERIAL_RE, authenticate, bearer_token
 from service.cache import LoadedModel
 from service.db import session_scope
 from service.errors import ProblemError, is_outage
+from service.metrics import FrameTally
 from service.schemas.stream import StartMessage
 
 try:  # a fast JSON codec for the data frames; the standard library otherwise
@@ -58,6 +59,8 @@ START_TIMEOUT_S = 30.0
 #: ones in a worker thread.
 INLINE_SAMPLES = 4096
 RETRY_SWITCH_S = 2.0  # after a failed switch caused by a database outage
+#: A stream adds its frame counts to the process's metrics at most this often (and at close).
+METRICS_EVERY_S = 1.0
 #: Denoised frames (causal, lag) up to this many samples too: their window is at most
 #: 2 G + 1024 samples, well under a millisecond of work, and the hop to a thread (plus the
 #: GIL handover) cost more than the denoising itself (bench/bench_load.py, issue 5).
@@ -126,6 +129,8 @@ class _Stream:
         self.retry_switch_at = 0.0  # monotonic time of the next try after an outage
         self.last_seq = 0
         self.frames = 0
+        self.tally = FrameTally()
+        self.tally_due = 0.0  # monotonic time of the next add to the metrics
 
     # ------------------------------------------------------------ lifecycle
 
@@ -223,6 +228,7 @@ class _Stream:
             raise _invalid(str(exc)) from exc
         self.start, self.loaded = start, loaded
         self.n_cols_in = 1 + len(start.axes) + (1 if loaded.uses_temperature else 0)
+        self.unit_is_mg = start.unit == "mg"  # no conversion either way
         await self._send_json(
             {
                 "type": "ready",
@@ -273,6 +279,8 @@ class _Stream:
         return loaded, active, key_name
 
     def _cleanup(self) -> None:
+        if self.metrics is not None:
+            self.metrics.compensation.add(self.tally)
         if self.key_name is not None:
             self.registry.close(self.key_name)
             self.key_name = None
@@ -400,17 +408,22 @@ class _Stream:
                 )
         except (ValueError, TypeError) as exc:
             raise _invalid(str(exc)) from exc
-        if self.metrics is not None:
-            self.metrics.compensation_seconds.observe(time.perf_counter() - started)
-            self.metrics.stream_frames.inc()
-            self.metrics.stream_samples.inc(n)
+        done = time.perf_counter()
+        self.tally.count(n, done - started)
+        if self.metrics is not None and done >= self.tally_due:
+            self.metrics.compensation.add(self.tally)
+            self.tally_due = done + METRICS_EVERY_S
         self.frames += 1
         return out
 
     def _to_mg(self, values) -> np.ndarray:
+        if self.unit_is_mg:
+            return values
         return to_mg(values, self.start.unit, self.start.lsb_per_g)
 
     def _from_mg(self, values) -> np.ndarray:
+        if self.unit_is_mg:
+            return values
         return from_mg(values, self.start.unit, self.start.lsb_per_g)
 
     async def _on_samples(self, message: dict) -> None:
@@ -508,17 +521,15 @@ class _Stream:
 
     async def _send_out_binary(self, seq: int, out: StreamOutput) -> None:
         n = len(out.t_s)
-        width = 1 + len(self.start.axes)
-        # One buffer, the seq in its first 8 bytes: a single copy into the frame.
-        buf = np.empty(1 + n * width, dtype="<f8")
-        buf[:1].view("<u8")[0] = seq
-        if n:
-            block = buf[1:].reshape(n, width)
-            block[:, 0] = out.t_s
-            for i, axis in enumerate(self.start.axes):
-                block[:, i + 1] = self._from_mg(out.axes[axis])
-        with contextlib.suppress(WebSocketDisconnect, RuntimeError, OSError):
-            await self.ws.send_bytes(buf.tobytes())
+        axes = self.start.axes
+        block = np.empty((n, 1 + len(axes)), dtype="<f8")
+        block[:, 0] = out.t_s
+        for i, axis in enumerate(axes, 1):
+            block[:, i] = self._from_mg(out.axes[axis])
+        try:  # noqa: SIM105 - contextlib.suppress costs a microsecond a frame
+            await self.ws.send_bytes(seq.to_bytes(8, "little") + block.tobytes())
+        except (WebSocketDisconnect, RuntimeError, OSError):
+            pass  # the client left: the next receive ends the stream
 
 
 def _loads(text: str) -> Any:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from sklearn.utils.estimator_checks import parametrize_with_checks
 
-from models.grnn import GRNN, FastPredictor
+from models.grnn import _SMALL_CALL, GRNN, FastPredictor
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")
@@ -293,6 +293,30 @@ def test_fast_predictor_irregular_scaled_and_deterministic():
     np.testing.assert_array_equal(again(q), fast(q))
     with pytest.raises(ValueError, match="finite"):
         fast(np.array([np.nan]))
+
+
+@pytest.mark.parametrize("sigma", [3.0, 60.0, 1e6])
+def test_fast_predictor_small_calls_equal_one_big_call(sigma):
+    # Calls of at most _SMALL_CALL inputs take a plain-Python path: the same bits as the
+    # array path, in the table, in the tails, beyond them and in intervals left exact.
+    x, y, _ = _runs(8, 1024, seed=17)
+    fast = GRNN(sigma=sigma).fit(x, y).make_fast_predictor()
+    rng = np.random.default_rng(18)
+    q = np.concatenate(
+        [
+            rng.uniform(0.0, 1023.0, 300),
+            rng.uniform(-5000.0, 10000.0, 100),
+            [-1e9, -1e5, 1e5, 1e9, 0.0, 1023.0],
+        ]
+    )
+    whole = fast(q)
+    for k in (1, 3, _SMALL_CALL, _SMALL_CALL + 1):
+        pieces = np.concatenate([fast(q[i : i + k]) for i in range(0, q.size, k)])
+        np.testing.assert_array_equal(pieces, whole)
+    with pytest.raises(ValueError, match="finite"):
+        fast(np.array([1.0, np.inf]))
+    with pytest.raises(ValueError, match="finite"):
+        fast(np.array([-np.inf]))
 
 
 def test_fast_predictor_requires_one_feature():
