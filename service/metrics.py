@@ -72,7 +72,8 @@ class CompensationStats:
     def collect(self) -> Iterator:
         with self._lock:
             frames, samples = self._total.frames, self._total.samples
-            buckets = [a + b for a, b in zip(self._total.buckets, self._requests.buckets, strict=True)]
+            pairs = zip(self._total.buckets, self._requests.buckets, strict=True)
+            buckets = [a + b for a, b in pairs]
             seconds = self._total.seconds + self._requests.seconds
         yield CounterMetricFamily("drift_stream_frames", "WebSocket data frames answered", frames)
         yield CounterMetricFamily(
