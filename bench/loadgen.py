@@ -1,10 +1,10 @@
 """Load generator for `WS /v1/devices/{serial}/stream` (issue 5).
 
 K client processes (multiprocessing), each an asyncio loop with its share of N device
-streams (the `websockets` asyncio client). Every stream sends frames of `frame` samples,
-JSON or binary, either as fast as the server answers (`in_flight` frames pipelined) or
-paced at `rate_hz` samples per second, for `duration_s` seconds after all streams are
-connected; then `stop`. Reported: aggregate samples/s and frames/s, round trip per frame
+streams (bench/wsclient.py: a lean RFC 6455 client driven by callbacks). Every stream
+sends frames of `frame` samples, JSON or binary, either as fast as the server answers
+(`in_flight` frames pipelined) or paced at `rate_hz` samples per second, for `duration_s`
+seconds after all streams are connected; then `stop`. Reported: aggregate samples/s and frames/s, round trip per frame
 (p50/p99/max), server CPU and peak RSS (psutil on the server pid), errors.
 
 Bookkeeping, on every frame: the answer's seq is the next one sent (exactly once, in
@@ -41,6 +41,8 @@ from pathlib import Path
 
 import httpx
 import numpy as np
+
+from bench.wsclient import WsClient, connect
 
 TOKEN = "bench-load-admin-token"
 FS_HZ = 100.0  # nominal sample rate of the generated streams (t_s = index / FS_HZ)
@@ -232,7 +234,6 @@ class LoadSpec:
     verify_streams: int = 2  # lag/causal: streams kept whole for the replay check
     echo: bool = False  # the server is the echo: check bookkeeping only
     connect_concurrency: int = 32  # per process
-    compression: str | None = "deflate"  # what the client offers (websockets' default)
 
 
 @dataclass
@@ -328,74 +329,117 @@ class _Stream:
             _, sent_x = self.frame_samples(seq)
             r.kept.append((seq, sent_x.tolist(), np.asarray(x).tolist()))
 
-    async def run(self, ws, t_start: float, deadline: float) -> None:
+    async def run(self, conn: WsClient, t_start: float, deadline: float) -> None:
+        """Send frames until `deadline` and check every answer, then stop the stream.
+
+        Callbacks on the event loop (a timer per paced frame, one call per answer) rather
+        than tasks: the generator must leave the two cores to the server under test."""
         spec = self.spec
-        window = asyncio.Semaphore(spec.in_flight)
+        loop = asyncio.get_running_loop()
         interval = None if spec.rate_hz is None else spec.frame / spec.rate_hz
         phase = 0.0 if interval is None else interval * ((self.sid * 0.6180339887) % 1.0)
-        loop = asyncio.get_running_loop()
+        done: asyncio.Future[None] = loop.create_future()
+        state = {"seq": 0, "in_flight": 0, "over": False, "blocked": False}
 
-        async def sender() -> None:
-            seq = 0
-            while True:
-                if interval is not None:
-                    due = t_start + phase + seq * interval
-                    if due >= deadline:
-                        break
-                    delay = due - loop.time()
-                    if delay > 0:
-                        await asyncio.sleep(delay)
-                await window.acquire()
-                if loop.time() >= deadline:
-                    window.release()
-                    break
-                frame = self.encode(seq)
-                self.sent_at[seq] = time.perf_counter()
-                if seq == 0:
-                    self.r.first_send = time.monotonic()
-                await ws.send(frame)
-                self.r.frames_sent += 1
-                self.r.samples_sent += spec.frame
-                if self.keep_whole:
-                    self.whole_counts.append(spec.frame)
-                seq += 1
-            for _ in range(spec.in_flight):  # every frame sent is answered
-                await window.acquire()
+        def finish(exc: BaseException | None = None) -> None:
+            if not done.done():
+                if exc is None:
+                    done.set_result(None)
+                else:
+                    done.set_exception(exc)
 
-        async def receiver() -> None:
-            while True:
-                decoded = self.decode(await ws.recv())
+        def send_one() -> None:
+            seq = state["seq"]
+            frame = self.encode(seq)
+            self.sent_at[seq] = time.perf_counter()
+            if seq == 0:
+                self.r.first_send = time.monotonic()
+            conn.send(frame)
+            self.r.frames_sent += 1
+            self.r.samples_sent += spec.frame
+            if self.keep_whole:
+                self.whole_counts.append(spec.frame)
+            state["seq"] = seq + 1
+            state["in_flight"] += 1
+
+        def sending_over() -> None:
+            state["over"] = True
+            if state["in_flight"] == 0:
+                finish()
+
+        def schedule_next() -> None:  # paced
+            due = t_start + phase + state["seq"] * interval
+            if due >= deadline:
+                sending_over()
+            else:
+                loop.call_at(due, on_due)
+
+        def send_next() -> None:
+            if loop.time() >= deadline:
+                sending_over()
+                return
+            send_one()
+            if interval is not None:
+                schedule_next()
+
+        def on_due() -> None:  # a paced frame's time came
+            if done.done():
+                return
+            try:
+                if state["in_flight"] >= spec.in_flight:
+                    state["blocked"] = True  # sent as soon as an answer frees the window
+                else:
+                    send_next()
+            except Exception as exc:  # noqa: BLE001 - the stream's error
+                finish(exc)
+
+        def on_message(reply: bytes | str) -> None:
+            if done.done():
+                return
+            try:
+                decoded = self.decode(reply)
                 if decoded is None:
-                    continue
+                    return
                 seq, t, x = decoded
                 sent = self.sent_at.pop(seq, None)
                 if sent is not None:
                     self.rtts.append(time.perf_counter() - sent)
                 self.check_answer(seq, t, x, final=False)
                 self.r.last_answer = time.monotonic()
-                window.release()
+                state["in_flight"] -= 1
+                if state["over"]:
+                    if state["in_flight"] == 0:
+                        finish()
+                elif interval is None:
+                    send_next()
+                elif state["blocked"]:
+                    state["blocked"] = False
+                    send_next()
+            except Exception as exc:  # noqa: BLE001
+                finish(exc)
 
-        send_task = asyncio.ensure_future(sender())
-        recv_task = asyncio.ensure_future(receiver())
-        try:
-            await asyncio.wait({send_task, recv_task}, return_when=asyncio.FIRST_COMPLETED)
-            if recv_task.done():
-                recv_task.result()  # its error
-                raise RuntimeError("the connection ended before every frame was answered")
-            send_task.result()
-        finally:
-            for task in (send_task, recv_task):
-                task.cancel()
-                with contextlib.suppress(asyncio.CancelledError, Exception):
-                    await task
+        conn.on_message = on_message
+        conn.closed.add_done_callback(
+            lambda _: finish(RuntimeError("the connection ended before every frame was answered"))
+        )
+        if interval is None:
+            for _ in range(spec.in_flight):
+                if state["over"]:
+                    break
+                send_next()
+        else:
+            schedule_next()
+        await done
         # stop: the server flushes what it holds back (lag), then closes 1000
-        await ws.send(json.dumps({"type": "stop"}))
-        with contextlib.suppress(Exception):
-            while True:
-                reply = await asyncio.wait_for(ws.recv(), 30)
-                decoded = self.decode(reply)
-                if decoded is not None:
-                    self.check_answer(decoded[0], decoded[1], decoded[2], final=True)
+        finals: list[bytes | str] = []
+        conn.on_message = finals.append
+        conn.send(json.dumps({"type": "stop"}))
+        with contextlib.suppress(asyncio.TimeoutError):
+            await asyncio.wait_for(asyncio.shield(conn.closed), 30)
+        for reply in finals:
+            decoded = self.decode(reply)
+            if decoded is not None:
+                self.check_answer(decoded[0], decoded[1], decoded[2], final=True)
         if not spec.echo and self.r.samples_answered != self.r.samples_sent:
             raise RuntimeError(
                 f"{self.r.samples_sent} samples sent, {self.r.samples_answered} answered"
@@ -408,12 +452,10 @@ class _Stream:
 
 
 async def _client_async(spec: LoadSpec, url: str, token: str, sids, start_event, conn) -> None:
-    from websockets.asyncio.client import connect
-
     pool = np.round(np.random.default_rng(12345).normal(-3.0, 1.5, POOL), 6)
     loop = asyncio.get_running_loop()
     streams = [_Stream(spec, sid, pool) for sid in sids]
-    sockets: dict[int, object] = {}
+    sockets: dict[int, WsClient] = {}
     gate = asyncio.Semaphore(spec.connect_concurrency)
     start = json.dumps(
         {
@@ -428,16 +470,10 @@ async def _client_async(spec: LoadSpec, url: str, token: str, sids, start_event,
     async def open_one(s: _Stream) -> None:
         async with gate:
             try:
-                ws = await connect(
-                    url,
-                    additional_headers={"Authorization": f"Bearer {token}"},
-                    max_size=2**24,
-                    open_timeout=60,
-                    ping_interval=None,
-                    compression=spec.compression,
-                    max_queue=max(16, spec.in_flight * 2),
+                ws = await asyncio.wait_for(
+                    connect(url, {"Authorization": f"Bearer {token}"}, max_size=2**24), 60
                 )
-                await ws.send(start)
+                ws.send(start)
                 ready = json.loads(await asyncio.wait_for(ws.recv(), 60))
                 if ready.get("type") != "ready":
                     raise RuntimeError(f"start answered {ready}")
@@ -462,8 +498,9 @@ async def _client_async(spec: LoadSpec, url: str, token: str, sids, start_event,
         except Exception as exc:  # noqa: BLE001
             s.r.errors.append(f"{type(exc).__name__}: {exc}")
         finally:
-            with contextlib.suppress(Exception):
-                await ws.close()
+            ws.close()
+            if ws.transport is not None:
+                ws.transport.close()
 
     await asyncio.gather(*(run_one(s) for s in streams))
     rtts = np.concatenate([np.asarray(s.rtts, dtype=np.float64) for s in streams] or [[]])
