@@ -4,8 +4,9 @@ K client processes (multiprocessing), each an asyncio loop with its share of N d
 streams (bench/wsclient.py: a lean RFC 6455 client driven by callbacks). Every stream
 sends frames of `frame` samples, JSON or binary, either as fast as the server answers
 (`in_flight` frames pipelined) or paced at `rate_hz` samples per second, for `duration_s`
-seconds after all streams are connected; then `stop`. Reported: aggregate samples/s and frames/s, round trip per frame
-(p50/p99/max), server CPU and peak RSS (psutil on the server pid), errors.
+seconds after all streams are connected; then `stop`. Reported: aggregate samples/s and
+frames/s, round trip per frame (p50/p99/max), server CPU and peak RSS (psutil on the
+server pid), errors.
 
 Bookkeeping, on every frame: the answer's seq is the next one sent (exactly once, in
 order) and its times are exactly the next samples sent (nothing lost, duplicated or
