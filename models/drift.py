@@ -258,6 +258,18 @@ class DriftModel:
             raise ValueError("this model uses temperature: give temperature_c")
         return self.grnn_[axis].predict(self._design(t, temperature_c))
 
+    def drift_shape_list(self, axis: str, t_s: Sequence[float]) -> list[float] | None:
+        """drift_shape of a few times given as Python floats, in plain Python (a stream's
+        small frames, where numpy's per-call cost dominates): the same bits. None when the
+        array path is needed: a model with temperature, or a time beyond the fast table."""
+        self._check_fitted()
+        if self.features_ != ["t"] or axis not in self.grnn_:
+            return None
+        fast = self._fast.get(axis)
+        if fast is None:
+            fast = self._fast[axis] = self.grnn_[axis].make_fast_predictor()
+        return fast.predict_list(t_s)
+
     def prepare(self) -> DriftModel:
         """Build the per-axis fast predictors now (they are otherwise built on first use,
         which takes up to a few seconds for a very flat model); returns self."""

@@ -702,8 +702,50 @@ class GRNN(RegressorMixin, BaseEstimator):
 # --------------------------------------------------------------------- fast predictor
 
 
-#: Calls with at most this many inputs take FastPredictor's plain-Python path.
+#: Array calls with at most this many inputs take FastPredictor's plain-Python path.
 _SMALL_CALL = 16
+
+
+def _octave(w):
+    """z = e + 2m − 2 where 1 + w = m·2^e, m ∈ [½, 1): log2(1 + w) at every power of
+    two, linear in w between them. Only exact steps after 1 + w (frexp, a power-of-two
+    scale), so numpy and plain Python give the same bits."""
+    m, e = np.frexp(1.0 + np.asarray(w, dtype=np.float64))
+    return e + (2.0 * m - 2.0)
+
+
+def _octave_inverse(z: np.ndarray) -> np.ndarray:
+    """w with _octave(w) = z: 1 + w = 2^k·(1 + z − k) on octave k = floor(z)."""
+    k = np.floor(z)
+    return np.ldexp(1.0 + (z - k), k.astype(np.int64)) - 1.0
+
+
+def _horner(cols: tuple, i: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """c0 + s(c1 + s(c2 + s c3)) of table intervals i (cols: the four coefficient
+    columns, contiguous), in place on one buffer."""
+    c0, c1, c2, c3 = cols
+    out = c3.take(i)
+    out *= s
+    out += c2.take(i)
+    out *= s
+    out += c1.take(i)
+    out *= s
+    out += c0.take(i)
+    return out
+
+
+class _TailTable:
+    """A Hermite table beyond one end of FastPredictor's main table (_tail_table)."""
+
+    def __init__(self, origin, direction, inv_dz, n_int, coef, bad) -> None:
+        self.origin, self.direction, self.inv_dz = float(origin), float(direction), inv_dz
+        self.n_int, self.coef, self.bad = int(n_int), coef, bad
+        self.cols = tuple(np.ascontiguousarray(coef[:, j]) for j in range(4))
+
+    @property
+    def flat(self) -> memoryview:
+        """The coefficients as one flat sequence of Python floats (row i at 4i … 4i + 3)."""
+        return memoryview(self.coef).cast("B").cast("d")
 
 
 class FastPredictor:
@@ -799,8 +841,9 @@ class FastPredictor:
         else:
             self._bad = None
         # Beyond the table: the end value when the tail bound covers it; in between, a
-        # table uniform in z = log1p(w / step) of the distance w past the table's end, so
-        # that a stream hours past the training runs stays on the fast path.
+        # table uniform in z = _octave(w / step), about log2 of the distance w past the
+        # table's end, so that a stream hours past the training runs stays on the fast
+        # path.
         self._clamp = (tails[0] <= m_left, tails[1] <= m_right)
         self._tails = (
             None if self._clamp[0] else self._tail_table(x0, -1.0, tails[0] - m_left),
@@ -808,52 +851,81 @@ class FastPredictor:
         )
 
     def _tail_table(self, origin: float, direction: float, length: float) -> tuple | None:
-        """Hermite table of ŷ at origin + direction·w for 0 ≤ w ≤ length, uniform in
-        z = log1p(w / step); beyond `length` the tail bound guarantees the end value.
+        """Hermite table of ŷ at origin + direction·step·w for 0 ≤ w·step ≤ length,
+        uniform in z = _octave(w); beyond `length` the tail bound guarantees the end value.
 
-        Returns (origin, direction, dz, n_intervals, coef, bad) or None when the table
+        Returns (origin, direction, 1/dz, n_intervals, coef, bad) or None when the table
         cannot meet tol (those queries stay exact).
         """
         c, a, b, step = self._c, self._a, self._b, self._step
-        z_max = math.log1p(min(length, 1e300) / step)
+        z_max = _octave(min(length, 1e300) / step)
         # The refinement stops at dz = 1/256: very far out (q ~ 1e10 s) the exact sum is
         # itself only accurate to ~ulp(q)/σ², and intervals still failing stay exact.
-        dz = 1.0 / 32.0
+        dz = 1.0 / 32.0  # a power of two dividing 1: every interval lies in one octave
         while True:
             n_int = max(1, math.ceil(z_max / dz))
             if n_int + 1 > self._MAX_NODES:
                 return None
             z = np.arange(n_int + 1) * dz
-            q = origin + direction * step * np.expm1(z)
-            y, dy = _nw_1d(q, c, a, b, self.sigma, deriv=True)
-            coef = self._hermite(y, dy * direction * step * np.exp(z), dz)
+            y, dy = _nw_1d(
+                origin + direction * step * _octave_inverse(z), c, a, b, self.sigma, deriv=True
+            )
+            # dw/dz = 2^k on octave k = floor(z): per interval, from its left node
+            coef = self._hermite(y, dy * direction * step, dz * np.exp2(np.floor(z[:-1])))
             zm = z[:-1] + 0.5 * dz
-            mid_exact = _nw_1d(origin + direction * step * np.expm1(zm), c, a, b, self.sigma)
+            mid_exact = _nw_1d(origin + direction * step * _octave_inverse(zm), c, a, b, self.sigma)
             mid_approx = coef[:, 0] + 0.5 * (coef[:, 1] + 0.5 * (coef[:, 2] + 0.5 * coef[:, 3]))
             bad = np.abs(mid_approx - mid_exact) > 0.5 * self.tol
             if bad.mean() <= 1e-3 or dz <= 1.0 / 256.0:
                 if bad.any():
                     bad = bad | np.r_[False, bad[:-1]] | np.r_[bad[1:], False]
-                return (origin, direction, dz, n_int, coef, bad if bad.any() else None)
+                return _TailTable(
+                    origin, direction, 1.0 / dz, n_int, coef, bad if bad.any() else None
+                )
             dz *= 0.5
 
-    def _eval_tail(self, table: tuple, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """ŷ at scaled inputs q beyond one end, and a mask of those left to exact."""
-        origin, direction, dz, n_int, coef, bad = table
-        z = np.log1p(np.maximum((q - origin) * direction, 0.0) / self._step) / dz
-        beyond = z >= n_int
-        i = np.minimum(z, n_int - 1).astype(np.intp)
-        s = np.clip(z - i, 0.0, 1.0)
-        k = coef[i]
-        out = k[:, 0] + s * (k[:, 1] + s * (k[:, 2] + s * k[:, 3]))
-        end = self._end_values[0 if direction < 0 else 1]
-        out[beyond] = end  # past the proven tail length
-        slow = np.zeros(q.shape[0], dtype=bool) if bad is None else bad[i] & ~beyond
+    def _eval_tail(self, side: int, q: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """ŷ at scaled inputs q beyond one end, and a mask of those left to exact (None:
+        none is)."""
+        table = self._tails[side]
+        m, e = np.frexp(1.0 + np.maximum((q - table.origin) * table.direction, 0.0) / self._step)
+        p = (e + (2.0 * m - 2.0)) * table.inv_dz  # _octave, in intervals; see _tail_list
+        beyond = p >= table.n_int
+        i = np.minimum(p, table.n_int - 1).astype(np.intp)
+        out = _horner(table.cols, i, np.clip(p - i, 0.0, 1.0))
+        if beyond.any():
+            out[beyond] = self._end_values[side]  # past the proven tail length
+        slow = None if table.bad is None else table.bad[i] & ~beyond
         return out, slow
 
+    def _tail_position(self, side: int, q: float) -> float:
+        """Where scaled input q falls in the tail table of `side`, in intervals: the
+        steps of _eval_tail for one number."""
+        table = self._tails[side]
+        m, e = math.frexp(1.0 + max((q - table.origin) * table.direction, 0.0) / self._step)
+        return (e + (2.0 * m - 2.0)) * table.inv_dz
+
+    def _tail_list(self, side: int, q: float) -> float | None:
+        """_eval_tail of one scaled input in plain Python: the same steps (frexp and
+        scaling by powers of two are exact), so the same bits; None when left exact."""
+        table = self._tails[side]
+        if table is None:
+            return None
+        p = self._tail_position(side, q)
+        if p >= table.n_int:
+            return self._end_values[side]
+        i = int(min(p, table.n_int - 1))
+        if table.bad is not None and table.bad[i]:
+            return None
+        s = min(max(p - i, 0.0), 1.0)
+        c = table.flat
+        j = 4 * i
+        return c[j] + s * (c[j + 1] + s * (c[j + 2] + s * c[j + 3]))
+
     @staticmethod
-    def _hermite(y: np.ndarray, dy: np.ndarray, step: float) -> np.ndarray:
-        """Per-interval cubic coefficients in s ∈ [0, 1): c0 + c1 s + c2 s² + c3 s³."""
+    def _hermite(y: np.ndarray, dy: np.ndarray, step) -> np.ndarray:
+        """Per-interval cubic coefficients in s ∈ [0, 1): c0 + c1 s + c2 s² + c3 s³.
+        `step`: d(input)/ds, one number or one per interval."""
         y0, y1 = y[:-1], y[1:]
         m0, m1 = dy[:-1] * step, dy[1:] * step
         return np.stack(
@@ -879,9 +951,9 @@ class FastPredictor:
         if n == 0:
             return np.empty(0)
         if n <= _SMALL_CALL:
-            out = self._small_call(t)
-            if out is not None:
-                return out
+            small = self.predict_list(t.tolist())
+            if small is not None:
+                return np.array(small, dtype=np.float64)
         u = t * self._mul
         u -= self._off
         u_min, u_max = float(np.minimum.reduce(u)), float(np.maximum.reduce(u))
@@ -891,9 +963,21 @@ class FastPredictor:
             i = u.astype(np.intp)
             # Only the intervals these queries use need to have passed the check.
             if self._bad is None or not self._bad[i].any():
-                return self._horner(i, u - i)
+                return _horner(self._cols, i, u - i)
+        elif u_min >= self._n_int or u_max < 0.0:  # all on one side: a long stream
+            side = 0 if u_max < 0.0 else 1
+            if self._clamp[side]:
+                return np.full(n, self._end_values[side])
+            if self._tails[side] is not None:
+                # the input nearest the table past the proven tail: all of them are
+                near = float(np.minimum.reduce(t) if side else np.maximum.reduce(t))
+                if self._tail_position(side, near / self.scale) >= self._tails[side].n_int:
+                    return np.full(n, self._end_values[side])
+                out, slow = self._eval_tail(side, t / self.scale)
+                if slow is None or not slow.any():
+                    return out
         i = np.clip(np.floor(u), 0, self._n_int - 1).astype(np.intp)
-        out = self._horner(i, np.clip(u - i, 0.0, 1.0))
+        out = _horner(self._cols, i, np.clip(u - i, 0.0, 1.0))
         left, right = u < 0.0, u >= self._n_int
         slow = np.zeros(n, dtype=bool)
         for side, mask in ((0, left), (1, right)):
@@ -902,9 +986,10 @@ class FastPredictor:
             if self._clamp[side]:
                 out[mask] = self._end_values[side]
             elif self._tails[side] is not None:
-                values, tail_slow = self._eval_tail(self._tails[side], t[mask] / self.scale)
+                values, tail_slow = self._eval_tail(side, t[mask] / self.scale)
                 out[mask] = values
-                slow[np.flatnonzero(mask)[tail_slow]] = True
+                if tail_slow is not None:
+                    slow[np.flatnonzero(mask)[tail_slow]] = True
             else:
                 slow |= mask
         if self._bad is not None:
@@ -913,28 +998,16 @@ class FastPredictor:
             out[slow] = self.exact(t[slow])
         return out
 
-    def _horner(self, i: np.ndarray, s: np.ndarray) -> np.ndarray:
-        """c0 + s(c1 + s(c2 + s c3)) of intervals i, in place on one buffer."""
-        c0, c1, c2, c3 = self._cols
-        out = c3.take(i)
-        out *= s
-        out += c2.take(i)
-        out *= s
-        out += c1.take(i)
-        out *= s
-        out += c0.take(i)
-        return out
-
-    def _small_call(self, t: np.ndarray) -> np.ndarray | None:
-        """The table lookup of a few inputs in plain Python, where numpy's per-call cost
-        would dominate (a stream's frame of ten samples). The same operations in the same
-        order as the array path, so the same bits. None when an input needs more than the
-        table or an end value (a tail table, an interval left exact, NaN): the caller
-        then takes the array path."""
+    def predict_list(self, t: Sequence[float]) -> list[float] | None:
+        """ŷ at a few inputs given as Python floats, computed in plain Python, where
+        numpy's per-call cost would dominate (a stream's frame of ten samples). The same
+        operations in the same order as the array path, so the same bits. None when an
+        input needs more than the table or an end value (a tail table, an interval left
+        exact, a non-finite input): then call the predictor with an array."""
         mul, off, n_int, bad = self._mul, self._off, self._n_int, self._bad
         coef = memoryview(self._coef).cast("B").cast("d")  # flat: row i at 4i … 4i + 3
         out = []
-        for q in t.tolist():
+        for q in t:
             u = q * mul - off
             if not math.isfinite(u):
                 return None
@@ -945,10 +1018,13 @@ class FastPredictor:
                 s = u - i
                 j = 4 * i
                 out.append(coef[j] + s * (coef[j + 1] + s * (coef[j + 2] + s * coef[j + 3])))
-            elif u < 0.0 and self._clamp[0]:
-                out.append(self._end_values[0])
-            elif u >= n_int and self._clamp[1]:
-                out.append(self._end_values[1])
             else:
-                return None
-        return np.array(out, dtype=np.float64)
+                side = 0 if u < 0.0 else 1
+                if self._clamp[side]:
+                    out.append(self._end_values[side])
+                    continue
+                y = self._tail_list(side, q / self.scale)
+                if y is None:
+                    return None
+                out.append(y)
+        return out

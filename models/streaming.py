@@ -30,6 +30,8 @@ from models.drift import DriftModel
 
 DENOISE_MODES = ("off", "causal", "lag")
 MIN_LAG = 694  # (2**6 - 1) * (12 - 1) + 1: support of a level-6 sym6 atom
+#: push_list computes frames of at most this many samples in plain Python (mode "off").
+SMALL_FRAME = 16
 
 
 @dataclass(frozen=True)
@@ -142,6 +144,70 @@ class StreamCompensator:
         if self.denoise == "causal":
             return self._push_causal(block)
         return self._push_lag(block)
+
+    def push_list(
+        self,
+        t_s: Sequence[float],
+        values: Mapping[str, Sequence[float]],
+        temperature_c: Sequence[float] | None = None,
+    ) -> tuple[list[float], dict[str, list[float]]]:
+        """`push` for a frame given as Python floats (a binary frame unpacked with
+        struct); returns (times, values per axis) as lists. The same checks and the same
+        numbers, bit for bit. A small frame in mode "off" is compensated in plain Python,
+        where numpy's per-call cost would dominate (frames of ten samples at 100 Hz);
+        anything else goes through `push`."""
+        if self.denoise == "off" and len(t_s) <= SMALL_FRAME and temperature_c is None:
+            done = self._push_small(t_s, values)
+            if done is not None:
+                return done
+        out = self.push(
+            np.array(t_s, dtype=np.float64),
+            {a: np.array(v, dtype=np.float64) for a, v in values.items()},
+            None if temperature_c is None else np.array(temperature_c, dtype=np.float64),
+        )
+        return out.t_s.tolist(), {a: v.tolist() for a, v in out.axes.items()}
+
+    def _push_small(
+        self, t: Sequence[float], values: Mapping[str, Sequence[float]]
+    ) -> tuple[list[float], dict[str, list[float]]] | None:
+        """The plain-Python "off" path of push_list; None (state untouched) whenever a
+        check fails or a value needs the array path, which then raises or computes."""
+        model = self.model
+        if model.has_temperature_ or not self._anchor_done or values.keys() != self._axis_set:
+            return None
+        t = list(t)
+        n = len(t)
+        if n == 0:
+            return None
+        prev = self._last_t
+        for v in t:  # strictly increasing from the last sample (NaN fails)
+            if not v > prev:
+                return None
+            prev = v
+        if not math.isfinite(prev):
+            return None
+        t0 = t[0] if self._t0 is None else self._t0
+        anchor_s = self.anchor_s
+        out = {}
+        for axis in self.axes:
+            x = values[axis]
+            if len(x) != n or not math.isfinite(sum(x)):
+                return None
+            shape = model.drift_shape_list(axis, t)
+            if shape is None:
+                return None
+            mean_offset = model.anchor_offset_mg_[axis]
+            own = self._own_offset.get(axis) if anchor_s is not None else None
+            if own is None:
+                out[axis] = [(xi - si) - mean_offset for xi, si in zip(x, shape, strict=True)]
+            else:  # the formula of _compensate: the mean offset inside the anchor window
+                out[axis] = [
+                    (xi - si) - (mean_offset if (ti - t0) < anchor_s else own)
+                    for xi, si, ti in zip(x, shape, t, strict=True)
+                ]
+        self._t0 = t0
+        self._last_t = prev
+        return t, out
 
     def flush(self) -> StreamOutput:
         """Everything still held back (lag mode: denoised with what has arrived)."""

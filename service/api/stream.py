@@ -21,9 +21,11 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import json
 import logging
 import math
+import struct
 import threading
 import time
 from collections import Counter
@@ -35,7 +37,7 @@ from fastapi import APIRouter, WebSocket
 from pydantic import ValidationError
 from starlette.websockets import WebSocketDisconnect, WebSocketState
 
-from models.streaming import StreamCompensator, StreamOutput
+from models.streaming import SMALL_FRAME, StreamCompensator, StreamOutput
 from models.units import from_mg, to_mg
 from service.api.compensate import resolve_model
 from service.auth import SERIAL_RE, authenticate, bearer_token
@@ -130,6 +132,7 @@ class _Stream:
         self.last_seq = 0
         self.frames = 0
         self.tally = FrameTally()
+        self.small_frames = False
         self.tally_due = 0.0  # monotonic time of the next add to the metrics
 
     # ------------------------------------------------------------ lifecycle
@@ -229,6 +232,10 @@ class _Stream:
         self.start, self.loaded = start, loaded
         self.n_cols_in = 1 + len(start.axes) + (1 if loaded.uses_temperature else 0)
         self.unit_is_mg = start.unit == "mg"  # no conversion either way
+        # Small binary frames take the plain-Python path (mode "off", no conversion).
+        self.small_frames = (
+            start.denoise == "off" and self.unit_is_mg and not loaded.uses_temperature
+        )
         await self._send_json(
             {
                 "type": "ready",
@@ -408,13 +415,17 @@ class _Stream:
                 )
         except (ValueError, TypeError) as exc:
             raise _invalid(str(exc)) from exc
+        self._count(n, started)
+        return out
+
+    def _count(self, n: int, started: float) -> None:
+        """One frame of n samples compensated since `started` (perf_counter)."""
         done = time.perf_counter()
         self.tally.count(n, done - started)
         if self.metrics is not None and done >= self.tally_due:
             self.metrics.compensation.add(self.tally)
             self.tally_due = done + METRICS_EVERY_S
         self.frames += 1
-        return out
 
     def _to_mg(self, values) -> np.ndarray:
         if self.unit_is_mg:
@@ -461,6 +472,10 @@ class _Stream:
                 f"[t_s, {', '.join(self.start.axes)}"
                 f"{', temp_c' if self.loaded.uses_temperature else ''}]"
             )
+        n_rows = (len(data) - 8) // row_bytes
+        if n_rows <= SMALL_FRAME and self.small_frames:
+            await self._on_small_binary(data, n_rows)
+            return
         seq = int.from_bytes(data[:8], "little")
         rows = np.frombuffer(data, dtype="<f8", offset=8).reshape(-1, self.n_cols_in)
         t = rows[:, 0]
@@ -470,6 +485,30 @@ class _Stream:
         out = await self._compensate(t, values, temperature)
         self.last_seq = seq
         await self._send_out_binary(seq, out)
+
+    async def _on_small_binary(self, data: bytes, n_rows: int) -> None:
+        """A binary frame of a few rows in mode "off": unpacked, compensated
+        (StreamCompensator.push_list) and packed in plain Python, where numpy's per-call
+        cost would dominate; the same numbers as the array path, bit for bit."""
+        cols = self.n_cols_in
+        seq, *flat = _rows_struct(n_rows * cols).unpack(data)
+        values = {a: flat[i::cols] for i, a in enumerate(self.start.axes, 1)}
+        await self._maybe_switch()
+        started = time.perf_counter()
+        try:
+            t, out = self.sc.push_list(flat[0::cols], values)
+        except (ValueError, TypeError) as exc:
+            raise _invalid(str(exc)) from exc
+        self._count(len(t), started)
+        self.last_seq = seq
+        rows = zip(t, *(out[a] for a in self.start.axes), strict=True)
+        answer = _rows_struct(len(t) * (1 + len(self.start.axes))).pack(
+            seq, *[v for row in rows for v in row]
+        )
+        try:  # noqa: SIM105 - contextlib.suppress costs a microsecond a frame
+            await self.ws.send_bytes(answer)
+        except (WebSocketDisconnect, RuntimeError, OSError):
+            pass  # the client left: the next receive ends the stream
 
     async def _on_flush(self, message: dict) -> None:
         seq = self._seq(message, default=self.last_seq)
@@ -530,6 +569,12 @@ class _Stream:
             await self.ws.send_bytes(seq.to_bytes(8, "little") + block.tobytes())
         except (WebSocketDisconnect, RuntimeError, OSError):
             pass  # the client left: the next receive ends the stream
+
+
+@functools.lru_cache(maxsize=64)
+def _rows_struct(n_values: int) -> struct.Struct:
+    """A binary frame of n_values float64 after its uint64 seq, little-endian."""
+    return struct.Struct(f"<Q{n_values}d")
 
 
 def _loads(text: str) -> Any:

@@ -302,15 +302,19 @@ def test_fast_predictor_small_calls_equal_one_big_call(sigma):
     x, y, _ = _runs(8, 1024, seed=17)
     fast = GRNN(sigma=sigma).fit(x, y).make_fast_predictor()
     rng = np.random.default_rng(18)
+    far = np.logspace(3.0, 10.0, 200)  # the tail tables, and past them (long streams)
     q = np.concatenate(
         [
             rng.uniform(0.0, 1023.0, 300),
             rng.uniform(-5000.0, 10000.0, 100),
+            1023.0 + far,
+            -far,
             [-1e9, -1e5, 1e5, 1e9, 0.0, 1023.0],
         ]
     )
     whole = fast(q)
-    for k in (1, 3, _SMALL_CALL, _SMALL_CALL + 1):
+    np.testing.assert_allclose(whole, fast.exact(q), rtol=0, atol=1e-6)
+    for k in (1, 3, _SMALL_CALL, _SMALL_CALL + 1, 64):
         pieces = np.concatenate([fast(q[i : i + k]) for i in range(0, q.size, k)])
         np.testing.assert_array_equal(pieces, whole)
     with pytest.raises(ValueError, match="finite"):

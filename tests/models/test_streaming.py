@@ -58,6 +58,47 @@ def test_off_mode_equals_batch_exactly(model, runs, anchor_s, seed):
         assert np.array_equal(out[axis], batch[axis])
 
 
+@pytest.mark.parametrize("anchor_s", [None, 45.0])
+@pytest.mark.parametrize("offset_s", [0.0, 5e4, 1e9])  # in the table, its tail, far past
+def test_push_list_equals_batch_exactly(model, runs, anchor_s, offset_s):
+    # Frames of Python floats (the service's binary frames): small ones take the
+    # plain-Python path, larger ones push(); either way the batch's bits.
+    run = runs[3]
+    t_s = run.t_s + offset_s
+    batch = model.compensate(t_s, run.axes, anchor_s=anchor_s)
+    sc = StreamCompensator(model, denoise="off", anchor_s=anchor_s)
+    t_out, x_out = [], {"x": [], "y": []}
+    for a, b in _frames(run.n_samples, np.random.default_rng(3), max_frame=24):
+        t, out = sc.push_list(
+            t_s[a:b].tolist(), {ax: run.axes[ax][a:b].tolist() for ax in ("x", "y")}
+        )
+        assert all(type(v) is float for v in t + out["x"])
+        t_out += t
+        for ax in ("x", "y"):
+            x_out[ax] += out[ax]
+    assert np.array_equal(t_out, t_s)
+    for axis in ("x", "y"):
+        assert np.array_equal(x_out[axis], batch[axis])
+
+
+@pytest.mark.parametrize(
+    ("t", "values", "match"),
+    [
+        ([1.0, 1.0], {"x": [0.0, 0.0], "y": [0.0, 0.0]}, "strictly increasing"),
+        ([1.0, float("nan")], {"x": [0.0, 0.0], "y": [0.0, 0.0]}, "NaN or infinite"),
+        ([1.0, 2.0], {"x": [0.0, float("inf")], "y": [0.0, 0.0]}, "axis 'x' contains NaN"),
+        ([1.0, 2.0], {"x": [0.0, 0.0]}, "no values for axis 'y'"),
+        ([1.0, 2.0], {"x": [0.0], "y": [0.0, 0.0]}, "axis 'x' has 1 values"),
+        ([1.0, 2.0], {"x": [0.0, 0.0], "y": [0.0, 0.0], "z": [0.0, 0.0]}, "axis 'z'"),
+    ],
+)
+def test_push_list_rejects_what_push_rejects(model, t, values, match):
+    sc = StreamCompensator(model)
+    with pytest.raises(ValueError, match=match):
+        sc.push_list(t, values)
+    assert sc.push_list([1.0], {"x": [0.0], "y": [0.0]})[0] == [1.0]  # nothing was kept
+
+
 def test_off_mode_with_a_temperature_model_equals_batch(runs):
     model = DriftModel(sigma=30.0, features=["t", "temperature"]).fit(runs[:2])
     run = runs[3]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import time
 
@@ -9,6 +10,7 @@ import numpy as np
 import pytest
 from starlette.websockets import WebSocketDisconnect
 
+from models.streaming import SMALL_FRAME
 from tests.service.s2_helpers import (
     ADMIN,
     make_client,
@@ -107,14 +109,18 @@ def test_binary_frames_equal_compensate(trained, anchor_s):
     t, axes = samples()
     expected = batch(trained, t, axes, anchor_s=anchor_s)
     rows = []
+    # small frames (≤ SMALL_FRAME rows) take the plain-Python path; the same bits
+    sizes = itertools.cycle([10, 0, 1, SMALL_FRAME, SMALL_FRAME + 1, 100])
     with trained.websocket_connect(URL, headers=ADMIN) as ws:
         assert start(ws, format="binary", anchor_s=anchor_s)["type"] == "ready"
-        for seq, lo in enumerate(range(0, len(t), 100)):
-            sl = slice(lo, lo + 100)
-            ws.send_bytes(binary_frame(seq + 1000, t[sl], {a: v[sl] for a, v in axes.items()}))
+        lo, seq = 0, 1000
+        while lo < len(t):
+            sl = slice(lo, lo + next(sizes))
+            ws.send_bytes(binary_frame(seq, t[sl], {a: v[sl] for a, v in axes.items()}))
             got_seq, block = parse_binary(ws.receive_bytes())
-            assert got_seq == seq + 1000
+            assert got_seq == seq and len(block) == len(t[sl])
             rows.append(block)
+            lo, seq = sl.stop, seq + 1
         ws.send_json({"type": "stop"})
         expect_close(ws, 1000)
     rows = np.concatenate(rows)
