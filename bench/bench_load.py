@@ -57,6 +57,8 @@ def stream_rows(quick: bool = False) -> list[dict]:
     specs = {
         "binary": LoadSpec(streams=64, frame=256, fmt="binary", duration_s=duration),
         "json": LoadSpec(streams=64, frame=256, fmt="json", duration_s=duration),
+        # One generator process carries 10 k frames/s (bench/wsclient.py); a second one
+        # only adds a third busy process on two cores. Both are measured and shown.
         "fleet": LoadSpec(
             streams=n_conc,
             frame=10,
@@ -64,7 +66,7 @@ def stream_rows(quick: bool = False) -> list[dict]:
             rate_hz=100.0,
             in_flight=8,
             duration_s=duration,
-            processes=2,
+            processes=1,
             verify_every=8,
         ),
         "lag": LoadSpec(streams=64, frame=256, denoise="lag", duration_s=duration),
@@ -72,6 +74,7 @@ def stream_rows(quick: bool = False) -> list[dict]:
     with tempfile.TemporaryDirectory() as tmp:
         with drift_server(tmp) as srv:
             srv.train_device("LOAD-1")
+            specs["fleet-2"] = LoadSpec(**{**specs["fleet"].__dict__, "processes": 2})
             for name, spec in specs.items():
                 results[name] = run_load(srv, spec)
                 print(f"[load] {name}: {results[name].summary()}", file=sys.stderr)
@@ -123,7 +126,9 @@ def stream_rows(quick: bool = False) -> list[dict]:
             "unit": "ms",
             "reference": f"{f.samples_per_s:,.0f} samples/s; {_detail(f)}; echo p99 "
             f"{results['echo-fleet'].rtt_ms['p99']:.1f} ms at "
-            f"{results['echo-fleet'].samples_per_s:,.0f} samples/s",
+            f"{results['echo-fleet'].samples_per_s:,.0f} samples/s; with 2 generator "
+            f"processes: p99 {results['fleet-2'].rtt_ms['p99']:.1f} ms, server CPU "
+            f"{results['fleet-2'].server_cpu_pct:.0f} %",
             "target": "p99 ≤ 20 ms, 0 errors, RSS ≤ 1 GB",
             "ok": bool(f.ok and f.rtt_ms["p99"] <= 20.0 and f.server_rss_mb <= 1024),
         }

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import json
 import multiprocessing as mp
 import os
@@ -503,7 +504,15 @@ async def _client_async(spec: LoadSpec, url: str, token: str, sids, start_event,
             if ws.transport is not None:
                 ws.transport.close()
 
-    await asyncio.gather(*(run_one(s) for s in streams))
+    # No cyclic GC while measuring: the generator's garbage is freed by reference counting,
+    # and a full collection over its kept answers would pause it for tens of ms, which
+    # would show up as round-trip time of the server.
+    gc.collect()
+    gc.disable()
+    try:
+        await asyncio.gather(*(run_one(s) for s in streams))
+    finally:
+        gc.enable()
     rtts = np.concatenate([np.asarray(s.rtts, dtype=np.float64) for s in streams] or [[]])
     conn.send(("done", [asdict(s.r) for s in streams], rtts))
 

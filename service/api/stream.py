@@ -133,6 +133,7 @@ class _Stream:
         self.frames = 0
         self.tally = FrameTally()
         self.small_frames = False
+        self.small_bytes = -1  # binary frames up to this size take the inline path
         self.tally_due = 0.0  # monotonic time of the next add to the metrics
 
     # ------------------------------------------------------------ lifecycle
@@ -141,8 +142,22 @@ class _Stream:
         await self.ws.accept()
         try:
             await self._open()
+            receive = self.ws.receive
             while True:
-                kind, data = await self._receive()
+                message = await receive()
+                data = message.get("bytes")
+                if data is not None and len(data) <= self.small_bytes:
+                    # The hot path of a fleet: small binary frames, handled inline.
+                    if self._switch_due():
+                        await self._maybe_switch()
+                    answer = self._small_binary(data)
+                    if answer is not None:
+                        try:  # noqa: SIM105 - contextlib.suppress costs a microsecond
+                            await self.ws.send_bytes(answer)
+                        except (WebSocketDisconnect, RuntimeError, OSError):
+                            pass  # the client left: the next receive ends the stream
+                        continue
+                kind, data = self._unpack(message)
                 if kind == "bytes":
                     await self._on_binary(data)
                     continue
@@ -234,8 +249,16 @@ class _Stream:
         self.unit_is_mg = start.unit == "mg"  # no conversion either way
         # Small binary frames take the plain-Python path (mode "off", no conversion).
         self.small_frames = (
-            start.denoise == "off" and self.unit_is_mg and not loaded.uses_temperature
+            start.format == "binary"
+            and start.denoise == "off"
+            and self.unit_is_mg
+            and not loaded.uses_temperature
         )
+        if self.small_frames:
+            width = 1 + len(start.axes)
+            self.small_in = [_rows_struct(k * self.n_cols_in) for k in range(SMALL_FRAME + 1)]
+            self.small_out = [_rows_struct(k * width) for k in range(SMALL_FRAME + 1)]
+            self.small_bytes = 8 + 8 * self.n_cols_in * SMALL_FRAME
         await self._send_json(
             {
                 "type": "ready",
@@ -302,14 +325,15 @@ class _Stream:
 
     # ----------------------------------------------------------------- I/O
 
-    async def _receive(self, timeout: float | None = None) -> tuple[str, Any]:
-        if timeout is None:
-            message = await self.ws.receive()
-        else:
-            try:
-                message = await asyncio.wait_for(self.ws.receive(), timeout)
-            except TimeoutError as exc:
-                raise _Close(CLOSE_POLICY, 408, "no start message in time") from exc
+    async def _receive(self, timeout: float) -> tuple[str, Any]:
+        try:
+            message = await asyncio.wait_for(self.ws.receive(), timeout)
+        except TimeoutError as exc:
+            raise _Close(CLOSE_POLICY, 408, "no start message in time") from exc
+        return self._unpack(message)
+
+    def _unpack(self, message: dict) -> tuple[str, Any]:
+        """("text" | "bytes", data) of a received ASGI message; the frame size checked."""
         if message["type"] == "websocket.disconnect":
             raise WebSocketDisconnect(message.get("code", 1000))
         text = message.get("text")
@@ -472,10 +496,6 @@ class _Stream:
                 f"[t_s, {', '.join(self.start.axes)}"
                 f"{', temp_c' if self.loaded.uses_temperature else ''}]"
             )
-        n_rows = (len(data) - 8) // row_bytes
-        if n_rows <= SMALL_FRAME and self.small_frames:
-            await self._on_small_binary(data, n_rows)
-            return
         seq = int.from_bytes(data[:8], "little")
         rows = np.frombuffer(data, dtype="<f8", offset=8).reshape(-1, self.n_cols_in)
         t = rows[:, 0]
@@ -486,29 +506,42 @@ class _Stream:
         self.last_seq = seq
         await self._send_out_binary(seq, out)
 
-    async def _on_small_binary(self, data: bytes, n_rows: int) -> None:
-        """A binary frame of a few rows in mode "off": unpacked, compensated
-        (StreamCompensator.push_list) and packed in plain Python, where numpy's per-call
-        cost would dominate; the same numbers as the array path, bit for bit."""
+    def _switch_due(self) -> bool:
+        """Whether _maybe_switch has anything to do (no I/O), so that the hot path need
+        not await it."""
+        if self.key_id is not None and self.cache.is_revoked(self.key_id):
+            return True
+        if self.pinned:
+            return False
+        active = self.cache.active_version(self.serial)
+        return active is not None and active != self.loaded.version and active not in self.rejected
+
+    def _small_binary(self, data: bytes) -> bytes | None:
+        """The answer to a binary frame of at most SMALL_FRAME rows in mode "off",
+        unpacked, compensated (StreamCompensator.push_list) and packed in plain Python,
+        where numpy's per-call cost would dominate: the same numbers as the array path,
+        bit for bit. None when the frame is not such a frame (the general path then
+        answers it or says what is wrong)."""
+        n_rows, rest = divmod(len(data) - 8, 8 * self.n_cols_in)
+        if rest or n_rows < 0 or not self.small_frames:
+            return None
         cols = self.n_cols_in
-        seq, *flat = _rows_struct(n_rows * cols).unpack(data)
-        values = {a: flat[i::cols] for i, a in enumerate(self.start.axes, 1)}
-        await self._maybe_switch()
+        seq, *flat = self.small_in[n_rows].unpack(data)
         started = time.perf_counter()
         try:
-            t, out = self.sc.push_list(flat[0::cols], values)
+            t, out = self.sc.push_list(
+                flat[0::cols], {a: flat[i::cols] for i, a in enumerate(self.start.axes, 1)}
+            )
         except (ValueError, TypeError) as exc:
             raise _invalid(str(exc)) from exc
-        self._count(len(t), started)
+        self._count(n_rows, started)
         self.last_seq = seq
-        rows = zip(t, *(out[a] for a in self.start.axes), strict=True)
-        answer = _rows_struct(len(t) * (1 + len(self.start.axes))).pack(
-            seq, *[v for row in rows for v in row]
-        )
-        try:  # noqa: SIM105 - contextlib.suppress costs a microsecond a frame
-            await self.ws.send_bytes(answer)
-        except (WebSocketDisconnect, RuntimeError, OSError):
-            pass  # the client left: the next receive ends the stream
+        width = 1 + len(self.start.axes)
+        rows = [0.0] * (n_rows * width)
+        rows[0::width] = t
+        for i, axis in enumerate(self.start.axes, 1):
+            rows[i::width] = out[axis]
+        return self.small_out[n_rows].pack(seq, *rows)
 
     async def _on_flush(self, message: dict) -> None:
         seq = self._seq(message, default=self.last_seq)
