@@ -757,11 +757,14 @@ class FastPredictor:
     within tol/10 of the end centre's mean:  |ŷ − ȳ_end| ≤ R·(ΣB − B_end)/B_end ·
     exp(−g·u/σ²) at a distance u beyond the end centre (g: gap to the next centre), so
     beyond L the end value is returned.  When L would need more than 4096 intervals the
-    table stops there and queries beyond it use the exact (windowed) computation, as do
-    queries in any interval that failed the midpoint check.  Built only from the fitted
-    arrays, so a model reloaded from them gives the identical predictor.
+    main table stops there and a tail table takes over, uniform in an exact octave
+    coordinate of the distance past it (about log2), so a stream hours after the training
+    runs stays on the fast path; queries in any interval that failed its midpoint check
+    use the exact (windowed) computation.  Built only from the fitted arrays, so a model
+    reloaded from them gives the identical predictor.
 
-    Call it with a 1-D array of inputs in the model's input units.
+    Call it with a 1-D array of inputs in the model's input units, or `predict_list` with
+    a few Python floats (the same bits, without numpy's per-call cost).
     """
 
     _MAX_NODES = 2**21
@@ -905,23 +908,6 @@ class FastPredictor:
         m, e = math.frexp(1.0 + max((q - table.origin) * table.direction, 0.0) / self._step)
         return (e + (2.0 * m - 2.0)) * table.inv_dz
 
-    def _tail_list(self, side: int, q: float) -> float | None:
-        """_eval_tail of one scaled input in plain Python: the same steps (frexp and
-        scaling by powers of two are exact), so the same bits; None when left exact."""
-        table = self._tails[side]
-        if table is None:
-            return None
-        p = self._tail_position(side, q)
-        if p >= table.n_int:
-            return self._end_values[side]
-        i = int(min(p, table.n_int - 1))
-        if table.bad is not None and table.bad[i]:
-            return None
-        s = min(max(p - i, 0.0), 1.0)
-        c = table.flat
-        j = 4 * i
-        return c[j] + s * (c[j + 1] + s * (c[j + 2] + s * c[j + 3]))
-
     @staticmethod
     def _hermite(y: np.ndarray, dy: np.ndarray, step) -> np.ndarray:
         """Per-interval cubic coefficients in s ∈ [0, 1): c0 + c1 s + c2 s² + c3 s³.
@@ -1006,6 +992,7 @@ class FastPredictor:
         exact, a non-finite input): then call the predictor with an array."""
         mul, off, n_int, bad = self._mul, self._off, self._n_int, self._bad
         coef = memoryview(self._coef).cast("B").cast("d")  # flat: row i at 4i … 4i + 3
+        tail_coef: dict[int, memoryview] = {}
         out = []
         for q in t:
             u = q * mul - off
@@ -1023,8 +1010,25 @@ class FastPredictor:
                 if self._clamp[side]:
                     out.append(self._end_values[side])
                     continue
-                y = self._tail_list(side, q / self.scale)
-                if y is None:
+                table = self._tails[side]
+                if table is None:
                     return None
-                out.append(y)
+                # _eval_tail for one input: the same steps (frexp and scaling by powers of
+                # two are exact, the clips are comparisons), so the same bits
+                w = (q / self.scale - table.origin) * table.direction
+                m, e = math.frexp(1.0 + (w if w > 0.0 else 0.0) / self._step)
+                p = (e + (2.0 * m - 2.0)) * table.inv_dz
+                if p >= table.n_int:
+                    out.append(self._end_values[side])
+                    continue
+                i = int(p) if p < table.n_int - 1 else table.n_int - 1
+                if table.bad is not None and table.bad[i]:
+                    return None
+                s = p - i
+                s = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
+                c = tail_coef.get(side)
+                if c is None:
+                    c = tail_coef[side] = table.flat
+                j = 4 * i
+                out.append(c[j] + s * (c[j + 1] + s * (c[j + 2] + s * c[j + 3])))
         return out
