@@ -49,11 +49,18 @@ def _detail(r: LoadResult) -> str:
 # --------------------------------------------------------------------------- streams
 
 
+def _median_run(runs: list[LoadResult]) -> LoadResult:
+    """The run with the median p99 (the 1,000-stream p99 varies from run to run here)."""
+    return sorted(runs, key=lambda r: r.rtt_ms["p99"])[len(runs) // 2]
+
+
 def stream_rows(quick: bool = False) -> list[dict]:
     duration = 3.0 if quick else 10.0
+    repeats = 1 if quick else 3  # of the fleet load, on the drift server and the echo
     n_conc = 100 if quick else 1000
     out: list[dict] = []
     results: dict[str, LoadResult] = {}
+    fleet_p99s: dict[str, list[float]] = {}
     specs = {
         "binary": LoadSpec(streams=64, frame=256, fmt="binary", duration_s=duration),
         "json": LoadSpec(streams=64, frame=256, fmt="json", duration_s=duration),
@@ -76,13 +83,19 @@ def stream_rows(quick: bool = False) -> list[dict]:
             srv.train_device("LOAD-1")
             specs["fleet-2"] = LoadSpec(**{**specs["fleet"].__dict__, "processes": 2})
             for name, spec in specs.items():
-                results[name] = run_load(srv, spec)
-                print(f"[load] {name}: {results[name].summary()}", file=sys.stderr)
+                runs = [run_load(srv, spec) for _ in range(repeats if name == "fleet" else 1)]
+                for r in runs:
+                    print(f"[load] {name}: {r.summary()}", file=sys.stderr)
+                results[name] = _median_run(runs)
+                fleet_p99s.setdefault(name, [r.rtt_ms["p99"] for r in runs])
         with echo_server() as echo:
             for name in ("binary", "json", "fleet"):
                 spec = LoadSpec(**{**specs[name].__dict__, "echo": True})
-                results[f"echo-{name}"] = run_load(echo, spec)
-                print(f"[load] echo {name}: {results[f'echo-{name}'].summary()}", file=sys.stderr)
+                runs = [run_load(echo, spec) for _ in range(repeats if name == "fleet" else 1)]
+                for r in runs:
+                    print(f"[load] echo {name}: {r.summary()}", file=sys.stderr)
+                results[f"echo-{name}"] = _median_run(runs)
+                fleet_p99s.setdefault(f"echo-{name}", [r.rtt_ms["p99"] for r in runs])
     b, eb = results["binary"], results["echo-binary"]
     ratio = b.samples_per_s / max(eb.samples_per_s, 1e-9)
     out.append(
@@ -119,15 +132,21 @@ def stream_rows(quick: bool = False) -> list[dict]:
         }
     )
     f = results["fleet"]
+
+    def p99s(name: str) -> str:
+        return " / ".join(f"{v:.1f}" for v in fleet_p99s[name])
+
     out.append(
         {
-            "benchmark": f"{n_conc:,} streams at 100 Hz, binary frames of 10: p99 round trip",
+            "benchmark": f"{n_conc:,} streams at 100 Hz, binary frames of 10: p99 round trip "
+            f"(median of {repeats} runs)",
             "measured": f.rtt_ms["p99"],
             "unit": "ms",
-            "reference": f"{f.samples_per_s:,.0f} samples/s; {_detail(f)}; echo p99 "
-            f"{results['echo-fleet'].rtt_ms['p99']:.1f} ms at "
-            f"{results['echo-fleet'].samples_per_s:,.0f} samples/s; with 2 generator "
-            f"processes: p99 {results['fleet-2'].rtt_ms['p99']:.1f} ms, server CPU "
+            "reference": f"p99 of the runs {p99s('fleet')} ms; median run: "
+            f"{f.samples_per_s:,.0f} samples/s; {_detail(f)}; echo p99 {p99s('echo-fleet')} ms "
+            f"at {results['echo-fleet'].samples_per_s:,.0f} samples/s, server CPU "
+            f"{results['echo-fleet'].server_cpu_pct:.0f} %; with 2 generator processes: p99 "
+            f"{results['fleet-2'].rtt_ms['p99']:.1f} ms, server CPU "
             f"{results['fleet-2'].server_cpu_pct:.0f} %",
             "target": "p99 ≤ 20 ms, 0 errors, RSS ≤ 1 GB",
             "ok": bool(f.ok and f.rtt_ms["p99"] <= 20.0 and f.server_rss_mb <= 1024),
