@@ -18,7 +18,7 @@ import platform
 import sys
 import time
 
-SUITES = ("wavelet", "grnn", "engine", "service", "load")
+SUITES = ("wavelet", "grnn", "engine", "handler", "service", "load")
 
 
 def _machine() -> str:

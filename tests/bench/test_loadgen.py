@@ -104,3 +104,13 @@ def test_echo_ceiling_small_load():
         res = run_load(echo, LoadSpec(streams=2, frame=64, duration_s=0.5, echo=True))
     assert res.ok, res.errors
     assert res.frames == res.frames_sent > 0
+
+
+def test_handler_benchmark_answers_every_frame():
+    # bench/bench_handler.py drives _Stream on a fake socket; it asserts that every frame
+    # was answered, and here that its rows are well formed (no figure is judged).
+    from bench.bench_handler import rows
+
+    out = rows(quick=True)
+    assert [r["benchmark"].split(",")[0] for r in out] == ["stream handler"] * 3
+    assert all(r["measured"] > 0 and r["ok"] is None for r in out)

@@ -1,0 +1,128 @@
+"""The stream handler's own CPU per frame (issue 5), in process: `_Stream` on a fake
+socket, so neither uvicorn nor the network is in the figure. The 1,000-stream load pays
+this on top of uvicorn's per-message cost (the echo ceiling's).
+
+    python -m bench.bench_handler [--quick]
+"""
+
+from __future__ import annotations
+
+import asyncio
+import sys
+import time
+import types
+
+import numpy as np
+from starlette.websockets import WebSocketState
+
+from models.drift import DriftModel
+from models.simulate import simulate_runs
+from models.streaming import StreamCompensator
+from service.api import stream as stream_api
+from service.cache import LoadedModel
+from service.metrics import make_metrics
+from service.schemas.stream import StartMessage
+
+
+class _Cache:
+    """The two ModelCache calls a frame makes: no revocation, version 1 active."""
+
+    def is_revoked(self, key_id) -> bool:
+        return False
+
+    def active_version(self, serial: str) -> int:
+        return 1
+
+
+class _Socket:
+    """Enough of a Starlette WebSocket for the data phase; counts the answers."""
+
+    application_state = client_state = WebSocketState.CONNECTED
+
+    def __init__(self) -> None:
+        self.app = types.SimpleNamespace(
+            state=types.SimpleNamespace(
+                settings=types.SimpleNamespace(max_ws_frame_bytes=1 << 24),
+                model_cache=_Cache(),
+                streams=None,
+                metrics=make_metrics(),
+            )
+        )
+        self.sent = 0
+
+    async def send_bytes(self, data: bytes) -> None:
+        self.sent += 1
+
+
+def _open_stream(model: DriftModel) -> tuple[stream_api._Stream, _Socket]:
+    """A binary, one-axis, mode-off stream as `_Stream._open` leaves it."""
+    socket = _Socket()
+    s = stream_api._Stream(socket, "BENCH-1")
+    s.start = StartMessage(type="start", axes=["x"], format="binary")
+    s.loaded = LoadedModel("BENCH-1", 1, model, "")
+    s.sc = StreamCompensator(model, axes=["x"], denoise="off")
+    s.n_cols_in = 2
+    s.unit_is_mg = True
+    s.small_frames = True
+    s.small_in = [stream_api._rows_struct(2 * k) for k in range(stream_api.SMALL_FRAME + 1)]
+    s.small_out = s.small_in
+    s.small_bytes = 8 + 16 * stream_api.SMALL_FRAME
+    return s, socket
+
+
+async def _per_frame(model: DriftModel, frame: int, n_frames: int, start_s: float) -> float:
+    """Best of three passes: seconds of handler CPU per frame of `frame` samples."""
+    frames = []
+    for seq in range(n_frames):
+        block = np.empty((frame, 2))
+        block[:, 0] = start_s + np.arange(seq * frame, (seq + 1) * frame) / 100.0
+        block[:, 1] = -3.0
+        frames.append(seq.to_bytes(8, "little") + block.tobytes())
+    best = float("inf")
+    for _ in range(3):
+        s, socket = _open_stream(model)
+        started = time.perf_counter()
+        for data in frames:  # what _Stream.run does with a binary frame
+            if len(data) <= s.small_bytes:
+                if s._switch_due():
+                    await s._maybe_switch()
+                answer = s._small_binary(data)
+                if answer is not None:
+                    await socket.send_bytes(answer)
+                    continue
+            await s._on_binary(data)
+        best = min(best, (time.perf_counter() - started) / n_frames)
+        assert socket.sent == n_frames
+    return best
+
+
+def rows(quick: bool = False) -> list[dict]:
+    model = DriftModel().fit(simulate_runs(n_runs=9, seed=0)).prepare()
+    out = []
+    # frames cover 2,000 s (10) or 2,560 s (256) of a 100 Hz stream: within the training
+    # range's table, or within its tail table when started 2 h after power-on
+    for frame, n_frames, start_s, label in (
+        (10, 20_000, 0.0, "after power-on"),
+        (10, 20_000, 7200.0, "2 h after power-on (tail table)"),
+        (256, 1_000, 0.0, "after power-on"),
+    ):
+        n_frames = n_frames // 10 if quick else n_frames
+        per_frame = asyncio.run(_per_frame(model, frame, n_frames, start_s))
+        out.append(
+            {
+                "benchmark": f"stream handler, binary frames of {frame}, {label}",
+                "measured": per_frame * 1e6,
+                "unit": "µs per frame",
+                "reference": f"{frame / per_frame:,.0f} samples/s on one core; in process, "
+                "no uvicorn (its per-message cost is the echo ceiling's)",
+                "target": "(shown for context)",
+                "ok": None,
+            }
+        )
+    return out
+
+
+if __name__ == "__main__":
+    from bench.run import format_rows
+
+    print(format_rows(rows(quick="--quick" in sys.argv)))
