@@ -258,7 +258,8 @@ class _Stream:
             width = 1 + len(start.axes)
             self.small_in = [_rows_struct(k * self.n_cols_in) for k in range(SMALL_FRAME + 1)]
             self.small_out = [_rows_struct(k * width) for k in range(SMALL_FRAME + 1)]
-            self.small_bytes = 8 + 8 * self.n_cols_in * SMALL_FRAME
+            # (never above the frame size limit, which the general path enforces)
+            self.small_bytes = min(8 + 8 * self.n_cols_in * SMALL_FRAME, self.max_frame)
         await self._send_json(
             {
                 "type": "ready",

@@ -347,6 +347,22 @@ def test_too_big_frames_close_1009(settings, fast):
             expect_close(ws, 1009, 413)
 
 
+def test_small_binary_frames_obey_the_frame_size_limit(settings, fast):
+    # small frames take an inline path; the limit still applies to them
+    with make_client(settings, max_ws_frame_bytes=200) as c:
+        seed_device(c, "S-1", axes=("x", "y"))
+        assert train(c, "S-1").status_code == 201
+        t, axes = samples(10)
+        with c.websocket_connect(URL, headers=ADMIN) as ws:
+            start(ws, format="binary")
+            ws.send_bytes(binary_frame(0, t[:5], {a: v[:5] for a, v in axes.items()}))
+            assert parse_binary(ws.receive_bytes())[0] == 0  # 128 bytes: answered
+            ws.send_bytes(binary_frame(1, t[5:], {a: v[5:] for a, v in axes.items()}))
+            ws.send_bytes(binary_frame(2, t + 100, axes))  # 248 bytes
+            assert parse_binary(ws.receive_bytes())[0] == 1
+            expect_close(ws, 1009, 413)
+
+
 def test_too_many_streams_close_1013(settings, fast, make_key):
     with make_client(settings, max_streams_per_key=1, max_streams=2) as c:
         seed_device(c, "S-1", axes=("x", "y"))
