@@ -471,6 +471,7 @@ async def _client_async(spec: LoadSpec, url: str, token: str, sids, start_event,
 
     async def open_one(s: _Stream) -> None:
         async with gate:
+            ws = None
             try:
                 ws = await asyncio.wait_for(
                     connect(url, {"Authorization": f"Bearer {token}"}, max_size=2**24), 60
@@ -482,6 +483,8 @@ async def _client_async(spec: LoadSpec, url: str, token: str, sids, start_event,
                 sockets[s.sid] = ws
             except Exception as exc:  # noqa: BLE001 - reported as an error of the stream
                 s.r.errors.append(f"connect: {type(exc).__name__}: {exc}")
+                if ws is not None and ws.transport is not None:
+                    ws.transport.close()
 
     await asyncio.gather(*(open_one(s) for s in streams))
     conn.send(("connected", len(sockets)))

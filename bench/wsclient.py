@@ -100,9 +100,10 @@ class WsClient(asyncio.Protocol):
 
     def close(self, code: int = 1000) -> None:
         """Start the closing handshake (the server answers and closes the connection)."""
-        if not self._close_sent and self.transport is not None:
-            self._write(OP_CLOSE, code.to_bytes(2, "big"))
-            self._close_sent = True
+        if self._close_sent or self.transport is None or self.transport.is_closing():
+            return  # already closing, or the connection is gone
+        self._write(OP_CLOSE, code.to_bytes(2, "big"))
+        self._close_sent = True
 
     def _write(self, opcode: int, payload: bytes) -> None:
         if self.transport is None or self.transport.is_closing():
@@ -182,14 +183,20 @@ class WsClient(asyncio.Protocol):
         if opcode == OP_BINARY and b0 & 0x80:
             self._deliver(payload)
         elif opcode == OP_TEXT and b0 & 0x80:
-            self._deliver(payload.decode())
+            try:
+                text = payload.decode()
+            except UnicodeDecodeError:
+                self._fail(WsError("a text frame is not valid UTF-8"))
+                return
+            self._deliver(text)
         elif opcode == OP_PING:
-            self._write(OP_PONG, payload)
+            if not self.transport.is_closing():
+                self._write(OP_PONG, payload)
         elif opcode == OP_PONG:
             pass
         elif opcode == OP_CLOSE:
             code = int.from_bytes(payload[:2], "big") if len(payload) >= 2 else 1005
-            if not self._close_sent:
+            if not self._close_sent and not self.transport.is_closing():
                 self._write(OP_CLOSE, payload[:2])
                 self._close_sent = True
             self._set_closed(code)

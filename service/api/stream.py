@@ -134,6 +134,7 @@ class _Stream:
         self.tally = FrameTally()
         self.small_frames = False
         self.small_bytes = -1  # binary frames up to this size take the inline path
+        self.row_bytes = 8
         self.tally_due = 0.0  # monotonic time of the next add to the metrics
 
     # ------------------------------------------------------------ lifecycle
@@ -146,8 +147,13 @@ class _Stream:
             while True:
                 message = await receive()
                 data = message.get("bytes")
-                if data is not None and len(data) <= self.small_bytes:
-                    # The hot path of a fleet: small binary frames, handled inline.
+                if (
+                    data is not None
+                    and 8 <= len(data) <= self.small_bytes
+                    and (len(data) - 8) % self.row_bytes == 0
+                ):
+                    # The hot path of a fleet: small binary frames, handled inline, in the
+                    # general path's order (shape, model switch, data).
                     if self._switch_due():
                         await self._maybe_switch()
                     answer = self._small_binary(data)
@@ -260,6 +266,7 @@ class _Stream:
             self.small_out = [_rows_struct(k * width) for k in range(SMALL_FRAME + 1)]
             # (never above the frame size limit, which the general path enforces)
             self.small_bytes = min(8 + 8 * self.n_cols_in * SMALL_FRAME, self.max_frame)
+            self.row_bytes = 8 * self.n_cols_in
         await self._send_json(
             {
                 "type": "ready",

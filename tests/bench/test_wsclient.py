@@ -130,3 +130,19 @@ def test_refused_handshake_and_protocol_errors():
         assert client.closed.result() == 1002
 
     asyncio.run(go())
+
+
+def test_a_dropped_connection_closes_quietly():
+    async def go():
+        client, transport = opened_client()
+        transport.closed = True
+        client.connection_lost(ConnectionResetError())
+        assert client.closed.result() == 1006
+        client.close()  # nothing to send to: no error
+        with pytest.raises(WsError):
+            await client.recv()
+        client, _ = opened_client()
+        client.data_received(server_frame(OP_TEXT, b"\xff\xfe"))  # not UTF-8
+        assert client.closed.result() == 1002
+
+    asyncio.run(go())
