@@ -33,48 +33,23 @@ def sim_runs(n_runs=3, n_samples=256, axes=("x",), seed=0, temperature=False) ->
 
 
 def store_runs(app, serial: str, runs: list[Run], *, temperature: bool = False) -> list[str]:
-    """Store runs for `serial` directly through the ingest functions (creates the device)."""
-    from sqlalchemy import select
-
+    """Store runs for `serial` through the ingest functions, without HTTP; returns their
+    ids. The device is created even when `runs` is empty."""
     from service.db import session_scope
-    from service.ingest import canonicalize, encode_run_data
+    from service.ingest import canonicalize
+    from service.queries.devices import get_or_create_device
+    from service.queries.runs import store_run
     from service.schemas.runs import RunUpload
-    from service.tables import Device, RunData, RunRecord
 
     ids = []
     with session_scope(app.state.session_factory) as session:
-        device = session.scalars(select(Device).where(Device.serial == serial)).first()
-        if device is None:
-            device = Device(serial=serial)
-            session.add(device)
-            session.flush()
+        get_or_create_device(session, serial)
         for run in runs:
             canon = canonicalize(
                 RunUpload.model_validate(run_body(run, temperature=temperature)),
                 app.state.settings,
             )
-            record = RunRecord(
-                device_id=device.id,
-                sha256=canon.sha256,
-                n_samples=canon.n_samples,
-                duration_s=canon.duration_s,
-                axes=canon.axes,
-                unit=canon.unit,
-                lsb_per_g=canon.lsb_per_g,
-                sample_rate_hz=canon.sample_rate_hz,
-                t0_s=canon.t0_s,
-                reference=canon.reference,
-                has_temperature=canon.temperature_c is not None,
-                label=None,
-                recorded_at=None,
-                stats=canon.stats,
-            )
-            session.add(record)
-            session.flush()
-            blob = encode_run_data(canon)
-            session.add(
-                RunData(run_id=record.id, encoding="npz-deflate-v1", data=blob, n_bytes=len(blob))
-            )
+            record, _ = store_run(session, serial, canon)
             ids.append(record.id)
     return ids
 
