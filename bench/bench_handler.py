@@ -17,7 +17,6 @@ from starlette.websockets import WebSocketState
 
 from models.drift import DriftModel
 from models.simulate import simulate_runs
-from models.streaming import StreamCompensator
 from service.api import stream as stream_api
 from service.cache import LoadedModel
 from service.metrics import make_metrics
@@ -58,15 +57,10 @@ def _open_stream(model: DriftModel) -> tuple[stream_api._Stream, _Socket]:
     """A binary, one-axis, mode-off stream as `_Stream._open` leaves it."""
     socket = _Socket()
     s = stream_api._Stream(socket, "BENCH-1")
-    s.start = StartMessage(type="start", axes=["x"], format="binary")
-    s.loaded = LoadedModel("BENCH-1", 1, model, "")
-    s.sc = StreamCompensator(model, axes=["x"], denoise="off")
-    s.n_cols_in = 2
-    s.unit_is_mg = True
-    s.small_frames = True
-    s.small_in = [stream_api._rows_struct(2 * k) for k in range(stream_api.SMALL_FRAME + 1)]
-    s.small_out = s.small_in
-    s.small_bytes = 8 + 16 * stream_api.SMALL_FRAME
+    s._configure(
+        StartMessage(type="start", axes=["x"], format="binary"),
+        LoadedModel("BENCH-1", 1, model, ""),
+    )
     return s, socket
 
 
@@ -82,15 +76,13 @@ async def _per_frame(model: DriftModel, frame: int, n_frames: int, start_s: floa
     for _ in range(3):
         s, socket = _open_stream(model)
         started = time.perf_counter()
-        for data in frames:  # what _Stream.run does with a binary frame
+        for data in frames:  # what _Stream.run does with a (well-formed) binary frame
             if len(data) <= s.small_bytes:
                 if s._switch_due():
                     await s._maybe_switch()
-                answer = s._small_binary(data)
-                if answer is not None:
-                    await socket.send_bytes(answer)
-                    continue
-            await s._on_binary(data)
+                await socket.send_bytes(s._small_binary(data))
+            else:
+                await s._on_binary(data)
         best = min(best, (time.perf_counter() - started) / n_frames)
         assert socket.sent == n_frames
     return best

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import functools
 import json
 import logging
 import math
@@ -132,9 +131,7 @@ class _Stream:
         self.last_seq = 0
         self.frames = 0
         self.tally = FrameTally()
-        self.small_frames = False
         self.small_bytes = -1  # binary frames up to this size take the inline path
-        self.row_bytes = 8
         self.tally_due = 0.0  # monotonic time of the next add to the metrics
 
     # ------------------------------------------------------------ lifecycle
@@ -157,12 +154,11 @@ class _Stream:
                     if self._switch_due():
                         await self._maybe_switch()
                     answer = self._small_binary(data)
-                    if answer is not None:
-                        try:  # noqa: SIM105 - contextlib.suppress costs a microsecond
-                            await self.ws.send_bytes(answer)
-                        except (WebSocketDisconnect, RuntimeError, OSError):
-                            pass  # the client left: the next receive ends the stream
-                        continue
+                    try:  # noqa: SIM105 - contextlib.suppress costs a microsecond
+                        await self.ws.send_bytes(answer)
+                    except (WebSocketDisconnect, RuntimeError, OSError):
+                        pass  # the client left: the next receive ends the stream
+                    continue
                 kind, data = self._unpack(message)
                 if kind == "bytes":
                     await self._on_binary(data)
@@ -244,29 +240,7 @@ class _Stream:
         if not self.pinned:
             self.cache.watch(self.serial, active)
             self.watching = True
-        try:
-            self.sc = StreamCompensator(
-                loaded.model, axes=start.axes, denoise=start.denoise, anchor_s=start.anchor_s
-            )
-        except ValueError as exc:
-            raise _invalid(str(exc)) from exc
-        self.start, self.loaded = start, loaded
-        self.n_cols_in = 1 + len(start.axes) + (1 if loaded.uses_temperature else 0)
-        self.unit_is_mg = start.unit == "mg"  # no conversion either way
-        # Small binary frames take the plain-Python path (mode "off", no conversion).
-        self.small_frames = (
-            start.format == "binary"
-            and start.denoise == "off"
-            and self.unit_is_mg
-            and not loaded.uses_temperature
-        )
-        if self.small_frames:
-            width = 1 + len(start.axes)
-            self.small_in = [_rows_struct(k * self.n_cols_in) for k in range(SMALL_FRAME + 1)]
-            self.small_out = [_rows_struct(k * width) for k in range(SMALL_FRAME + 1)]
-            # (never above the frame size limit, which the general path enforces)
-            self.small_bytes = min(8 + 8 * self.n_cols_in * SMALL_FRAME, self.max_frame)
-            self.row_bytes = 8 * self.n_cols_in
+        self._configure(start, loaded)
         await self._send_json(
             {
                 "type": "ready",
@@ -284,6 +258,30 @@ class _Stream:
             start.denoise,
             start.format,
         )
+
+    def _configure(self, start: StartMessage, loaded: LoadedModel) -> None:
+        """The stream's compensator and frame layout, from its start message and model."""
+        try:
+            self.sc = StreamCompensator(
+                loaded.model, axes=start.axes, denoise=start.denoise, anchor_s=start.anchor_s
+            )
+        except ValueError as exc:
+            raise _invalid(str(exc)) from exc
+        self.start, self.loaded = start, loaded
+        self.n_cols_in = 1 + len(start.axes) + (1 if loaded.uses_temperature else 0)
+        self.row_bytes = 8 * self.n_cols_in
+        # Small binary frames take the plain-Python path (mode "off", no unit conversion).
+        if (
+            start.format == "binary"
+            and start.denoise == "off"
+            and start.unit == "mg"
+            and not loaded.uses_temperature
+        ):
+            width = 1 + len(start.axes)
+            self.small_in = [_rows_struct(k * self.n_cols_in) for k in range(SMALL_FRAME + 1)]
+            self.small_out = [_rows_struct(k * width) for k in range(SMALL_FRAME + 1)]
+            # (never above the frame size limit, which the general path enforces)
+            self.small_bytes = min(8 + self.row_bytes * SMALL_FRAME, self.max_frame)
 
     def _resolve(self, token: str | None, start: StartMessage) -> tuple[LoadedModel, Any, str]:
         """Key, device and model in one short session (runs in a thread)."""
@@ -460,13 +458,9 @@ class _Stream:
         self.frames += 1
 
     def _to_mg(self, values) -> np.ndarray:
-        if self.unit_is_mg:
-            return values
         return to_mg(values, self.start.unit, self.start.lsb_per_g)
 
     def _from_mg(self, values) -> np.ndarray:
-        if self.unit_is_mg:
-            return values
         return from_mg(values, self.start.unit, self.start.lsb_per_g)
 
     async def _on_samples(self, message: dict) -> None:
@@ -497,8 +491,7 @@ class _Stream:
     async def _on_binary(self, data: bytes) -> None:
         if self.start.format != "binary":
             raise _Close(CLOSE_UNSUPPORTED, 400, "this stream's data frames are JSON text")
-        row_bytes = 8 * self.n_cols_in
-        if len(data) < 8 or (len(data) - 8) % row_bytes:
+        if len(data) < 8 or (len(data) - 8) % self.row_bytes:
             raise _invalid(
                 f"a binary frame is a uint64 seq then rows of {self.n_cols_in} float64 "
                 f"[t_s, {', '.join(self.start.axes)}"
@@ -524,15 +517,13 @@ class _Stream:
         active = self.cache.active_version(self.serial)
         return active is not None and active != self.loaded.version and active not in self.rejected
 
-    def _small_binary(self, data: bytes) -> bytes | None:
-        """The answer to a binary frame of at most SMALL_FRAME rows in mode "off",
-        unpacked, compensated (StreamCompensator.push_list) and packed in plain Python,
-        where numpy's per-call cost would dominate: the same numbers as the array path,
-        bit for bit. None when the frame is not such a frame (the general path then
-        answers it or says what is wrong)."""
-        n_rows, rest = divmod(len(data) - 8, 8 * self.n_cols_in)
-        if rest or n_rows < 0 or not self.small_frames:
-            return None
+    def _small_binary(self, data: bytes) -> bytes:
+        """The answer to a binary frame of at most SMALL_FRAME whole rows (the caller
+        checked its length against small_bytes and row_bytes) in mode "off", unpacked,
+        compensated (StreamCompensator.push_list) and packed in plain Python, where
+        numpy's per-call cost would dominate: the same numbers as the array path, bit for
+        bit."""
+        n_rows = (len(data) - 8) // self.row_bytes
         cols = self.n_cols_in
         seq, *flat = self.small_in[n_rows].unpack(data)
         started = time.perf_counter()
@@ -612,7 +603,6 @@ class _Stream:
             pass  # the client left: the next receive ends the stream
 
 
-@functools.lru_cache(maxsize=64)
 def _rows_struct(n_values: int) -> struct.Struct:
     """A binary frame of n_values float64 after its uint64 seq, little-endian."""
     return struct.Struct(f"<Q{n_values}d")
