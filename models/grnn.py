@@ -1013,11 +1013,9 @@ class FastPredictor:
                 table = self._tails[side]
                 if table is None:
                     return None
-                # _eval_tail for one input: the same steps (frexp and scaling by powers of
-                # two are exact, the clips are comparisons), so the same bits
-                w = (q / self.scale - table.origin) * table.direction
-                m, e = math.frexp(1.0 + (w if w > 0.0 else 0.0) / self._step)
-                p = (e + (2.0 * m - 2.0)) * table.inv_dz
+                # _eval_tail for one input: the same steps (the clips are comparisons),
+                # so the same bits
+                p = self._tail_position(side, q / self.scale)
                 if p >= table.n_int:
                     out.append(self._end_values[side])
                     continue

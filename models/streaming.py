@@ -179,12 +179,7 @@ class StreamCompensator:
         n = len(t)
         if n == 0:
             return None
-        prev = self._last_t
-        for v in t:  # strictly increasing from the last sample (NaN fails)
-            if not v > prev:
-                return None
-            prev = v
-        if not math.isfinite(prev):
+        if not (_increasing_list(t, self._last_t) and math.isfinite(t[-1])):
             return None
         t0 = t[0] if self._t0 is None else self._t0
         anchor_s = self.anchor_s
@@ -206,7 +201,7 @@ class StreamCompensator:
                     for xi, si, ti in zip(x, shape, t, strict=True)
                 ]
         self._t0 = t0
-        self._last_t = prev
+        self._last_t = t[-1]
         return t, out
 
     def flush(self) -> StreamOutput:
@@ -345,14 +340,19 @@ def _check_axes(model: DriftModel, axes: Sequence[str]) -> None:
 def _increasing_from(t: np.ndarray, last: float) -> bool:
     """True when last < t[0] < t[1] < … (False for any NaN). A few values are compared in
     plain Python, where numpy's per-call cost would dominate (frames of ten samples)."""
-    if len(t) <= 16:
-        prev = last
-        for v in t.tolist():
-            if not v > prev:
-                return False
-            prev = v
-        return True
+    if len(t) <= SMALL_FRAME:
+        return _increasing_list(t.tolist(), last)
     return bool(t[0] > last) and bool(np.greater(t[1:], t[:-1]).all())
+
+
+def _increasing_list(t: Sequence[float], last: float) -> bool:
+    """_increasing_from for Python floats."""
+    prev = last
+    for v in t:
+        if not v > prev:
+            return False
+        prev = v
+    return True
 
 
 def _all_finite(v: np.ndarray) -> bool:
