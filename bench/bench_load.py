@@ -42,25 +42,40 @@ def _detail(r: LoadResult) -> str:
         f"{r.frames_per_s:,.0f} frames/s; rtt p50 {r.rtt_ms['p50']:.1f} / p99 "
         f"{r.rtt_ms['p99']:.1f} / max {r.rtt_ms['max']:.1f} ms; server CPU "
         f"{r.server_cpu_pct:.0f} %, RSS {r.server_rss_mb:.0f} MB; errors "
-        f"{len(r.errors) + len(r.mismatches)}; {r.verified_frames} frames checked"
+        f"{len(r.errors) + len(r.mismatches)}; {r.verified_frames} frames checked; "
+        f"{_conditions(r)}"
     )
 
 
 # --------------------------------------------------------------------------- streams
 
 
-def _median_run(runs: list[LoadResult]) -> LoadResult:
-    """The run with the median p99 (the 1,000-stream p99 varies from run to run here)."""
+def _median_run(runs: list[LoadResult], by: str = "p99") -> LoadResult:
+    """The run with the median p99 (or samples/s, `by="rate"`): a single 10 s run here
+    varies by ×3, with the VM's speed and the hypervisor's steal."""
+    if by == "rate":
+        return sorted(runs, key=lambda r: r.samples_per_s)[len(runs) // 2]
     return sorted(runs, key=lambda r: r.rtt_ms["p99"])[len(runs) // 2]
+
+
+def _conditions(r: LoadResult) -> str:
+    """The machine during a run: steal (whole run / worst 0.1 s) and the speed reference."""
+
+    def pct(v: float | None) -> str:
+        return "n/a" if v is None else f"{v:.1f}"
+
+    return f"steal {pct(r.steal_pct)}/{pct(r.steal_peak_pct)} %, ref {r.speed_ref_us:.0f} µs"
 
 
 def stream_rows(quick: bool = False) -> list[dict]:
     duration = 3.0 if quick else 10.0
-    repeats = 1 if quick else 3  # of the fleet load, on the drift server and the echo
+    # Repeats of the fleet load (on the drift server and the echo) and of the lag load,
+    # reported as the median run with every run shown.
+    repeats = {"fleet": 1 if quick else 5, "lag": 1 if quick else 3}
     n_conc = 100 if quick else 1000
     out: list[dict] = []
     results: dict[str, LoadResult] = {}
-    fleet_p99s: dict[str, list[float]] = {}
+    all_runs: dict[str, list[LoadResult]] = {}
     specs = {
         "binary": LoadSpec(streams=64, frame=256, fmt="binary", duration_s=duration),
         "json": LoadSpec(streams=64, frame=256, fmt="json", duration_s=duration),
@@ -83,19 +98,19 @@ def stream_rows(quick: bool = False) -> list[dict]:
             srv.train_device("LOAD-1")
             specs["fleet-2"] = LoadSpec(**{**specs["fleet"].__dict__, "processes": 2})
             for name, spec in specs.items():
-                runs = [run_load(srv, spec) for _ in range(repeats if name == "fleet" else 1)]
+                runs = [run_load(srv, spec) for _ in range(repeats.get(name, 1))]
                 for r in runs:
                     print(f"[load] {name}: {r.summary()}", file=sys.stderr)
-                results[name] = _median_run(runs)
-                fleet_p99s.setdefault(name, [r.rtt_ms["p99"] for r in runs])
+                results[name] = _median_run(runs, by="rate" if name == "lag" else "p99")
+                all_runs[name] = runs
         with echo_server() as echo:
             for name in ("binary", "json", "fleet"):
                 spec = LoadSpec(**{**specs[name].__dict__, "echo": True})
-                runs = [run_load(echo, spec) for _ in range(repeats if name == "fleet" else 1)]
+                runs = [run_load(echo, spec) for _ in range(repeats.get(name, 1))]
                 for r in runs:
                     print(f"[load] echo {name}: {r.summary()}", file=sys.stderr)
                 results[f"echo-{name}"] = _median_run(runs)
-                fleet_p99s.setdefault(f"echo-{name}", [r.rtt_ms["p99"] for r in runs])
+                all_runs[f"echo-{name}"] = runs
     b, eb = results["binary"], results["echo-binary"]
     ratio = b.samples_per_s / max(eb.samples_per_s, 1e-9)
     out.append(
@@ -134,19 +149,19 @@ def stream_rows(quick: bool = False) -> list[dict]:
     f = results["fleet"]
 
     def p99s(name: str) -> str:
-        return " / ".join(f"{v:.1f}" for v in fleet_p99s[name])
+        return "; ".join(f"{r.rtt_ms['p99']:.1f} ({_conditions(r)})" for r in all_runs[name])
 
     out.append(
         {
             "benchmark": f"{n_conc:,} streams at 100 Hz, binary frames of 10: p99 round trip "
-            f"(median of {repeats} runs)",
+            f"(median of {len(all_runs['fleet'])} runs)",
             "measured": f.rtt_ms["p99"],
             "unit": "ms",
-            "reference": f"p99 of the runs {p99s('fleet')} ms; median run: "
-            f"{f.samples_per_s:,.0f} samples/s; {_detail(f)}; echo p99 {p99s('echo-fleet')} ms "
-            f"at {results['echo-fleet'].samples_per_s:,.0f} samples/s, server CPU "
-            f"{results['echo-fleet'].server_cpu_pct:.0f} %; with 2 generator processes: p99 "
-            f"{results['fleet-2'].rtt_ms['p99']:.1f} ms, server CPU "
+            "reference": f"p99 ms of the runs: {p99s('fleet')}; median run: "
+            f"{f.samples_per_s:,.0f} samples/s; {_detail(f)}; echo p99 ms: "
+            f"{p99s('echo-fleet')}, at {results['echo-fleet'].samples_per_s:,.0f} samples/s, "
+            f"server CPU {results['echo-fleet'].server_cpu_pct:.0f} %; with 2 generator "
+            f"processes: p99 {results['fleet-2'].rtt_ms['p99']:.1f} ms, server CPU "
             f"{results['fleet-2'].server_cpu_pct:.0f} %",
             "target": "p99 ≤ 20 ms, 0 errors, RSS ≤ 1 GB",
             "ok": bool(f.ok and f.rtt_ms["p99"] <= 20.0 and f.server_rss_mb <= 1024),
@@ -155,10 +170,13 @@ def stream_rows(quick: bool = False) -> list[dict]:
     lag = results["lag"]
     out.append(
         {
-            "benchmark": "64 streams, binary frames of 256, denoise lag",
+            "benchmark": "64 streams, binary frames of 256, denoise lag"
+            + (f" (median of {len(all_runs['lag'])} runs)" if len(all_runs["lag"]) > 1 else ""),
             "measured": lag.samples_per_s,
             "unit": "samples/s",
-            "reference": f"{_detail(lag)}; {_load()}",
+            "reference": "samples/s of the runs: "
+            + "; ".join(f"{r.samples_per_s:,.0f} ({_conditions(r)})" for r in all_runs["lag"])
+            + f"; median run: {_detail(lag)}; {_load()}",
             "target": "≥ 3e5 samples/s",
             "ok": bool(lag.ok and lag.samples_per_s >= 3e5),
         }

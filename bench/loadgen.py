@@ -553,6 +553,13 @@ class LoadResult:
     verified_frames: int = 0
     verified_streams: int = 0
     mismatches: list[str] = field(default_factory=list)
+    #: Share of the machine's CPU time the hypervisor gave to others during the run
+    #: (/proc/stat "steal"); None where the kernel does not report it.
+    steal_pct: float | None = None
+    steal_peak_pct: float | None = None  # ... in its worst 0.1 s
+    #: µs of a fixed pure-Python loop just before the run: this VM's speed drifts, and a
+    #: slower figure here explains a slower run.
+    speed_ref_us: float = 0.0
 
     @property
     def samples_per_s(self) -> float:
@@ -576,8 +583,47 @@ class LoadResult:
             f"{self.server_cpu_pct:.0f}% rss {self.server_rss_mb:.0f} MB, client cpu "
             f"{self.client_cpu_pct:.0f}%, errors {len(self.errors)}, mismatches "
             f"{len(self.mismatches)}, verified {self.verified_frames} frames, "
-            f"load {self.load_avg[0]:.2f}"
+            f"load {self.load_avg[0]:.2f}, steal {_pct(self.steal_pct)} "
+            f"(worst 0.1 s: {_pct(self.steal_peak_pct)}), "
+            f"speed ref {self.speed_ref_us:.0f} µs"
         )
+
+
+def _pct(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.1f}%"
+
+
+def cpu_times() -> list[int] | None:
+    """The machine's CPU time counters (/proc/stat, first line), or None off Linux."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+    except OSError:
+        return None
+    if not fields or fields[0] != "cpu" or len(fields) < 9:
+        return None
+    return [int(v) for v in fields[1:]]
+
+
+def steal_between(before: list[int] | None, after: list[int] | None) -> float | None:
+    """Percent of all CPU time between two `cpu_times()` readings that was stolen."""
+    if before is None or after is None:
+        return None
+    deltas = [b - a for a, b in zip(before, after, strict=True)]
+    total = sum(deltas[:8])  # user … steal; guest time is already inside user
+    return 100.0 * deltas[7] / total if total > 0 else None
+
+
+def speed_reference_us() -> float:
+    """Best of 5 runs of a fixed pure-Python loop, in µs (lower is a faster machine)."""
+    best = float("inf")
+    for _ in range(5):
+        started = time.perf_counter()
+        acc = 0
+        for i in range(20_000):
+            acc += i * i % 7
+        best = min(best, time.perf_counter() - started)
+    return best * 1e6
 
 
 def run_load(server: Server, spec: LoadSpec, serial: str = "LOAD-1") -> LoadResult:
@@ -609,21 +655,31 @@ def run_load(server: Server, spec: LoadSpec, serial: str = "LOAD-1") -> LoadResu
         kind, payload = r.recv()
         if kind == "failed":
             errors.append(f"client process: {payload}")
+    speed_ref = speed_reference_us()
     server_proc = psutil.Process(server.pid)
     family = [server_proc, *server_proc.children(recursive=True)]
     clients = [psutil.Process(p.pid) for p in procs]
     peak_rss = [sum(p.memory_info().rss for p in family)]
     stop_sampling = threading.Event()
 
-    def sample_rss() -> None:
+    steal_peak: list[float | None] = [None]
+
+    def sample_rss() -> None:  # and the worst 0.1 s of steal
+        last = cpu_times()
         while not stop_sampling.wait(0.1):
             with contextlib.suppress(psutil.Error):
                 peak_rss[0] = max(peak_rss[0], sum(p.memory_info().rss for p in family))
+            now = cpu_times()
+            steal = steal_between(last, now)
+            if steal is not None:
+                steal_peak[0] = max(steal_peak[0] or 0.0, steal)
+            last = now
 
     sampler = threading.Thread(target=sample_rss, daemon=True)
     cpu0 = sum(sum(p.cpu_times()[:2]) for p in family)
     ccpu0 = sum(sum(p.cpu_times()[:2]) for p in clients)
     wall0 = time.monotonic()
+    stat0 = cpu_times()
     t_start_wall = time.time() + 0.2
     t_start_mono = time.monotonic() + 0.2
     sampler.start()
@@ -647,6 +703,7 @@ def run_load(server: Server, spec: LoadSpec, serial: str = "LOAD-1") -> LoadResu
     with contextlib.suppress(psutil.Error):
         ccpu1 = sum(sum(p.cpu_times()[:2]) for p in clients)
     wall1 = time.monotonic()
+    stat1 = cpu_times()
     stop_sampling.set()
     sampler.join()
     for p in procs:
@@ -681,6 +738,9 @@ def run_load(server: Server, spec: LoadSpec, serial: str = "LOAD-1") -> LoadResu
         server_rss_mb=peak_rss[0] / 2**20,
         client_cpu_pct=100.0 * (ccpu1 - ccpu0) / max(1e-9, wall1 - wall0),
         load_avg=os.getloadavg(),
+        steal_pct=steal_between(stat0, stat1),
+        steal_peak_pct=steal_peak[0],
+        speed_ref_us=speed_ref,
     )
     if not spec.echo:
         _verify(server, spec, serial, results, result)

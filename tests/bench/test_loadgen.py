@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import bench.loadgen as lg
 from bench.loadgen import FS_HZ, LoadSpec, _Stream, drift_server, echo_server, run_load
 
 pytestmark = pytest.mark.slow
@@ -75,6 +76,10 @@ def test_small_load_is_answered_exactly(server, fmt):
     assert res.samples == res.samples_sent == 32 * res.frames
     assert res.verified_streams == 4 and res.verified_frames >= 4
     assert res.rtt_ms["p50"] > 0 and res.server_rss_mb > 0
+    assert res.speed_ref_us > 0
+    if lg.cpu_times() is not None:  # Linux: the steal of the run and of its worst 0.1 s
+        assert 0.0 <= res.steal_pct <= 100.0
+        assert res.steal_peak_pct is not None and 0.0 <= res.steal_peak_pct <= 100.0
 
 
 def test_paced_lag_load_replays_exactly(server):
@@ -89,9 +94,16 @@ def test_paced_lag_load_replays_exactly(server):
     assert res.verified_streams == 2
 
 
-def test_a_wrong_number_is_reported(server):
-    import bench.loadgen as lg
+def test_steal_is_the_share_of_stolen_time():
+    # /proc/stat: user nice system idle iowait irq softirq steal guest guest_nice
+    before = [100, 0, 50, 800, 0, 0, 0, 50, 30, 0]
+    after = [150, 0, 70, 900, 0, 0, 0, 80, 40, 0]  # 200 ticks in all, 30 of them stolen
+    assert lg.steal_between(before, after) == pytest.approx(15.0)
+    assert lg.steal_between(None, after) is None
+    assert lg.steal_between(before, before) is None  # no time passed
 
+
+def test_a_wrong_number_is_reported(server):
     res = run_load(server, LoadSpec(streams=1, frame=16, duration_s=0.5, processes=1))
     assert res.ok
     results = [{"sid": 0, "kept": [(0, [0.0] * 16, [1.0] * 16)], "whole": None}]
