@@ -43,7 +43,7 @@ def _detail(r: LoadResult) -> str:
         f"{r.rtt_ms['p99']:.1f} / max {r.rtt_ms['max']:.1f} ms; server CPU "
         f"{r.server_cpu_pct:.0f} %, RSS {r.server_rss_mb:.0f} MB; errors "
         f"{len(r.errors) + len(r.mismatches)}; {r.verified_frames} frames checked; "
-        f"{_conditions(r)}"
+        f"{r.conditions()}"
     )
 
 
@@ -56,15 +56,6 @@ def _median_run(runs: list[LoadResult], by: str = "p99") -> LoadResult:
     if by == "rate":
         return sorted(runs, key=lambda r: r.samples_per_s)[len(runs) // 2]
     return sorted(runs, key=lambda r: r.rtt_ms["p99"])[len(runs) // 2]
-
-
-def _conditions(r: LoadResult) -> str:
-    """The machine during a run: steal (whole run / worst 0.1 s) and the speed reference."""
-
-    def pct(v: float | None) -> str:
-        return "n/a" if v is None else f"{v:.1f}"
-
-    return f"steal {pct(r.steal_pct)}/{pct(r.steal_peak_pct)} %, ref {r.speed_ref_us:.0f} µs"
 
 
 def stream_rows(quick: bool = False) -> list[dict]:
@@ -149,7 +140,7 @@ def stream_rows(quick: bool = False) -> list[dict]:
     f = results["fleet"]
 
     def p99s(name: str) -> str:
-        return "; ".join(f"{r.rtt_ms['p99']:.1f} ({_conditions(r)})" for r in all_runs[name])
+        return "; ".join(f"{r.rtt_ms['p99']:.1f} ({r.conditions()})" for r in all_runs[name])
 
     out.append(
         {
@@ -175,7 +166,7 @@ def stream_rows(quick: bool = False) -> list[dict]:
             "measured": lag.samples_per_s,
             "unit": "samples/s",
             "reference": "samples/s of the runs: "
-            + "; ".join(f"{r.samples_per_s:,.0f} ({_conditions(r)})" for r in all_runs["lag"])
+            + "; ".join(f"{r.samples_per_s:,.0f} ({r.conditions()})" for r in all_runs["lag"])
             + f"; median run: {_detail(lag)}; {_load()}",
             "target": "≥ 3e5 samples/s",
             "ok": bool(lag.ok and lag.samples_per_s >= 3e5),

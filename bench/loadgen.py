@@ -29,6 +29,7 @@ import asyncio
 import contextlib
 import gc
 import json
+import math
 import multiprocessing as mp
 import os
 import socket
@@ -560,6 +561,9 @@ class LoadResult:
     #: µs of a fixed pure-Python loop just before the run: this VM's speed drifts, and a
     #: slower figure here explains a slower run.
     speed_ref_us: float = 0.0
+    #: The server's full garbage collections during the run (its /metrics; drift only):
+    #: how many, their total seconds, and the bucket bound of the longest (s).
+    gc_full: tuple[int, float, float] | None = None
 
     @property
     def samples_per_s(self) -> float:
@@ -583,14 +587,64 @@ class LoadResult:
             f"{self.server_cpu_pct:.0f}% rss {self.server_rss_mb:.0f} MB, client cpu "
             f"{self.client_cpu_pct:.0f}%, errors {len(self.errors)}, mismatches "
             f"{len(self.mismatches)}, verified {self.verified_frames} frames, "
-            f"load {self.load_avg[0]:.2f}, steal {_pct(self.steal_pct)} "
-            f"(worst 0.1 s: {_pct(self.steal_peak_pct)}), "
-            f"speed ref {self.speed_ref_us:.0f} µs"
+            f"load {self.load_avg[0]:.2f}; {self.conditions()}"
+        )
+
+    def conditions(self) -> str:
+        """The machine and the server's GC during the run: steal (whole run / worst
+        0.1 s), the speed reference, and full collections (drift only)."""
+        return (
+            f"steal {_pct(self.steal_pct)}/{_pct(self.steal_peak_pct)}, "
+            f"ref {self.speed_ref_us:.0f} µs{_gc_text(self.gc_full)}"
         )
 
 
 def _pct(value: float | None) -> str:
-    return "n/a" if value is None else f"{value:.1f}%"
+    return "n/a" if value is None else f"{value:.1f} %"
+
+
+def _gc_text(gc_full: tuple[int, float, float] | None) -> str:
+    if gc_full is None:
+        return ""
+    n, seconds, longest = gc_full
+    if n == 0:
+        return ", no full GC"
+    return f", full GCs {n} ({1e3 * seconds:.0f} ms, longest ≤ {1e3 * longest:.0f} ms)"
+
+
+def gc_pause_counts(server: Server) -> dict[str, float] | None:
+    """The server's generation-2 `drift_gc_pause_seconds` series (cumulative bucket
+    counts by bound, "count" and "sum"), or None when it has no such metric (the echo)."""
+    try:
+        text = httpx.get(server.base + "/metrics", timeout=10).text
+    except httpx.HTTPError:
+        return None
+    out: dict[str, float] = {}
+    for line in text.splitlines():
+        if not line.startswith("drift_gc_pause_seconds") or 'generation="2"' not in line:
+            continue
+        name, _, value = line.rpartition(" ")
+        if name.startswith("drift_gc_pause_seconds_bucket"):
+            out[name.split('le="', 1)[1].split('"', 1)[0]] = float(value)
+        elif name.startswith("drift_gc_pause_seconds_count"):
+            out["count"] = float(value)
+        elif name.startswith("drift_gc_pause_seconds_sum"):
+            out["sum"] = float(value)
+    return out if "count" in out else None
+
+
+def gc_full_between(
+    before: dict[str, float] | None, after: dict[str, float] | None
+) -> tuple[int, float, float] | None:
+    """(full collections, their seconds, bucket bound of the longest) between two
+    `gc_pause_counts` readings; the bound is inf when the longest passed every bucket."""
+    if before is None or after is None:
+        return None
+    n = int(after["count"] - before["count"])
+    seconds = after["sum"] - before["sum"]
+    bounds = sorted((float(k), k) for k in after if k not in ("count", "sum", "+Inf"))
+    longest = next((b for b, k in bounds if after[k] - before.get(k, 0.0) >= n), math.inf)
+    return n, seconds, longest if n else 0.0
 
 
 def cpu_times() -> list[int] | None:
@@ -656,6 +710,7 @@ def run_load(server: Server, spec: LoadSpec, serial: str = "LOAD-1") -> LoadResu
         if kind == "failed":
             errors.append(f"client process: {payload}")
     speed_ref = speed_reference_us()
+    gc_before = None if spec.echo else gc_pause_counts(server)
     server_proc = psutil.Process(server.pid)
     family = [server_proc, *server_proc.children(recursive=True)]
     clients = [psutil.Process(p.pid) for p in procs]
@@ -740,6 +795,7 @@ def run_load(server: Server, spec: LoadSpec, serial: str = "LOAD-1") -> LoadResu
         load_avg=os.getloadavg(),
         steal_pct=steal_between(stat0, stat1),
         steal_peak_pct=steal_peak[0],
+        gc_full=None if spec.echo else gc_full_between(gc_before, gc_pause_counts(server)),
         speed_ref_us=speed_ref,
     )
     if not spec.echo:

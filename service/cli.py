@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import signal
 import sys
@@ -47,12 +48,38 @@ def cmd_migrate(args: argparse.Namespace) -> int:
     return 0
 
 
+#: gc.set_threshold for `drift serve`: a young collection every 10,000 net allocations
+#: instead of 700. Each one promotes whatever is alive at that moment (frames in flight),
+#: and promotions are what trigger full collections: with 1,000 streams open, the default
+#: gave several full collections (each stopping every stream for 50-500 ms here) in a
+#: 10 s load, this one none (bench/loadgen.py reports them per run).
+GC_THRESHOLDS = (10_000, 20, 20)
+
+
+def tune_gc() -> int:
+    """Garbage collection for a long-running stream server; returns the objects frozen.
+
+    Imports the app, then moves every object so far out of the collector's reach
+    (gc.freeze): modules, classes and functions live as long as the process anyway, and
+    a full collection then visits only what the service created since (streams,
+    requests, models). Then sets GC_THRESHOLDS."""
+    import service.app  # noqa: F401 - its imports: numpy, scikit-learn, SQLAlchemy, FastAPI
+
+    gc.collect()
+    gc.freeze()
+    gc.set_threshold(*GC_THRESHOLDS)
+    frozen = gc.get_freeze_count()
+    logger.info("gc: %d startup objects frozen, thresholds %s", frozen, GC_THRESHOLDS)
+    return frozen
+
+
 def cmd_serve(args: argparse.Namespace) -> int:
     """Apply migrations, then serve the API with uvicorn (app factory)."""
     settings: Settings = args.settings
     import uvicorn
 
     cmd_migrate(args)
+    tune_gc()
     host = args.host or settings.host
     port = args.port or settings.port
     logger.info("serving on http://%s:%s", host, port)

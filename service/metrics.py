@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import bisect
+import gc
 import threading
+import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
@@ -11,8 +13,18 @@ from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, gene
 from prometheus_client.core import CounterMetricFamily, HistogramMetricFamily
 from prometheus_client.exposition import CONTENT_TYPE_LATEST
 
-__all__ = ["CONTENT_TYPE_LATEST", "CompensationStats", "FrameTally", "Metrics", "make_metrics"]
+__all__ = [
+    "CONTENT_TYPE_LATEST",
+    "CompensationStats",
+    "FrameTally",
+    "GcPauses",
+    "Metrics",
+    "gc_pauses",
+    "make_metrics",
+]
 
+#: Upper bounds (s) of the garbage-collection pause histogram.
+GC_BUCKETS = (1e-3, 5e-3, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1, 2.5)
 #: Upper bounds (s) of the compensation-time histogram.
 COMPENSATION_BUCKETS = (1e-4, 2.5e-4, 5e-4, 1e-3, 2.5e-3, 5e-3, 0.01, 0.025, 0.05, 0.1, 0.25, 1, 5)
 
@@ -91,6 +103,60 @@ class CompensationStats:
         )
 
 
+class GcPauses:
+    """`drift_gc_pause_seconds`: how long the cyclic garbage collector stopped this
+    process, by generation. A full collection visits every tracked object, so with a
+    thousand open streams it can stall every stream for tens of milliseconds; this is
+    how an operator sees it. One instance per process (`gc_pauses()`), hooked into
+    `gc.callbacks`; each app's registry collects from it."""
+
+    def __init__(self, buckets: Sequence[float] = GC_BUCKETS) -> None:
+        self.bounds = tuple(buckets)
+        self._tallies = [FrameTally(self.bounds) for _ in range(3)]
+        self._started = 0.0
+        self._lock = threading.Lock()
+
+    def callback(self, phase: str, info: dict) -> None:
+        """The gc.callbacks hook: time from "start" to "stop" of each collection."""
+        if phase == "start":
+            self._started = time.perf_counter()
+            return
+        seconds = time.perf_counter() - self._started
+        generation = min(max(int(info.get("generation", 2)), 0), 2)
+        with self._lock:
+            self._tallies[generation].count(0, seconds)
+
+    def collect(self) -> Iterator:
+        family = HistogramMetricFamily(
+            "drift_gc_pause_seconds",
+            "pauses of the cyclic garbage collector, by generation (2: full)",
+            labels=["generation"],
+        )
+        with self._lock:
+            snapshot = [(list(t.buckets), t.seconds) for t in self._tallies]
+        for generation, (buckets, seconds) in enumerate(snapshot):
+            cumulative, running = [], 0
+            for bound, c in zip([*map(_le, self.bounds), "+Inf"], buckets, strict=True):
+                running += c
+                cumulative.append((bound, running))
+            family.add_metric([str(generation)], cumulative, seconds)
+        yield family
+
+
+_gc_pauses: GcPauses | None = None
+_gc_lock = threading.Lock()
+
+
+def gc_pauses() -> GcPauses:
+    """The process's GcPauses, hooked into gc.callbacks on first use."""
+    global _gc_pauses
+    with _gc_lock:
+        if _gc_pauses is None:
+            _gc_pauses = GcPauses()
+            gc.callbacks.append(_gc_pauses.callback)
+        return _gc_pauses
+
+
 def _le(bound: float) -> str:
     return str(float(bound))
 
@@ -118,6 +184,7 @@ def make_metrics() -> Metrics:
     r = CollectorRegistry(auto_describe=True)
     compensation = CompensationStats()
     r.register(compensation)
+    r.register(gc_pauses())
     return Metrics(
         registry=r,
         requests=Counter(

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import json
 import logging
 import math
@@ -603,8 +604,10 @@ class _Stream:
             pass  # the client left: the next receive ends the stream
 
 
+@functools.cache
 def _rows_struct(n_values: int) -> struct.Struct:
-    """A binary frame of n_values float64 after its uint64 seq, little-endian."""
+    """A binary frame of n_values float64 after its uint64 seq, little-endian (shared by
+    every stream: fewer objects for the cyclic GC to visit)."""
     return struct.Struct(f"<Q{n_values}d")
 
 

@@ -126,3 +126,12 @@ def test_handler_benchmark_answers_every_frame():
     out = rows(quick=True)
     assert [r["benchmark"].split(",")[0] for r in out] == ["stream handler"] * 3
     assert all(r["measured"] > 0 and r["ok"] is None for r in out)
+
+
+def test_full_gcs_between_two_readings():
+    before = {"0.01": 1.0, "0.1": 2.0, "1.0": 2.0, "+Inf": 2.0, "count": 2.0, "sum": 0.05}
+    after = {"0.01": 1.0, "0.1": 3.0, "1.0": 4.0, "+Inf": 4.0, "count": 4.0, "sum": 0.65}
+    n, seconds, longest = lg.gc_full_between(before, after)
+    assert (n, longest) == (2, 1.0) and seconds == pytest.approx(0.6)  # one ≤ 0.1, one ≤ 1
+    assert lg.gc_full_between(after, after) == (0, 0.0, 0.0)
+    assert lg.gc_full_between(None, after) is None

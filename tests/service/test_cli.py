@@ -100,3 +100,16 @@ def test_keys_create_rejects_bad_input(drift, capsys):
     assert run("keys", "create", "--name", "x", "--scopes", "root") == 2
     assert run("keys", "create", "--name", "x", "--scopes", "read", "--serial", "A[1]") == 2
     assert capsys.readouterr().out == ""
+
+
+def test_serve_tunes_the_garbage_collector():
+    import gc
+
+    thresholds = gc.get_threshold()
+    try:
+        frozen = cli.tune_gc()
+        assert frozen == gc.get_freeze_count() > 10_000  # the imports: numpy, FastAPI, …
+        assert gc.get_threshold() == cli.GC_THRESHOLDS
+    finally:  # the rest of the suite collects as usual
+        gc.unfreeze()
+        gc.set_threshold(*thresholds)

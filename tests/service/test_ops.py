@@ -67,3 +67,31 @@ def test_openapi_documents_upload(client):
         "t_s[-1]"
         in spec["components"]["schemas"]["RunOut"]["properties"]["duration_s"]["description"]
     )
+
+
+def _gc_full_count(text: str) -> float:
+    name = 'drift_gc_pause_seconds_count{generation="2"}'
+    line = next(ln for ln in text.splitlines() if ln.startswith(name))
+    return float(line.rpartition(" ")[2])
+
+
+def test_metrics_time_full_garbage_collections(client):
+    import gc
+
+    before = _gc_full_count(client.get("/metrics").text)
+    gc.collect()  # one full collection, timed by the gc.callbacks hook
+    text = client.get("/metrics").text
+    assert _gc_full_count(text) >= before + 1
+    assert 'drift_gc_pause_seconds_bucket{generation="0",le="0.001"}' in text
+    total = next(ln for ln in text.splitlines() if 'seconds_sum{generation="2"}' in ln)
+    assert float(total.rpartition(" ")[2]) > 0
+
+
+def test_gc_hook_is_installed_once():
+    import gc
+
+    from service.metrics import gc_pauses, make_metrics
+
+    make_metrics()
+    make_metrics()  # one hook per process, however many apps
+    assert sum(1 for cb in gc.callbacks if cb == gc_pauses().callback) == 1
