@@ -561,6 +561,9 @@ class LoadResult:
     #: µs of a fixed pure-Python loop just before the run: this VM's speed drifts, and a
     #: slower figure here explains a slower run.
     speed_ref_us: float = 0.0
+    #: µs of a loopback send that wakes a sleeping process, just before the run
+    #: (`wake_send_us`): the per-message cost that dominates the server's CPU here.
+    wake_send_us: float = 0.0
     #: The server's full garbage collections during the run (its /metrics; drift only):
     #: how many, their total seconds, and the bucket bound of the longest (s).
     gc_full: tuple[int, float, float] | None = None
@@ -595,7 +598,8 @@ class LoadResult:
         0.1 s), the speed reference, and full collections (drift only)."""
         return (
             f"steal {_pct(self.steal_pct)}/{_pct(self.steal_peak_pct)}, "
-            f"ref {self.speed_ref_us:.0f} µs{_gc_text(self.gc_full)}"
+            f"ref {self.speed_ref_us:.0f} µs, wake-up send {self.wake_send_us:.0f} µs"
+            f"{_gc_text(self.gc_full)}"
         )
 
 
@@ -680,6 +684,39 @@ def speed_reference_us() -> float:
     return best * 1e6
 
 
+_RECEIVER = """
+import socket
+server = socket.create_server(("127.0.0.1", 0))
+print(server.getsockname()[1], flush=True)
+conn, _ = server.accept()
+while conn.recv(65536):
+    pass
+"""
+
+
+def wake_send_us(n: int = 1000) -> float:
+    """Median µs of one 98-byte loopback TCP send to a process asleep in recv: a round
+    trip of the load pays this twice (each side wakes the other), and on this VM it is
+    the largest part of the server's CPU per frame, and what varies most."""
+    receiver = subprocess.Popen(
+        [sys.executable, "-c", _RECEIVER], stdout=subprocess.PIPE, text=True
+    )
+    try:
+        port = int(receiver.stdout.readline())
+        with socket.create_connection(("127.0.0.1", port)) as sock:
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            message = b"x" * 98
+            times = []
+            for _ in range(n):
+                started = time.perf_counter()
+                sock.send(message)
+                times.append(time.perf_counter() - started)
+                time.sleep(2e-4)  # the receiver is asleep again before the next send
+    finally:
+        receiver.wait(timeout=10)
+    return 1e6 * float(np.median(times))
+
+
 def run_load(server: Server, spec: LoadSpec, serial: str = "LOAD-1") -> LoadResult:
     """Run `spec` against `server` (drift or echo) and check every answer."""
     import psutil
@@ -710,6 +747,7 @@ def run_load(server: Server, spec: LoadSpec, serial: str = "LOAD-1") -> LoadResu
         if kind == "failed":
             errors.append(f"client process: {payload}")
     speed_ref = speed_reference_us()
+    wake_ref = wake_send_us()
     gc_before = None if spec.echo else gc_pause_counts(server)
     server_proc = psutil.Process(server.pid)
     family = [server_proc, *server_proc.children(recursive=True)]
@@ -797,6 +835,7 @@ def run_load(server: Server, spec: LoadSpec, serial: str = "LOAD-1") -> LoadResu
         steal_peak_pct=steal_peak[0],
         gc_full=None if spec.echo else gc_full_between(gc_before, gc_pause_counts(server)),
         speed_ref_us=speed_ref,
+        wake_send_us=wake_ref,
     )
     if not spec.echo:
         _verify(server, spec, serial, results, result)
