@@ -112,19 +112,22 @@ class GcPauses:
 
     def __init__(self, buckets: Sequence[float] = GC_BUCKETS) -> None:
         self.bounds = tuple(buckets)
+        # A FrameTally is a plain histogram tally (its sample count stays 0 here).
         self._tallies = [FrameTally(self.bounds) for _ in range(3)]
         self._started = 0.0
-        self._lock = threading.Lock()
 
     def callback(self, phase: str, info: dict) -> None:
-        """The gc.callbacks hook: time from "start" to "stop" of each collection."""
+        """The gc.callbacks hook: time from "start" to "stop" of each collection.
+
+        No lock: a collection can start at any allocation, including one made while
+        such a lock is held, and the hook would then wait on it forever. Collections
+        never overlap, and a scrape that races one simply sees it or not."""
         if phase == "start":
             self._started = time.perf_counter()
             return
         seconds = time.perf_counter() - self._started
         generation = min(max(int(info.get("generation", 2)), 0), 2)
-        with self._lock:
-            self._tallies[generation].count(0, seconds)
+        self._tallies[generation].count(0, seconds)
 
     def collect(self) -> Iterator:
         family = HistogramMetricFamily(
@@ -132,8 +135,7 @@ class GcPauses:
             "pauses of the cyclic garbage collector, by generation (2: full)",
             labels=["generation"],
         )
-        with self._lock:
-            snapshot = [(list(t.buckets), t.seconds) for t in self._tallies]
+        snapshot = [(list(t.buckets), t.seconds) for t in self._tallies]
         for generation, (buckets, seconds) in enumerate(snapshot):
             cumulative, running = [], 0
             for bound, c in zip([*map(_le, self.bounds), "+Inf"], buckets, strict=True):
