@@ -50,9 +50,9 @@ def cmd_migrate(args: argparse.Namespace) -> int:
 
 #: gc.set_threshold for `drift serve`: a young collection every 10,000 net allocations
 #: instead of 700. Each one promotes whatever is alive at that moment (frames in flight),
-#: and promotions are what trigger full collections: with 1,000 streams open, the default
-#: gave several full collections (each stopping every stream for 50-500 ms here) in a
-#: 10 s load, this one none (bench/loadgen.py reports them per run).
+#: and promotions are what trigger full collections: in a 10 s load of 1,000 streams, the
+#: defaults gave two full collections (0.6-1.0 s together, every stream stopped), these
+#: none (bench/loadgen.py reports them per run; README "Garbage collection").
 GC_THRESHOLDS = (10_000, 20, 20)
 
 
