@@ -50,6 +50,7 @@ from bench.wsclient import WsClient, connect
 TOKEN = "bench-load-admin-token"
 FS_HZ = 100.0  # nominal sample rate of the generated streams (t_s = index / FS_HZ)
 POOL = 1 << 16  # generated values are slices of one pool of this many mg values
+LAG_EVERY_S = 0.005  # the generator's loop-lag probe (see _LoopLag)
 
 
 # --------------------------------------------------------------------------- servers
@@ -513,12 +514,35 @@ async def _client_async(spec: LoadSpec, url: str, token: str, sids, start_event,
     # would show up as round-trip time of the server.
     gc.collect()
     gc.disable()
+    lags: list[float] = []
+    probe = _LoopLag(loop, deadline, lags)
     try:
         await asyncio.gather(*(run_one(s) for s in streams))
     finally:
         gc.enable()
+        probe.stop()
     rtts = np.concatenate([np.asarray(s.rtts, dtype=np.float64) for s in streams] or [[]])
-    conn.send(("done", [asdict(s.r) for s in streams], rtts))
+    conn.send(("done", [asdict(s.r) for s in streams], rtts, np.asarray(lags)))
+
+
+class _LoopLag:
+    """The generator's own event-loop delay: a timer every LAG_EVERY_S records how late
+    it ran, until `deadline`. A late generator reads answers late, and that delay is in
+    the measured round trips, although the server under test did not cause it."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop, deadline: float, out: list) -> None:
+        self.loop, self.deadline, self.out = loop, deadline, out
+        due = loop.time() + LAG_EVERY_S
+        self.handle = loop.call_at(due, self._tick, due)
+
+    def _tick(self, due: float) -> None:
+        now = self.loop.time()
+        self.out.append(now - due)
+        if now < self.deadline:
+            self.handle = self.loop.call_at(now + LAG_EVERY_S, self._tick, now + LAG_EVERY_S)
+
+    def stop(self) -> None:
+        self.handle.cancel()
 
 
 def _client_main(spec: LoadSpec, url: str, token: str, sids, start_queue, conn) -> None:
@@ -564,6 +588,9 @@ class LoadResult:
     #: µs of a loopback send that wakes a sleeping process, just before the run
     #: (`wake_send_us`): the per-message cost that dominates the server's CPU here.
     wake_send_us: float = 0.0
+    #: The generator's own event-loop delay during the run (ms: p50, p99, max), from a
+    #: timer every 5 ms: the part of the round trips that the generator itself added.
+    client_lag_ms: dict[str, float] = field(default_factory=dict)
     #: The server's full garbage collections during the run (its /metrics; drift only):
     #: how many, their total seconds, and the bucket bound of the longest (s).
     gc_full: tuple[int, float, float] | None = None
@@ -599,7 +626,8 @@ class LoadResult:
         return (
             f"steal {_pct(self.steal_pct)}/{_pct(self.steal_peak_pct)}, "
             f"ref {self.speed_ref_us:.0f} µs, wake-up send {self.wake_send_us:.0f} µs"
-            f"{_gc_text(self.gc_full)}"
+            f"{_gc_text(self.gc_full)}, generator loop lag p99 "
+            f"{self.client_lag_ms.get('p99', math.nan):.1f} ms"
         )
 
 
@@ -780,6 +808,7 @@ def run_load(server: Server, spec: LoadSpec, serial: str = "LOAD-1") -> LoadResu
         q.put(t_start_wall)
     results: list[dict] = []
     rtts: list[np.ndarray] = []
+    client_lags: list[np.ndarray] = []
     timeout = spec.duration_s + 120
     for r, _ in pipes:
         if not r.poll(timeout):
@@ -791,6 +820,7 @@ def run_load(server: Server, spec: LoadSpec, serial: str = "LOAD-1") -> LoadResu
             continue
         results.extend(message[1])
         rtts.append(message[2])
+        client_lags.append(message[3])
     cpu1 = sum(sum(p.cpu_times()[:2]) for p in family)
     ccpu1 = ccpu0
     with contextlib.suppress(psutil.Error):
@@ -807,16 +837,7 @@ def run_load(server: Server, spec: LoadSpec, serial: str = "LOAD-1") -> LoadResu
         errors.extend(f"stream {res['sid']}: {e}" for e in res["errors"])
     last = max((res["last_answer"] for res in results if res["last_answer"]), default=wall1)
     elapsed = max(1e-9, last - t_start_mono)
-    all_rtt = np.concatenate(rtts) * 1e3 if rtts else np.zeros(0)
-    rtt = (
-        {
-            "p50": float(np.percentile(all_rtt, 50)),
-            "p99": float(np.percentile(all_rtt, 99)),
-            "max": float(all_rtt.max()),
-        }
-        if all_rtt.size
-        else {"p50": float("nan"), "p99": float("nan"), "max": float("nan")}
-    )
+    rtt = _percentiles(np.concatenate(rtts) * 1e3 if rtts else np.zeros(0))
     result = LoadResult(
         spec=spec,
         elapsed_s=elapsed,
@@ -825,6 +846,9 @@ def run_load(server: Server, spec: LoadSpec, serial: str = "LOAD-1") -> LoadResu
         samples_sent=sum(res["samples_sent"] for res in results),
         frames_sent=sum(res["frames_sent"] for res in results),
         rtt_ms=rtt,
+        client_lag_ms=_percentiles(
+            np.concatenate(client_lags) * 1e3 if client_lags else np.zeros(0)
+        ),
         errors=errors,
         streams_ok=sum(1 for res in results if not res["errors"]),
         server_cpu_pct=100.0 * (cpu1 - cpu0) / max(1e-9, wall1 - wall0),
@@ -840,6 +864,16 @@ def run_load(server: Server, spec: LoadSpec, serial: str = "LOAD-1") -> LoadResu
     if not spec.echo:
         _verify(server, spec, serial, results, result)
     return result
+
+
+def _percentiles(values_ms: np.ndarray) -> dict[str, float]:
+    if not values_ms.size:
+        return {"p50": math.nan, "p99": math.nan, "max": math.nan}
+    return {
+        "p50": float(np.percentile(values_ms, 50)),
+        "p99": float(np.percentile(values_ms, 99)),
+        "max": float(values_ms.max()),
+    }
 
 
 def _verify(server: Server, spec: LoadSpec, serial: str, results, result: LoadResult) -> None:

@@ -77,6 +77,7 @@ def test_small_load_is_answered_exactly(server, fmt):
     assert res.verified_streams == 4 and res.verified_frames >= 4
     assert res.rtt_ms["p50"] > 0 and res.server_rss_mb > 0
     assert res.speed_ref_us > 0 and res.wake_send_us > 0
+    assert 0 <= res.client_lag_ms["p50"] <= res.client_lag_ms["p99"] <= res.client_lag_ms["max"]
     if lg.cpu_times() is not None:  # Linux: the steal of the run and of its worst 0.1 s
         assert 0.0 <= res.steal_pct <= 100.0
         assert res.steal_peak_pct is not None and 0.0 <= res.steal_peak_pct <= 100.0
