@@ -621,8 +621,9 @@ class LoadResult:
         )
 
     def conditions(self) -> str:
-        """The machine and the server's GC during the run: steal (whole run / worst
-        0.1 s), the speed reference, and full collections (drift only)."""
+        """The machine during the run: steal (whole run / worst 0.1 s), the speed
+        reference, the wake-up send, the server's full collections (drift only) and
+        the generator's own event-loop lag."""
         return (
             f"steal {_pct(self.steal_pct)}/{_pct(self.steal_peak_pct)}, "
             f"ref {self.speed_ref_us:.0f} µs, wake-up send {self.wake_send_us:.0f} µs"
@@ -741,7 +742,11 @@ def wake_send_us(n: int = 1000) -> float:
                 times.append(time.perf_counter() - started)
                 time.sleep(2e-4)  # the receiver is asleep again before the next send
     finally:
-        receiver.wait(timeout=10)
+        try:
+            receiver.wait(timeout=10)  # it exits when the connection closes
+        except subprocess.TimeoutExpired:
+            receiver.kill()
+            receiver.wait()
     return 1e6 * float(np.median(times))
 
 
