@@ -91,14 +91,10 @@ class CompensationStats:
         yield CounterMetricFamily(
             "drift_stream_samples", "samples compensated over WebSockets", samples
         )
-        cumulative, running = [], 0
-        for bound, c in zip([*map(_le, self.bounds), "+Inf"], buckets, strict=True):
-            running += c
-            cumulative.append((bound, running))
         yield HistogramMetricFamily(
             "drift_compensation_seconds",
             "time to compensate one request or frame",
-            buckets=cumulative,
+            buckets=_cumulative(self.bounds, buckets),
             sum_value=seconds,
         )
 
@@ -125,9 +121,7 @@ class GcPauses:
         if phase == "start":
             self._started = time.perf_counter()
             return
-        seconds = time.perf_counter() - self._started
-        generation = min(max(int(info.get("generation", 2)), 0), 2)
-        self._tallies[generation].count(0, seconds)
+        self._tallies[info["generation"]].count(0, time.perf_counter() - self._started)
 
     def collect(self) -> Iterator:
         family = HistogramMetricFamily(
@@ -137,11 +131,7 @@ class GcPauses:
         )
         snapshot = [(list(t.buckets), t.seconds) for t in self._tallies]
         for generation, (buckets, seconds) in enumerate(snapshot):
-            cumulative, running = [], 0
-            for bound, c in zip([*map(_le, self.bounds), "+Inf"], buckets, strict=True):
-                running += c
-                cumulative.append((bound, running))
-            family.add_metric([str(generation)], cumulative, seconds)
+            family.add_metric([str(generation)], _cumulative(self.bounds, buckets), seconds)
         yield family
 
 
@@ -159,8 +149,14 @@ def gc_pauses() -> GcPauses:
         return _gc_pauses
 
 
-def _le(bound: float) -> str:
-    return str(float(bound))
+def _cumulative(bounds: Sequence[float], buckets: Sequence[int]) -> list[tuple[str, int]]:
+    """(le, cumulative count) pairs of a histogram from its per-bucket counts (the last
+    bucket: above every bound)."""
+    out, running = [], 0
+    for bound, c in zip([*(str(float(b)) for b in bounds), "+Inf"], buckets, strict=True):
+        running += c
+        out.append((bound, running))
+    return out
 
 
 @dataclass
