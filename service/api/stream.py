@@ -278,9 +278,6 @@ class _Stream:
             and start.unit == "mg"
             and not loaded.uses_temperature
         ):
-            width = 1 + len(start.axes)
-            self.small_in = [_rows_struct(k * self.n_cols_in) for k in range(SMALL_FRAME + 1)]
-            self.small_out = [_rows_struct(k * width) for k in range(SMALL_FRAME + 1)]
             # (never above the frame size limit, which the general path enforces)
             self.small_bytes = min(8 + self.row_bytes * SMALL_FRAME, self.max_frame)
 
@@ -386,15 +383,13 @@ class _Stream:
     async def _maybe_switch(self) -> None:
         """Switch to a newly activated version at this frame boundary (and end the stream
         when its key was revoked since it started)."""
+        if not self._switch_due():
+            return
         if self.key_id is not None and self.cache.is_revoked(self.key_id):
             raise _Close(CLOSE_POLICY, 401, "the key of this stream was revoked")
-        if self.pinned:
-            return
-        active = self.cache.active_version(self.serial)
-        if active is None or active == self.loaded.version or active in self.rejected:
-            return
         if time.monotonic() < self.retry_switch_at:
             return
+        active = self.cache.active_version(self.serial)
         try:
             new = await self.cache.get(self.serial, active)
             if new is None:
@@ -526,7 +521,7 @@ class _Stream:
         bit."""
         n_rows = (len(data) - 8) // self.row_bytes
         cols = self.n_cols_in
-        seq, *flat = self.small_in[n_rows].unpack(data)
+        seq, *flat = _rows_struct(n_rows * cols).unpack(data)
         started = time.perf_counter()
         try:
             t, out = self.sc.push_list(
@@ -541,7 +536,7 @@ class _Stream:
         rows[0::width] = t
         for i, axis in enumerate(self.start.axes, 1):
             rows[i::width] = out[axis]
-        return self.small_out[n_rows].pack(seq, *rows)
+        return _rows_struct(n_rows * width).pack(seq, *rows)
 
     async def _on_flush(self, message: dict) -> None:
         seq = self._seq(message, default=self.last_seq)
