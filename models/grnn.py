@@ -891,8 +891,9 @@ class FastPredictor:
         """ŷ at scaled inputs q beyond one end, and a mask of those left to exact (None:
         none is)."""
         table = self._tails[side]
-        m, e = np.frexp(1.0 + np.maximum((q - table.origin) * table.direction, 0.0) / self._step)
-        p = (e + (2.0 * m - 2.0)) * table.inv_dz  # _octave, in intervals; see _tail_list
+        # in intervals; _tail_position does the same steps for one number
+        p = _octave(np.maximum((q - table.origin) * table.direction, 0.0) / self._step)
+        p *= table.inv_dz
         beyond = p >= table.n_int
         i = np.minimum(p, table.n_int - 1).astype(np.intp)
         out = _horner(table.cols, i, np.clip(p - i, 0.0, 1.0))
