@@ -10,8 +10,12 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 from service.settings import Settings, get_settings
+
+if TYPE_CHECKING:
+    from fastapi import FastAPI
 
 logger = logging.getLogger("service.cli")
 
@@ -73,21 +77,34 @@ def tune_gc() -> int:
     return frozen
 
 
+def serve_app() -> FastAPI:
+    """The app of one `drift serve` process (the uvicorn factory): logging and the GC
+    tuned in this process first, since with several processes each is a fresh
+    interpreter (uvicorn spawns them)."""
+    settings = get_settings()
+    setup_logging(settings.log_level)
+    tune_gc()
+    from service.app import create_app
+
+    return create_app(settings)
+
+
 def cmd_serve(args: argparse.Namespace) -> int:
-    """Apply migrations, then serve the API with uvicorn (app factory)."""
+    """Apply migrations, then serve the API with uvicorn in `processes` processes."""
     settings: Settings = args.settings
     import uvicorn
 
     cmd_migrate(args)
-    tune_gc()
     host = args.host or settings.host
     port = args.port or settings.port
-    logger.info("serving on http://%s:%s", host, port)
+    processes = args.processes if args.processes is not None else settings.processes
+    logger.info("serving on http://%s:%s with %d process(es)", host, port, processes)
     uvicorn.run(
-        "service.app:create_app",
+        "service.cli:serve_app",
         factory=True,
         host=host,
         port=port,
+        workers=processes if processes > 1 else None,
         log_level=settings.log_level.lower(),
         access_log=False,  # service.access logs one line per request
         log_config=None,
@@ -245,6 +262,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 1 if failures else 0
 
 
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The `drift` argument parser (also used by tests to check Docker commands)."""
     parser = argparse.ArgumentParser(prog="drift", description="MEMS zero-drift service")
@@ -253,6 +277,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("serve", help="apply migrations and serve the API")
     p.add_argument("--host", default=None, help="bind address (default DRIFT_HOST or 127.0.0.1)")
     p.add_argument("--port", type=int, default=None, help="port (default DRIFT_PORT or 8000)")
+    p.add_argument(
+        "--processes",
+        type=_positive_int,
+        default=None,
+        help="API server processes on the port (default DRIFT_PROCESSES or 1)",
+    )
     p.set_defaults(func=cmd_serve)
 
     p = sub.add_parser("migrate", help="apply the database migrations")

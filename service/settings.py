@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from functools import lru_cache
 
-from pydantic import SecretStr
+from pydantic import Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 MiB = 1024 * 1024
@@ -19,6 +19,9 @@ class Settings(BaseSettings):
     admin_token: SecretStr | None = None
     host: str = "127.0.0.1"
     port: int = 8000
+    #: API server processes of `drift serve` (uvicorn workers on one port). Each has its
+    #: own event loop, model cache, stream and rate limits and metrics.
+    processes: int = Field(default=1, ge=1)
     max_body_bytes: int = 64 * MiB
     max_samples_per_run: int = 20_000_000
     max_ws_frame_bytes: int = 1 * MiB

@@ -113,3 +113,30 @@ def test_serve_tunes_the_garbage_collector():
     finally:  # the rest of the suite collects as usual
         gc.unfreeze()
         gc.set_threshold(*thresholds)
+
+
+def test_serve_app_tunes_the_collector_of_its_own_process(drift):
+    """`drift serve` builds each process's app through serve_app (uvicorn spawns the
+    processes, so the tuning must happen there, not in the parent)."""
+    import gc
+
+    from fastapi import FastAPI
+
+    thresholds = gc.get_threshold()
+    try:
+        app = cli.serve_app()
+        assert isinstance(app, FastAPI)
+        assert gc.get_threshold() == cli.GC_THRESHOLDS
+        assert gc.get_freeze_count() > 10_000
+    finally:
+        gc.unfreeze()
+        gc.set_threshold(*thresholds)
+
+
+def test_serve_processes_option():
+    parser = cli.build_parser()
+    assert parser.parse_args(["serve", "--processes", "2"]).processes == 2
+    assert parser.parse_args(["serve"]).processes is None  # then DRIFT_PROCESSES (default 1)
+    for bad in ("0", "-1", "two"):
+        with pytest.raises(SystemExit):
+            parser.parse_args(["serve", "--processes", bad])

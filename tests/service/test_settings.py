@@ -38,3 +38,16 @@ def test_get_settings_cached(monkeypatch):
         assert get_settings() is get_settings()
     finally:
         get_settings.cache_clear()
+
+
+def test_processes(monkeypatch):
+    import pytest
+    from pydantic import ValidationError
+
+    monkeypatch.delenv("DRIFT_PROCESSES", raising=False)
+    assert Settings().processes == 1
+    monkeypatch.setenv("DRIFT_PROCESSES", "3")
+    assert Settings().processes == 3
+    monkeypatch.setenv("DRIFT_PROCESSES", "0")
+    with pytest.raises(ValidationError, match="processes"):
+        Settings()
