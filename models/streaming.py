@@ -167,6 +167,44 @@ class StreamCompensator:
         )
         return out.t_s.tolist(), {a: v.tolist() for a, v in out.axes.items()}
 
+    def push_rows(self, rows: np.ndarray) -> np.ndarray | None:
+        """`push` for a frame given as one float64 array of rows [t, values (mg) of each
+        axis in the stream's order] (a binary frame, viewed in place), in mode "off"
+        without temperature; returns rows [t, compensated values…]. The same checks and
+        numbers as `push`, bit for bit, in a third of its numpy calls (frames of a few
+        hundred samples). None, with the state untouched, when the frame needs `push`:
+        another mode, the anchor window still open, or a failed check (then `push`
+        raises the error)."""
+        model = self.model
+        if self.denoise != "off" or model.has_temperature_ or not self._anchor_done:
+            return None
+        if rows.ndim != 2 or rows.shape[1] != 1 + len(self.axes) or not rows.shape[0]:
+            return None
+        t = rows[:, 0]
+        if not (_increasing_from(t, self._last_t) and math.isfinite(t[-1])):
+            return None
+        # a finite sum proves every value finite; otherwise push checks them one by one
+        if not math.isfinite(np.add.reduce(rows[:, 1:], axis=None)):
+            return None
+        t0 = float(t[0]) if self._t0 is None else self._t0
+        # the formula of _compensate, column by column: (x − ĝ_rel) − offset
+        inside = None if self.anchor_s is None else (t - t0) < self.anchor_s
+        out = np.empty_like(rows)
+        out[:, 0] = t
+        for k, axis in enumerate(self.axes, 1):
+            shape = model.drift_shape(axis, t)
+            mean_offset = model.anchor_offset_mg_[axis]
+            if inside is None or axis not in self._own_offset:
+                offsets = mean_offset
+            else:
+                offsets = np.where(inside, mean_offset, self._own_offset[axis])
+            column = out[:, k]
+            np.subtract(rows[:, k], shape, out=column)
+            column -= offsets
+        self._t0 = t0
+        self._last_t = float(t[-1])
+        return out
+
     def _push_small(
         self, t: Sequence[float], values: Mapping[str, Sequence[float]]
     ) -> tuple[list[float], dict[str, list[float]]] | None:

@@ -132,6 +132,7 @@ class _Stream:
         self.last_seq = 0
         self.frames = 0
         self.tally = FrameTally()
+        self.rows_path = False  # binary frames in mode "off", unit mg: the fast paths
         self.small_bytes = -1  # binary frames up to this size take the inline path
         self.tally_due = 0.0  # monotonic time of the next add to the metrics
 
@@ -271,13 +272,15 @@ class _Stream:
         self.start, self.loaded = start, loaded
         self.n_cols_in = 1 + len(start.axes) + (1 if loaded.uses_temperature else 0)
         self.row_bytes = 8 * self.n_cols_in
-        # Small binary frames take the plain-Python path (mode "off", no unit conversion).
-        if (
+        # Binary frames in mode "off" with no unit conversion take the fast paths: small
+        # ones in plain Python, the others as one array of rows (push_rows).
+        self.rows_path = (
             start.format == "binary"
             and start.denoise == "off"
             and start.unit == "mg"
             and not loaded.uses_temperature
-        ):
+        )
+        if self.rows_path:
             # (never above the frame size limit, which the general path enforces)
             self.small_bytes = min(8 + self.row_bytes * SMALL_FRAME, self.max_frame)
 
@@ -495,6 +498,19 @@ class _Stream:
             )
         seq = int.from_bytes(data[:8], "little")
         rows = np.frombuffer(data, dtype="<f8", offset=8).reshape(-1, self.n_cols_in)
+        if self.rows_path and len(rows) <= INLINE_SAMPLES:
+            if self._switch_due():
+                await self._maybe_switch()
+            started = time.perf_counter()
+            out = self.sc.push_rows(rows)
+            if out is not None:  # otherwise the general path below raises or computes
+                self._count(len(rows), started)
+                self.last_seq = seq
+                try:  # noqa: SIM105 - contextlib.suppress costs a microsecond a frame
+                    await self.ws.send_bytes(data[:8] + out.tobytes())
+                except (WebSocketDisconnect, RuntimeError, OSError):
+                    pass  # the client left: the next receive ends the stream
+                return
         t = rows[:, 0]
         values = {a: self._to_mg(rows[:, i + 1]) for i, a in enumerate(self.start.axes)}
         temperature = rows[:, -1] if self.loaded.uses_temperature else None

@@ -81,6 +81,58 @@ def test_push_list_equals_batch_exactly(model, runs, anchor_s, offset_s):
         assert np.array_equal(x_out[axis], batch[axis])
 
 
+@pytest.mark.parametrize("anchor_s", [None, 45.0])
+@pytest.mark.parametrize("offset_s", [0.0, 5e4])  # in the table, in its tail
+def test_push_rows_equals_batch_exactly(model, runs, anchor_s, offset_s):
+    # Frames as one array of rows [t, x, y] (the service's binary frames viewed in place):
+    # push_rows answers once the anchor window is complete, push() before; the batch's bits.
+    run = runs[3]
+    t_s = run.t_s + offset_s
+    batch = model.compensate(t_s, run.axes, anchor_s=anchor_s)
+    sc = StreamCompensator(model, denoise="off", anchor_s=anchor_s)
+    rows = np.column_stack([t_s, run.axes["x"], run.axes["y"]])
+    t_out, x_out, by_rows = [], {"x": [], "y": []}, 0
+    for a, b in _frames(run.n_samples, np.random.default_rng(5)):
+        out = sc.push_rows(rows[a:b])
+        if out is None:
+            pushed = sc.push(t_s[a:b], {ax: run.axes[ax][a:b] for ax in ("x", "y")})
+            out = np.column_stack([pushed.t_s, pushed.axes["x"], pushed.axes["y"]])
+        else:
+            by_rows += 1
+        t_out.append(out[:, 0])
+        x_out["x"].append(out[:, 1])
+        x_out["y"].append(out[:, 2])
+    assert by_rows > 10
+    assert np.array_equal(np.concatenate(t_out), t_s)
+    for axis in ("x", "y"):
+        assert np.array_equal(np.concatenate(x_out[axis]), batch[axis])
+
+
+@pytest.mark.parametrize(
+    "rows",
+    [
+        [[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]],  # time not increasing
+        [[1.0, 0.0, 0.0], [np.nan, 0.0, 0.0]],
+        [[1.0, np.inf, 0.0], [2.0, 0.0, 0.0]],
+        [[1.0, 0.0], [2.0, 0.0]],  # one axis short
+        np.empty((0, 3)),
+    ],
+)
+def test_push_rows_leaves_what_it_cannot_take_to_push(model, rows):
+    sc = StreamCompensator(model)
+    assert sc.push_rows(np.asarray(rows, dtype=np.float64)) is None
+    assert sc.push_rows(np.array([[1.0, 0.0, 0.0]])) is not None  # nothing was kept
+
+
+def test_push_rows_only_in_mode_off_after_the_anchor(model):
+    rows = np.array([[1.0, 0.0, 0.0], [2.0, 0.0, 0.0]])
+    assert StreamCompensator(model, denoise="lag").push_rows(rows) is None
+    anchored = StreamCompensator(model, anchor_s=10.0)
+    assert anchored.push_rows(rows) is None  # the anchor window is still open: push()
+    anchored.push(np.array([1.0, 20.0]), {"x": np.zeros(2), "y": np.zeros(2)})
+    assert anchored.push_rows(rows + [[30.0, 0.0, 0.0]]) is not None
+
+
 @pytest.mark.parametrize(
     ("t", "values", "match"),
     [

@@ -71,9 +71,12 @@ def expect_close(ws, code, status=None):
         message = ws.receive_json()
         assert message["type"] == "error" and message["status"] == status, message
         assert message["detail"]
+    else:
+        message = None
     with pytest.raises(WebSocketDisconnect) as closed:
         ws.receive_json()
     assert closed.value.code == code
+    return message
 
 
 @pytest.mark.parametrize("anchor_s", [None, 20.0])
@@ -318,6 +321,16 @@ def test_time_must_increase_across_frames_and_binary_shapes(trained):
         start(ws, format="binary")
         ws.send_bytes(binary_frame(0, np.array([1.0]), {"x": [np.inf], "y": [0.0]}))
         expect_close(ws, 1007, 422)
+    # frames above SMALL_FRAME rows take push_rows, which leaves a bad frame to push()
+    t20 = np.arange(1.0, 21.0)
+    for t, x, detail in (
+        (t20, np.r_[np.zeros(19), np.nan], "axis 'x' contains NaN"),
+        (t20[::-1].copy(), np.zeros(20), "strictly increasing"),
+    ):
+        with trained.websocket_connect(URL, headers=ADMIN) as ws:
+            start(ws, format="binary")
+            ws.send_bytes(binary_frame(0, t, {"x": x, "y": np.zeros(20)}))
+            assert detail in expect_close(ws, 1007, 422)["detail"]
     with trained.websocket_connect(URL, headers=ADMIN) as ws:
         ws.send_json({"type": "start", "axes": ["x"], "denoise": "sideways"})
         expect_close(ws, 1007, 422)
