@@ -1,5 +1,5 @@
-"""Load benchmarks (issue 5): one `drift serve` process on this machine, the load
-generator (bench/loadgen.py) on the same cores.
+"""Load benchmarks (issue 5): one `drift serve` process on this machine (and two, for the
+1,000-stream and `lag` loads), the load generator (bench/loadgen.py) on the same cores.
 
 - streams: 64 binary streams of 256-sample frames (and the echo ceiling, same frames and
   server settings), 64 JSON streams, 1,000 streams at 100 Hz in frames of 10, 64 `lag`
@@ -94,6 +94,19 @@ def stream_rows(quick: bool = False) -> list[dict]:
                     print(f"[load] {name}: {r.summary()}", file=sys.stderr)
                 results[name] = _median_run(runs, by="rate" if name == "lag" else "p99")
                 all_runs[name] = runs
+        # The machine's second core: the same service in two processes on one port
+        # (`drift serve --processes 2`), for the loads the generator leaves room for.
+        with (
+            tempfile.TemporaryDirectory() as tmp2,
+            drift_server(tmp2, env={"DRIFT_PROCESSES": "2"}) as srv,
+        ):
+            srv.train_device("LOAD-1")
+            for name in ("fleet", "lag"):
+                runs = [run_load(srv, specs[name]) for _ in range(repeats[name])]
+                for r in runs:
+                    print(f"[load] {name} (2 processes): {r.summary()}", file=sys.stderr)
+                results[f"{name}-p2"] = _median_run(runs, by="rate" if name == "lag" else "p99")
+                all_runs[f"{name}-p2"] = runs
         with echo_server() as echo:
             for name in ("binary", "json", "fleet"):
                 spec = LoadSpec(**{**specs[name].__dict__, "echo": True})
@@ -158,6 +171,19 @@ def stream_rows(quick: bool = False) -> list[dict]:
             "ok": bool(f.ok and f.rtt_ms["p99"] <= 20.0 and f.server_rss_mb <= 1024),
         }
     )
+    f2 = results["fleet-p2"]
+    out.append(
+        {
+            "benchmark": f"… the same with 2 API processes (`drift serve --processes 2`, "
+            f"median of {len(all_runs['fleet-p2'])} runs)",
+            "measured": f2.rtt_ms["p99"],
+            "unit": "ms",
+            "reference": f"p99 ms of the runs: {p99s('fleet-p2')}; median run: "
+            f"{f2.samples_per_s:,.0f} samples/s; {_detail(f2)}",
+            "target": "p99 ≤ 20 ms, 0 errors, RSS ≤ 1 GB",
+            "ok": bool(f2.ok and f2.rtt_ms["p99"] <= 20.0 and f2.server_rss_mb <= 1024),
+        }
+    )
     lag = results["lag"]
     out.append(
         {
@@ -170,6 +196,25 @@ def stream_rows(quick: bool = False) -> list[dict]:
             + f"; median run: {_detail(lag)}; {_load()}",
             "target": "≥ 3e5 samples/s",
             "ok": bool(lag.ok and lag.samples_per_s >= 3e5),
+        }
+    )
+    lag2 = results["lag-p2"]
+    out.append(
+        {
+            "benchmark": "… the same with 2 API processes (`drift serve --processes 2`"
+            + (
+                f", median of {len(all_runs['lag-p2'])} runs)"
+                if len(all_runs["lag-p2"]) > 1
+                else ")"
+            ),
+            "measured": lag2.samples_per_s,
+            "unit": "samples/s",
+            "reference": "samples/s of the runs: "
+            + "; ".join(f"{r.samples_per_s:,.0f} ({r.conditions()})" for r in all_runs["lag-p2"])
+            + f"; median run: {_detail(lag2)}; "
+            f"× {lag2.samples_per_s / max(lag.samples_per_s, 1e-9):.2f} of one process",
+            "target": "≥ 3e5 samples/s",
+            "ok": bool(lag2.ok and lag2.samples_per_s >= 3e5),
         }
     )
     return out

@@ -33,6 +33,7 @@ import math
 import multiprocessing as mp
 import os
 import socket
+import struct
 import subprocess
 import sys
 import tempfile
@@ -51,6 +52,7 @@ TOKEN = "bench-load-admin-token"
 FS_HZ = 100.0  # nominal sample rate of the generated streams (t_s = index / FS_HZ)
 POOL = 1 << 16  # generated values are slices of one pool of this many mg values
 LAG_EVERY_S = 0.005  # the generator's loop-lag probe (see _LoopLag)
+CHUNK_SAMPLES = 2048  # a stream encodes its frames in chunks of about this many samples
 
 
 # --------------------------------------------------------------------------- servers
@@ -70,6 +72,7 @@ class Server:
     proc: subprocess.Popen
     database_url: str | None = None
     token: str = TOKEN
+    processes: int = 1  # API processes (DRIFT_PROCESSES); /metrics is one process's
 
     @property
     def ws_base(self) -> str:
@@ -195,7 +198,7 @@ def drift_server(
     base = f"http://127.0.0.1:{port}"
     try:
         _wait_ready(base, proc, "/readyz")
-        yield Server(base, proc, url)
+        yield Server(base, proc, url, processes=int(full_env.get("DRIFT_PROCESSES", "1")))
     finally:
         _stop(proc)
         if log_path:
@@ -254,8 +257,67 @@ class StreamResult:
     whole: tuple[list, list] | None = None  # lag: (frames' sample counts, answered x)
 
 
+def make_pool() -> np.ndarray:
+    """The POOL mg values every stream's samples are taken from (the same in every run)."""
+    return np.round(np.random.default_rng(12345).normal(-3.0, 1.5, POOL), 6)
+
+
 def _values(index: np.ndarray, sid: int, pool: np.ndarray) -> np.ndarray:
     return pool[(index + 7919 * sid) % POOL]
+
+
+def _frames_per_chunk(frame: int) -> int:
+    """Frames a stream encodes per numpy pass: up to 64, about CHUNK_SAMPLES samples."""
+    return max(1, min(64, CHUNK_SAMPLES // frame))
+
+
+class _SampleTimes:
+    """The sample times idx / FS_HZ (idx = 0, 1, 2, …) that every stream sends, shared by
+    the streams of a process: as one buffer of little-endian float64 bytes and as one list
+    of Python floats, each built on first use and grown by doubling.
+
+    An answer's times are checked against a slice of these (bytes for a binary answer,
+    floats for a JSON one) instead of numpy work per frame. Computed as `frame_samples`
+    computes them (int64 arange / FS_HZ, correctly rounded), so equal means bit-equal."""
+
+    def __init__(self, initial: int = 1 << 12) -> None:
+        self.initial = initial
+        self._raw = b""
+        self._floats: list[float] = []
+
+    def _size(self, have: int, end: int) -> int:
+        n = max(have, self.initial)
+        while n < end:
+            n *= 2
+        return n
+
+    def raw(self, start: int, end: int) -> bytes:
+        """Times start … end-1 as little-endian float64 bytes."""
+        if 8 * end > len(self._raw):
+            n = self._size(len(self._raw) // 8, end)
+            self._raw = (np.arange(n) / FS_HZ).astype("<f8", copy=False).tobytes()
+        return self._raw[8 * start : 8 * end]
+
+    def floats(self, start: int, end: int) -> list[float]:
+        """Times start … end-1 as Python floats."""
+        if end > len(self._floats):
+            self._floats = (np.arange(self._size(len(self._floats), end)) / FS_HZ).tolist()
+        return self._floats[start:end]
+
+
+_TIMES = _SampleTimes()  # per process (the client processes are spawned)
+_SEQ = struct.Struct("<Q")  # a binary frame's leading seq
+
+#: A column of an answer: the raw little-endian float64 bytes of a binary answer (bytes, or
+#: a memoryview of 8-byte items) or the floats of a JSON answer.
+Column = bytes | memoryview | list[float]
+
+
+def _column_array(column: Column) -> np.ndarray:
+    """A column as float64 numpy (only for the answers whose values are kept)."""
+    if isinstance(column, list):
+        return np.asarray(column, dtype=np.float64)
+    return np.frombuffer(bytes(column), dtype="<f8")
 
 
 class _Stream:
@@ -268,29 +330,71 @@ class _Stream:
         self.rtts: list[float] = []
         self.next_answer_seq = 0
         self.keep_whole = spec.denoise != "off" and sid < spec.verify_streams and not spec.echo
+        # mode off: every keep_every-th answer is kept for the /compensate check (0: none)
+        self.keep_every = spec.verify_every if spec.denoise == "off" and not spec.echo else 0
         self.whole_counts: list[int] = []
         self.whole_out: list[np.ndarray] = []
+        self.times = _TIMES
+        # the encoded chunk of frames (see encode): its number and its frames
+        self._per_chunk = _frames_per_chunk(spec.frame)
+        self._chunk = -1
+        self._frames: list[bytes] = []  # binary
+        self._t_lists: list[list[float]] = []  # JSON
+        self._x_lists: list[list[float]] = []
 
     def frame_samples(self, seq: int) -> tuple[np.ndarray, np.ndarray]:
+        """(t, x) of frame `seq`: the reference for what is sent and kept."""
         idx = np.arange(seq * self.spec.frame, (seq + 1) * self.spec.frame)
         return idx / FS_HZ, _values(idx, self.sid, self.pool)
 
-    def encode(self, seq: int) -> bytes | str:
-        t, x = self.frame_samples(seq)
+    def _encode_chunk(self, chunk: int) -> None:
+        """Frames chunk·k … chunk·k + k-1 in one numpy pass: per frame, only a slice (binary)
+        or a json.dumps of ready lists (JSON) is left. Same numbers as `frame_samples`:
+        the elementwise formulas do not depend on how many samples one call covers."""
+        frame, k = self.spec.frame, self._per_chunk
+        first = chunk * k
+        idx = np.arange(first * frame, (first + k) * frame)
+        t = (idx / FS_HZ).reshape(k, frame)
+        x = _values(idx, self.sid, self.pool).reshape(k, frame)
         if self.spec.fmt == "binary":
-            block = np.empty((len(t), 2), dtype="<f8")
-            block[:, 0], block[:, 1] = t, x
-            return seq.to_bytes(8, "little") + block.tobytes()
+            # one row per frame, laid out as on the wire: uint64 seq, then (t, x) pairs
+            rows = np.empty((k, 1 + 2 * frame), dtype="<u8")
+            rows[:, 0] = np.arange(first, first + k)
+            values = rows.view("<f8")
+            values[:, 1::2] = t
+            values[:, 2::2] = x
+            data, size = rows.tobytes(), rows.itemsize * rows.shape[1]
+            self._frames = [data[i * size : (i + 1) * size] for i in range(k)]
+        else:
+            self._t_lists, self._x_lists = t.tolist(), x.tolist()
+        self._chunk = chunk
+
+    def encode(self, seq: int) -> bytes | str:
+        """Frame `seq` as sent: binary (uint64 seq, float64 rows [t, x], little-endian) or
+        a JSON `samples` message. Any seq; the chunk is re-encoded when seq leaves it."""
+        chunk, i = divmod(seq, self._per_chunk)
+        if chunk != self._chunk:
+            self._encode_chunk(chunk)
+        if self.spec.fmt == "binary":
+            return self._frames[i]
         return json.dumps(
-            {"type": "samples", "seq": seq, "t_s": t.tolist(), "x": x.tolist()},
+            {"type": "samples", "seq": seq, "t_s": self._t_lists[i], "x": self._x_lists[i]},
             separators=(",", ":"),
         )
 
-    def decode(self, reply) -> tuple[int, np.ndarray, np.ndarray] | None:
-        """(seq, t, x) of a data answer; None for a control message (model switch)."""
+    def decode(self, reply: bytes | str) -> tuple[int, Column, Column] | None:
+        """(seq, t, x) of a data answer; None for a control message (model switch).
+
+        Binary: t is the bytes of the t column and x a memoryview of the x column (8-byte
+        items), both raw little-endian float64, so that no numpy call is made per frame.
+        JSON: the parsed lists of floats."""
         if isinstance(reply, bytes):
-            rows = np.frombuffer(reply, dtype="<f8", offset=8).reshape(-1, 2)
-            return int.from_bytes(reply[:8], "little"), rows[:, 0], rows[:, 1]
+            if len(reply) < 8 or (len(reply) - 8) % 16:
+                raise RuntimeError(
+                    f"binary answer of {len(reply)} bytes is not a seq and rows of (t, x)"
+                )
+            rows = memoryview(reply)[8:].cast("Q")  # 8-byte items; bytes kept as they are
+            return _SEQ.unpack_from(reply)[0], rows[0::2].tobytes(), rows[1::2]
         message = json.loads(reply)
         kind = message.get("type")
         if kind == "model":
@@ -299,39 +403,39 @@ class _Stream:
             raise RuntimeError(f"server error {message.get('status')}: {message.get('detail')}")
         if kind not in ("compensated", "samples"):
             raise RuntimeError(f"unexpected message {kind!r}")
-        return (
-            int(message["seq"]),
-            np.asarray(message["t_s"], dtype=np.float64),
-            np.asarray(message["x"], dtype=np.float64),
-        )
+        seq, t, x = int(message["seq"]), message["t_s"], message["x"]
+        if not isinstance(t, list) or not isinstance(x, list) or len(t) != len(x):
+            raise RuntimeError(f"answer {seq}: t_s and x are not two lists of the same length")
+        return seq, t, x
 
-    def check_answer(self, seq: int, t: np.ndarray, x: np.ndarray, *, final: bool) -> None:
-        """Exactly once, in order; the answered times are the next samples sent."""
+    def check_answer(self, seq: int, t: Column, x: Column, *, final: bool) -> None:
+        """Exactly once, in order; the answered times are the next samples sent, bit for bit
+        (compared as bytes or floats with the shared table of sample times)."""
         r = self.r
         if not final:
             if seq != self.next_answer_seq:
                 raise RuntimeError(f"answer seq {seq}, expected {self.next_answer_seq}")
             self.next_answer_seq += 1
             r.frames_answered += 1
-        n = len(t)
+        start = r.samples_answered
+        if isinstance(t, list):
+            n = len(t)
+            same = t == self.times.floats(start, start + n)
+        else:
+            n = len(t) >> 3
+            same = t == self.times.raw(start, start + n)
         if n:
-            idx = np.arange(r.samples_answered, r.samples_answered + n)
-            if not np.array_equal(t, idx / FS_HZ):
+            if not same:
                 raise RuntimeError(
-                    f"frame {seq}: answered times are not samples {idx[0]}..{idx[-1]} "
+                    f"frame {seq}: answered times are not samples {start}..{start + n - 1} "
                     "(lost, duplicated or reordered samples)"
                 )
             r.samples_answered += n
         if self.keep_whole:
-            self.whole_out.append(np.array(x))
-        elif (
-            not self.spec.echo
-            and not final
-            and self.spec.denoise == "off"
-            and seq % self.spec.verify_every == 0
-        ):
+            self.whole_out.append(_column_array(x))
+        elif self.keep_every and not final and seq % self.keep_every == 0:
             _, sent_x = self.frame_samples(seq)
-            r.kept.append((seq, sent_x.tolist(), np.asarray(x).tolist()))
+            r.kept.append((seq, sent_x.tolist(), _column_array(x).tolist()))
 
     async def run(self, conn: WsClient, t_start: float, deadline: float) -> None:
         """Send frames until `deadline` and check every answer, then stop the stream.
@@ -456,7 +560,7 @@ class _Stream:
 
 
 async def _client_async(spec: LoadSpec, url: str, token: str, sids, start_event, conn) -> None:
-    pool = np.round(np.random.default_rng(12345).normal(-3.0, 1.5, POOL), 6)
+    pool = make_pool()
     loop = asyncio.get_running_loop()
     streams = [_Stream(spec, sid, pool) for sid in sids]
     sockets: dict[int, WsClient] = {}
@@ -781,7 +885,9 @@ def run_load(server: Server, spec: LoadSpec, serial: str = "LOAD-1") -> LoadResu
             errors.append(f"client process: {payload}")
     speed_ref = speed_reference_us()
     wake_ref = wake_send_us()
-    gc_before = None if spec.echo else gc_pause_counts(server)
+    # full GCs from /metrics: only for one process (with several, a scrape sees one)
+    count_gc = not spec.echo and server.processes == 1
+    gc_before = gc_pause_counts(server) if count_gc else None
     server_proc = psutil.Process(server.pid)
     family = [server_proc, *server_proc.children(recursive=True)]
     clients = [psutil.Process(p.pid) for p in procs]
@@ -862,7 +968,7 @@ def run_load(server: Server, spec: LoadSpec, serial: str = "LOAD-1") -> LoadResu
         load_avg=os.getloadavg(),
         steal_pct=steal_between(stat0, stat1),
         steal_peak_pct=steal_peak[0],
-        gc_full=None if spec.echo else gc_full_between(gc_before, gc_pause_counts(server)),
+        gc_full=gc_full_between(gc_before, gc_pause_counts(server)) if count_gc else None,
         speed_ref_us=speed_ref,
         wake_send_us=wake_ref,
     )
@@ -915,7 +1021,7 @@ def _verify(server: Server, spec: LoadSpec, serial: str, results, result: LoadRe
 
     version = _active_version(server, serial)
     model = server.load_model(serial, version)
-    pool = np.round(np.random.default_rng(12345).normal(-3.0, 1.5, POOL), 6)
+    pool = make_pool()
     for res in results:
         if res["whole"] is None:
             continue

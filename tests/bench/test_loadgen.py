@@ -4,6 +4,8 @@ that the checks catch a lost, reordered or altered answer."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -13,20 +15,55 @@ from bench.loadgen import FS_HZ, LoadSpec, _Stream, drift_server, echo_server, r
 pytestmark = pytest.mark.slow
 
 
-def _stream(**kw) -> _Stream:
+def _stream(sid: int = 3, **kw) -> _Stream:
     pool = np.linspace(-5.0, 5.0, 1 << 16)
-    return _Stream(LoadSpec(frame=4, **kw), sid=3, pool=pool)
+    return _Stream(LoadSpec(**{"frame": 4, **kw}), sid=sid, pool=pool)
 
 
-def test_answers_in_order_pass():
-    s = _stream()
+def _answer(fmt: str, seq: int, t, x) -> bytes | str:
+    """A server answer of these times and values, as the service sends it."""
+    if fmt == "binary":
+        block = np.empty((len(t), 2), dtype="<f8")
+        block[:, 0], block[:, 1] = t, x
+        return seq.to_bytes(8, "little") + block.tobytes()
+    t_s, values = np.asarray(t, dtype=np.float64).tolist(), np.asarray(x).tolist()
+    message = {"type": "compensated", "seq": seq, "model_version": 1, "t_s": t_s, "x": values}
+    return json.dumps(message)
+
+
+def _feed(s: _Stream, seq: int, t, x, *, final: bool = False) -> None:
+    """Decode and check an answer as _Stream.run does (the answer's own format)."""
+    decoded = s.decode(_answer(s.spec.fmt, seq, t, x))
+    assert decoded is not None and decoded[0] == seq
+    s.check_answer(*decoded, final=final)
+
+
+def _reference_encode(s: _Stream, seq: int) -> bytes | str:
+    """Frame `seq` encoded the straightforward way (one numpy pass per frame)."""
+    t, x = s.frame_samples(seq)
+    if s.spec.fmt == "binary":
+        block = np.empty((len(t), 2), dtype="<f8")
+        block[:, 0], block[:, 1] = t, x
+        return seq.to_bytes(8, "little") + block.tobytes()
+    return json.dumps(
+        {"type": "samples", "seq": seq, "t_s": t.tolist(), "x": x.tolist()},
+        separators=(",", ":"),
+    )
+
+
+FORMATS = pytest.mark.parametrize("fmt", ["binary", "json"])
+
+
+@FORMATS
+def test_answers_in_order_pass(fmt):
+    s = _stream(fmt=fmt)
     for seq in range(3):
-        t, x = s.frame_samples(seq)
-        s.check_answer(seq, t, x, final=False)
+        _feed(s, seq, *s.frame_samples(seq))
     assert (s.r.frames_answered, s.r.samples_answered) == (3, 12)
     assert [k[0] for k in s.r.kept] == [0]  # verify_every=16: frame 0 is kept
 
 
+@FORMATS
 @pytest.mark.parametrize(
     "answers, message",
     [
@@ -35,20 +72,135 @@ def test_answers_in_order_pass():
         ([0, 0], "answer seq 0, expected 1"),  # duplicated
     ],
 )
-def test_seq_faults_are_caught(answers, message):
-    s = _stream()
+def test_seq_faults_are_caught(fmt, answers, message):
+    s = _stream(fmt=fmt)
     with pytest.raises(RuntimeError, match=message):
         for seq in answers:
-            t, x = s.frame_samples(seq)
-            s.check_answer(seq, t, x, final=False)
+            _feed(s, seq, *s.frame_samples(seq))
 
 
-def test_lost_samples_are_caught():
-    s = _stream(denoise="lag")
+@FORMATS
+def test_lost_samples_are_caught(fmt):
+    s = _stream(fmt=fmt, denoise="lag")
     t, x = s.frame_samples(0)
-    s.check_answer(0, t[:2], x[:2], final=False)  # lag mode: part of a frame is fine
+    _feed(s, 0, t[:2], x[:2])  # lag mode: part of a frame is fine
     with pytest.raises(RuntimeError, match="lost, duplicated or reordered"):
-        s.check_answer(1, t[3:], x[3:], final=False)  # sample 2 skipped
+        _feed(s, 1, t[3:], x[3:])  # sample 2 skipped
+
+
+def _one_bit_off(t: np.ndarray, i: int) -> np.ndarray:
+    t = t.copy()
+    t.view(np.uint64)[i] ^= 1  # the last bit of the mantissa
+    return t
+
+
+@FORMATS
+@pytest.mark.parametrize(
+    "fault",
+    [
+        lambda s: [(0, _one_bit_off(s.frame_samples(0)[0], 2), s.frame_samples(0)[1])],
+        lambda s: [(0, _one_bit_off(s.frame_samples(0)[0], 0), s.frame_samples(0)[1])],
+        lambda s: [(0, *(np.delete(c, 1) for c in s.frame_samples(0)))],  # a sample missing
+        lambda s: [(0, *(c[1:] for c in s.frame_samples(0)))],  # the first sample missing
+        lambda s: [s.frame_samples(0), s.frame_samples(0)],  # a frame duplicated, new seq
+        lambda s: [s.frame_samples(1)],  # a frame skipped, right seq
+        lambda s: [(0, *(c[[0, 2, 1, 3]] for c in s.frame_samples(0)))],  # reordered
+        lambda s: [(0, *(np.insert(c, 2, c[1]) for c in s.frame_samples(0)))],  # a dup
+    ],
+    ids=[
+        "bit-off",
+        "first-bit-off",
+        "missing",
+        "first-missing",
+        "dup-frame",
+        "skip",
+        "reorder",
+        "dup-sample",
+    ],
+)
+def test_wrong_times_are_caught(fmt, fault):
+    s = _stream(fmt=fmt)
+    answers = fault(s)
+    with pytest.raises(RuntimeError, match="lost, duplicated or reordered"):
+        for seq, answer in enumerate(answers):
+            t, x = answer[-2:]
+            _feed(s, seq, t, x)
+
+
+@FORMATS
+def test_bit_off_after_many_frames_is_caught(fmt):
+    # past the first growth of the shared table of times (4,096 samples)
+    s = _stream(fmt=fmt, frame=50)
+    for seq in range(100):
+        _feed(s, seq, *s.frame_samples(seq))
+    t, x = s.frame_samples(100)
+    with pytest.raises(RuntimeError, match="samples 5000..5049"):
+        _feed(s, 100, _one_bit_off(t, 49), x)
+
+
+def test_malformed_answers_are_caught():
+    s = _stream()
+    with pytest.raises(RuntimeError, match="not a seq and rows"):
+        s.decode(_answer("binary", 0, *s.frame_samples(0))[:-8])  # half a row
+    with pytest.raises(RuntimeError, match="server error 422: bad"):
+        s.decode(json.dumps({"type": "error", "status": 422, "detail": "bad"}))
+    with pytest.raises(RuntimeError, match="unexpected message 'ready'"):
+        s.decode(json.dumps({"type": "ready"}))
+    with pytest.raises(RuntimeError, match="same length"):
+        s.decode(json.dumps({"type": "compensated", "seq": 0, "t_s": [0.0], "x": []}))
+    assert s.decode(json.dumps({"type": "model", "model_version": 2})) is None
+
+
+@FORMATS
+def test_kept_values_are_the_answered_ones(fmt):
+    s = _stream(fmt=fmt, verify_every=2)
+    answered = []
+    for seq in range(5):
+        t, x = s.frame_samples(seq)
+        x = -2.0 * x + 0.1  # "compensated"
+        answered.append(x)
+        _feed(s, seq, t, x)
+    assert [k[0] for k in s.r.kept] == [0, 2, 4]
+    for seq, sent, got in s.r.kept:
+        assert sent == s.frame_samples(seq)[1].tolist()
+        assert got == answered[seq].tolist()
+
+
+@FORMATS
+def test_whole_streams_keep_every_answered_value(fmt):
+    s = _stream(sid=0, fmt=fmt, denoise="lag", verify_streams=1)
+    assert s.keep_whole
+    t, x = s.frame_samples(0)
+    _feed(s, 0, t[:0], x[:0])  # lag: nothing yet
+    _feed(s, 1, t[:3], x[:3] + 1)
+    t1, x1 = s.frame_samples(1)
+    _feed(s, 1, np.r_[t[3:], t1], np.r_[x[3:], x1] + 1, final=True)  # the flush
+    assert s.r.samples_answered == 8
+    assert np.concatenate(s.whole_out).tolist() == (np.r_[x, x1] + 1).tolist()
+
+
+@FORMATS
+@pytest.mark.parametrize("frame", [4, 300, 4096])
+def test_frames_equal_the_reference_encoding(fmt, frame):
+    pool = lg.make_pool()
+    for sid in (0, 3, 999):
+        s = _Stream(LoadSpec(frame=frame, fmt=fmt), sid=sid, pool=pool)
+        k = lg._frames_per_chunk(frame)
+        # in order across chunk boundaries (as sent), then back and forth
+        seqs = [*range(2 * k + 2), 5 * k - 1, 5 * k, 3, 7 * k + 1, 0]
+        for seq in seqs:
+            assert s.encode(seq) == _reference_encode(s, seq), (sid, seq)
+
+
+def test_sample_times_grow_by_doubling():
+    times = lg._SampleTimes(initial=8)
+    want = np.arange(100) / FS_HZ
+    assert times.raw(3, 5) == want[3:5].astype("<f8").tobytes()
+    assert times.raw(90, 100) == want[90:100].astype("<f8").tobytes()
+    assert len(times._raw) == 8 * 128
+    assert times.floats(0, 9) == want[:9].tolist()
+    assert times.floats(97, 100) == want[97:100].tolist() and len(times._floats) == 128
+    assert times.raw(5, 5) == b"" and times.floats(7, 7) == []
 
 
 def test_frames_are_deterministic():
