@@ -236,7 +236,9 @@ class DriftModel:
         if not hasattr(self, "grnn_"):
             raise ValueError("this DriftModel is not fitted yet: call fit(runs) first")
 
-    def drift_shape(self, axis: str, t_s, temperature_c=None, exact: bool = False) -> np.ndarray:
+    def drift_shape(
+        self, axis: str, t_s, temperature_c=None, exact: bool = False, increasing: bool = False
+    ) -> np.ndarray:
         """The GRNN's output ĝ_rel (mg): the drift relative to the turn-on offset when the
         model is anchored, the whole drift otherwise. Elementwise, so a stream cut into
         frames gets bit-identical values to the whole batch.
@@ -244,6 +246,8 @@ class DriftModel:
         A time-only model is evaluated by its tabulated fast predictor (within 1e-6 mg of
         the exact sum); `exact=True` computes the GRNN sum itself, which is cheaper for a
         single small offline batch (the evaluation) but not what streams use.
+        `increasing=True` promises finite, strictly increasing times (a validated stream
+        frame): the same values, fewer array passes.
         """
         self._check_fitted()
         if axis not in self.grnn_:
@@ -253,7 +257,7 @@ class DriftModel:
             fast = self._fast.get(axis)
             if fast is None:
                 fast = self._fast[axis] = self.grnn_[axis].make_fast_predictor()
-            return np.asarray(fast(t), dtype=np.float64)
+            return np.asarray(fast(t, increasing=increasing), dtype=np.float64)
         if self.has_temperature_ and temperature_c is None:
             raise ValueError("this model uses temperature: give temperature_c")
         return self.grnn_[axis].predict(self._design(t, temperature_c))

@@ -929,8 +929,10 @@ class FastPredictor:
         q = np.asarray(t, dtype=np.float64) / self.scale
         return _nw_1d(q, self._c, self._a, self._b, self.sigma)
 
-    def __call__(self, t: Any) -> np.ndarray:
-        """ŷ(t) for a 1-D array of inputs in the model's input units."""
+    def __call__(self, t: Any, increasing: bool = False) -> np.ndarray:
+        """ŷ(t) for a 1-D array of inputs in the model's input units. `increasing`: the
+        caller guarantees the inputs finite and strictly increasing (a validated stream
+        frame), so the range check reads the two ends instead of reducing the array."""
         t = np.asarray(t, dtype=np.float64)
         if t.ndim != 1:
             raise ValueError(f"expected a 1-D array of inputs, got shape {t.shape}.")
@@ -943,7 +945,10 @@ class FastPredictor:
                 return np.array(small, dtype=np.float64)
         u = t * self._mul
         u -= self._off
-        u_min, u_max = float(np.minimum.reduce(u)), float(np.maximum.reduce(u))
+        if increasing:  # u = t·mul − off with mul > 0 keeps the order
+            u_min, u_max = float(u[0]), float(u[-1])
+        else:
+            u_min, u_max = float(np.minimum.reduce(u)), float(np.maximum.reduce(u))
         if not (math.isfinite(u_min) and math.isfinite(u_max)):
             raise ValueError("inputs must be finite.")
         if u_min >= 0.0 and u_max < self._n_int:

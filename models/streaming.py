@@ -192,7 +192,7 @@ class StreamCompensator:
         out = np.empty_like(rows)
         out[:, 0] = t
         for k, axis in enumerate(self.axes, 1):
-            shape = model.drift_shape(axis, t)
+            shape = model.drift_shape(axis, t, increasing=True)  # t was checked above
             mean_offset = model.anchor_offset_mg_[axis]
             if inside is None or axis not in self._own_offset:
                 offsets = mean_offset

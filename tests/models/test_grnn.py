@@ -323,6 +323,25 @@ def test_fast_predictor_small_calls_equal_one_big_call(sigma):
         fast(np.array([-np.inf]))
 
 
+@pytest.mark.parametrize("sigma", [3.0, 60.0, 1e6])
+def test_fast_predictor_increasing_hint_gives_the_same_bits(sigma):
+    # increasing=True (a validated stream frame) reads the ends instead of reducing: the
+    # same values in the table, its tails, across both and past them.
+    x, y, _ = _runs(8, 1024, seed=19)
+    fast = GRNN(sigma=sigma).fit(x, y).make_fast_predictor()
+    q = np.unique(
+        np.concatenate(
+            [
+                np.random.default_rng(20).uniform(-3000.0, 5000.0, 2000),
+                1023.0 + np.logspace(3.0, 10.0, 50),
+                -np.logspace(3.0, 10.0, 50),
+            ]
+        )
+    )
+    for lo, hi in ((0, q.size), (100, 400), (q.size - 60, q.size), (0, 30)):
+        np.testing.assert_array_equal(fast(q[lo:hi], increasing=True), fast(q[lo:hi]))
+
+
 def test_fast_predictor_requires_one_feature():
     model = GRNN(sigma=1.0).fit(np.random.default_rng(0).normal(size=(20, 2)), np.arange(20.0))
     with pytest.raises(ValueError, match="one feature"):
