@@ -193,14 +193,9 @@ class StreamCompensator:
         out[:, 0] = t
         for k, axis in enumerate(self.axes, 1):
             shape = model.drift_shape(axis, t, increasing=True)  # t was checked above
-            mean_offset = model.anchor_offset_mg_[axis]
-            if inside is None or axis not in self._own_offset:
-                offsets = mean_offset
-            else:
-                offsets = np.where(inside, mean_offset, self._own_offset[axis])
             column = out[:, k]
             np.subtract(rows[:, k], shape, out=column)
-            column -= offsets
+            column -= self._offsets(axis, inside)
         self._t0 = t0
         self._last_t = float(t[-1])
         return out
@@ -325,13 +320,17 @@ class StreamCompensator:
         inside = None if self.anchor_s is None else (block.t - self._t0) < self.anchor_s
         for axis in self.axes:
             shape = self.model.drift_shape(axis, block.t, block.temp)
-            mean_offset = self.model.anchor_offset_mg_[axis]
-            if inside is None or axis not in self._own_offset:
-                offsets = mean_offset
-            else:
-                offsets = np.where(inside, mean_offset, self._own_offset[axis])
-            out[axis] = signal[axis] - shape - offsets
+            out[axis] = signal[axis] - shape - self._offsets(axis, inside)
         return self._output(block, out)
+
+    def _offsets(self, axis: str, inside: np.ndarray | None) -> float | np.ndarray:
+        """The offset subtracted from each sample of `axis`: the training runs' mean turn-on
+        offset, or, once the anchor window is complete, the device's own outside it
+        (`inside`: the samples within the window, None without anchoring)."""
+        mean_offset = self.model.anchor_offset_mg_[axis]
+        if inside is None or axis not in self._own_offset:
+            return mean_offset
+        return np.where(inside, mean_offset, self._own_offset[axis])
 
     def _output(self, block: _Block, axes: dict[str, np.ndarray]) -> StreamOutput:
         if not axes:
