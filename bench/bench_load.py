@@ -60,9 +60,9 @@ def _median_run(runs: list[LoadResult], by: str = "p99") -> LoadResult:
 
 def stream_rows(quick: bool = False) -> list[dict]:
     duration = 3.0 if quick else 10.0
-    # Repeats of the fleet load (on the drift server and the echo) and of the lag load,
-    # reported as the median run with every run shown.
-    repeats = {"fleet": 1 if quick else 5, "lag": 1 if quick else 3}
+    # Repeats of the binary load (with the echo's, interleaved), of the fleet load (on the
+    # drift server and the echo) and of the lag load: the median run, every run shown.
+    repeats = {"binary": 1 if quick else 3, "fleet": 1 if quick else 5, "lag": 1 if quick else 3}
     n_conc = 100 if quick else 1000
     out: list[dict] = []
     results: dict[str, LoadResult] = {}
@@ -84,16 +84,35 @@ def stream_rows(quick: bool = False) -> list[dict]:
         ),
         "lag": LoadSpec(streams=64, frame=256, denoise="lag", duration_s=duration),
     }
+
+    def record(name: str, runs: list[LoadResult], label: str, by: str = "p99") -> None:
+        for r in runs:
+            print(f"[load] {label}: {r.summary()}", file=sys.stderr)
+        results[name] = _median_run(runs, by=by)
+        all_runs[name] = runs
+
+    def echo_spec(name: str) -> LoadSpec:
+        return LoadSpec(**{**specs[name].__dict__, "echo": True})
+
     with tempfile.TemporaryDirectory() as tmp:
-        with drift_server(tmp) as srv:
+        with drift_server(tmp) as srv, echo_server() as echo:
             srv.train_device("LOAD-1")
             specs["fleet-2"] = LoadSpec(**{**specs["fleet"].__dict__, "processes": 2})
+            # The echo ratio: the service's runs and the echo's interleaved, so that the
+            # VM's drifting speed falls on both alike; the median run of each.
+            pairs = [
+                (run_load(srv, specs["binary"]), run_load(echo, echo_spec("binary")))
+                for _ in range(repeats["binary"])
+            ]
+            record("binary", [d for d, _ in pairs], "binary", by="rate")
+            record("echo-binary", [e for _, e in pairs], "echo binary", by="rate")
             for name, spec in specs.items():
-                runs = [run_load(srv, spec) for _ in range(repeats.get(name, 1))]
-                for r in runs:
-                    print(f"[load] {name}: {r.summary()}", file=sys.stderr)
-                results[name] = _median_run(runs, by="rate" if name == "lag" else "p99")
-                all_runs[name] = runs
+                if name != "binary":
+                    runs = [run_load(srv, spec) for _ in range(repeats.get(name, 1))]
+                    record(name, runs, name, by="rate" if name == "lag" else "p99")
+            for name in ("json", "fleet"):
+                runs = [run_load(echo, echo_spec(name)) for _ in range(repeats.get(name, 1))]
+                record(f"echo-{name}", runs, f"echo {name}")
         # The machine's second core: the same service in two processes on one port
         # (`drift serve --processes 2`), for the loads the generator leaves room for.
         with (
@@ -103,23 +122,18 @@ def stream_rows(quick: bool = False) -> list[dict]:
             srv.train_device("LOAD-1")
             for name in ("fleet", "lag"):
                 runs = [run_load(srv, specs[name]) for _ in range(repeats[name])]
-                for r in runs:
-                    print(f"[load] {name} (2 processes): {r.summary()}", file=sys.stderr)
-                results[f"{name}-p2"] = _median_run(runs, by="rate" if name == "lag" else "p99")
-                all_runs[f"{name}-p2"] = runs
-        with echo_server() as echo:
-            for name in ("binary", "json", "fleet"):
-                spec = LoadSpec(**{**specs[name].__dict__, "echo": True})
-                runs = [run_load(echo, spec) for _ in range(repeats.get(name, 1))]
-                for r in runs:
-                    print(f"[load] echo {name}: {r.summary()}", file=sys.stderr)
-                results[f"echo-{name}"] = _median_run(runs)
-                all_runs[f"echo-{name}"] = runs
+                record(
+                    f"{name}-p2",
+                    runs,
+                    f"{name} (2 processes)",
+                    by="rate" if name == "lag" else "p99",
+                )
     b, eb = results["binary"], results["echo-binary"]
     ratio = b.samples_per_s / max(eb.samples_per_s, 1e-9)
     out.append(
         {
-            "benchmark": "64 streams, binary frames of 256, denoise off",
+            "benchmark": "64 streams, binary frames of 256, denoise off"
+            + (f" (median of {len(pairs)} runs)" if len(pairs) > 1 else ""),
             "measured": b.samples_per_s,
             "unit": "samples/s",
             "reference": f"{_detail(b)}; {_load()}",
@@ -129,11 +143,14 @@ def stream_rows(quick: bool = False) -> list[dict]:
     )
     out.append(
         {
-            "benchmark": "… the same over the echo ceiling (bare Starlette echo, same frames)",
+            "benchmark": "… the same over the echo ceiling (bare Starlette echo, same frames)"
+            + (f", medians of {len(pairs)} interleaved runs" if len(pairs) > 1 else ""),
             "measured": ratio,
             "unit": "× echo",
-            "reference": f"echo {eb.samples_per_s:,.0f} samples/s, rtt p50 "
-            f"{eb.rtt_ms['p50']:.1f} ms, server CPU {eb.server_cpu_pct:.0f} %",
+            "reference": f"echo {eb.samples_per_s:,.0f} samples/s, "
+            f"{eb.frames_per_s:,.0f} frames/s, rtt p50 {eb.rtt_ms['p50']:.1f} ms, server CPU "
+            f"{eb.server_cpu_pct:.0f} %; samples/s of the runs, ours / echo: "
+            + "; ".join(f"{d.samples_per_s:,.0f} / {e.samples_per_s:,.0f}" for d, e in pairs),
             "target": "≥ 0.5",
             "ok": bool(b.ok and eb.ok and ratio >= 0.5),
         }
