@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 from concurrent.futures import ThreadPoolExecutor
 from urllib.parse import urlsplit
 
@@ -39,8 +40,14 @@ def test_two_processes_serve_one_port(tmp_path):
         url = server["url"]
         workers = _serving_processes(urlsplit(url).port)
         assert len(workers) == 2, [p.cmdline() for p in workers]
-        # each process tuned its own garbage collector (they are fresh interpreters)
-        log = server["log_path"].read_text(errors="replace")
+        # each process tuned its own garbage collector (they are fresh interpreters); the
+        # fixture returns once one of them answers, the other may still be starting
+        deadline = time.monotonic() + 60
+        while True:
+            log = server["log_path"].read_text(errors="replace")
+            if log.count("Application startup complete") >= 2 or time.monotonic() > deadline:
+                break
+            time.sleep(0.2)
         assert log.count("startup objects frozen") == 2, log
         assert "with 2 process(es)" in log
 
