@@ -498,23 +498,19 @@ class _Stream:
             )
         seq = int.from_bytes(data[:8], "little")
         rows = np.frombuffer(data, dtype="<f8", offset=8).reshape(-1, self.n_cols_in)
+        if self._switch_due():  # for both paths below: shape, model switch, then data
+            await self._maybe_switch()
         if self.rows_path and len(rows) <= INLINE_SAMPLES:
-            if self._switch_due():
-                await self._maybe_switch()
             started = time.perf_counter()
             out = self.sc.push_rows(rows)
             if out is not None:  # otherwise the general path below raises or computes
                 self._count(len(rows), started)
                 self.last_seq = seq
-                try:  # noqa: SIM105 - contextlib.suppress costs a microsecond a frame
-                    await self.ws.send_bytes(data[:8] + out.tobytes())
-                except (WebSocketDisconnect, RuntimeError, OSError):
-                    pass  # the client left: the next receive ends the stream
+                await self._send_bytes(data[:8] + out.tobytes())
                 return
         t = rows[:, 0]
         values = {a: self._to_mg(rows[:, i + 1]) for i, a in enumerate(self.start.axes)}
         temperature = rows[:, -1] if self.loaded.uses_temperature else None
-        await self._maybe_switch()
         out = await self._compensate(t, values, temperature)
         self.last_seq = seq
         await self._send_out_binary(seq, out)
@@ -609,10 +605,14 @@ class _Stream:
         block[:, 0] = out.t_s
         for i, axis in enumerate(axes, 1):
             block[:, i] = self._from_mg(out.axes[axis])
+        await self._send_bytes(seq.to_bytes(8, "little") + block.tobytes())
+
+    async def _send_bytes(self, data: bytes) -> None:
+        """Send a binary answer; a client that left is noticed by the next receive."""
         try:  # noqa: SIM105 - contextlib.suppress costs a microsecond a frame
-            await self.ws.send_bytes(seq.to_bytes(8, "little") + block.tobytes())
+            await self.ws.send_bytes(data)
         except (WebSocketDisconnect, RuntimeError, OSError):
-            pass  # the client left: the next receive ends the stream
+            pass
 
 
 @functools.cache
