@@ -998,12 +998,11 @@ class FastPredictor:
         exact, a non-finite input): then call the predictor with an array."""
         mul, off, n_int, bad = self._mul, self._off, self._n_int, self._bad
         coef = memoryview(self._coef).cast("B").cast("d")  # flat: row i at 4i … 4i + 3
-        scale, step = self.scale, self._step
-        tails: dict[int, tuple[_TailTable, memoryview]] = {}  # side: (table, its flat coef)
+        tail_coef: dict[int, memoryview] = {}
         out = []
         # A frame's inputs mostly share an interval (the table's step is at most σ/16):
         # its four coefficients are read once per interval, not once per input.
-        row = -1  # the interval whose coefficients c0 … c3 hold (-1: none; tails: below)
+        row = -1  # the main-table interval whose coefficients c0 … c3 hold (-1: none)
         for q in t:
             u = q * mul - off
             if not math.isfinite(u):
@@ -1023,19 +1022,12 @@ class FastPredictor:
                 if self._clamp[side]:
                     out.append(self._end_values[side])
                     continue
-                tail = tails.get(side)
-                if tail is None:
-                    table = self._tails[side]
-                    if table is None:
-                        return None
-                    tail = tails[side] = (table, table.flat)
-                table, c = tail
-                # _tail_position and _eval_tail for one input: the same steps (the clips
-                # are comparisons), so the same bits
-                m, e = math.frexp(
-                    1.0 + max((q / scale - table.origin) * table.direction, 0.0) / step
-                )
-                p = (e + (2.0 * m - 2.0)) * table.inv_dz
+                table = self._tails[side]
+                if table is None:
+                    return None
+                # _eval_tail for one input: the same steps (the clips are comparisons),
+                # so the same bits
+                p = self._tail_position(side, q / self.scale)
                 if p >= table.n_int:
                     out.append(self._end_values[side])
                     continue
@@ -1044,7 +1036,9 @@ class FastPredictor:
                     return None
                 s = p - i
                 s = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
+                c = tail_coef.get(side)
+                if c is None:
+                    c = tail_coef[side] = table.flat
                 j = 4 * i
-                row = -1  # c0 … c3 now belong to no main-table interval
                 out.append(c[j] + s * (c[j + 1] + s * (c[j + 2] + s * c[j + 3])))
         return out
