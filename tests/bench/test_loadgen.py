@@ -41,10 +41,8 @@ def _feed(s: _Stream, seq: int, t, x, *, final: bool = False) -> None:
 def _reference_encode(s: _Stream, seq: int) -> bytes | str:
     """Frame `seq` encoded the straightforward way (one numpy pass per frame)."""
     t, x = s.frame_samples(seq)
-    if s.spec.fmt == "binary":
-        block = np.empty((len(t), 2), dtype="<f8")
-        block[:, 0], block[:, 1] = t, x
-        return seq.to_bytes(8, "little") + block.tobytes()
+    if s.spec.fmt == "binary":  # a binary frame has the layout of a binary answer
+        return _answer("binary", seq, t, x)
     return json.dumps(
         {"type": "samples", "seq": seq, "t_s": t.tolist(), "x": x.tolist()},
         separators=(",", ":"),
