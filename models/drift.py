@@ -1,7 +1,8 @@
 """The per-device drift model (ALGORITHM.md §7).
 
-`Run` is one static recording in mg; `DriftModel` fits one GRNN per axis on the BM
-wavelet-packet-denoised drift of the training runs and subtracts its prediction.
+`Run` is one static recording in mg. `DriftModel` fits, per axis, the candidate that
+`models.selection` chooses from the device's runs (or the one a request names) on the BM
+wavelet-packet-denoised drift of the training runs, and subtracts its prediction.
 """
 
 from __future__ import annotations
@@ -16,11 +17,21 @@ from dataclasses import dataclass, field
 import numpy as np
 import pywt
 
+from models.fast_predictor import FastPredictor
 from models.grnn import GRNN
+from models.selection import (
+    CANDIDATES,
+    FEATURE_SCALES,
+    AxisEngine,
+    SelectionConfig,
+    method_candidate,
+)
+from models.thermal import CubicInTemperature
 from models.wavelet import wp_denoise
 
 AXES = ("x", "y", "z")
 FEATURES = ("t", "temperature")
+METHODS = ("auto", "paper", "identity", "offset", "cubic")
 
 
 @dataclass(frozen=True)
@@ -52,38 +63,47 @@ class Run:
 
 
 class DriftModel:
-    """Per-device zero-drift model: BM wavelet-packet denoising + one GRNN per axis.
+    """Per-device zero-drift model: one chosen candidate per axis (`models.selection`).
 
     Parameters are stored unchanged and validated in `fit` (scikit-learn style):
 
+    method
+        "auto" (default): per axis, the candidate that generalises best across the runs
+        (one-standard-error rule over leave-one-run-out errors). "paper": a GRNN on
+        `features`; "cubic": the PX4-style cubic in temperature; "offset": offset-only
+        anchoring; "identity": no compensation. Anchored variants with `anchor_s`.
     wavelet, level, alpha, mode, best_basis, threshold
         The denoiser applied to each training run's drift (`models.wavelet.wp_denoise`).
     sigma
-        GRNN spread in seconds (per unit of feature scale), or "auto": leave-one-run-out
-        selection (contiguous blocks in time with a single run), ALGORITHM.md §6.
+        GRNN spread in scaled units (1 s, 1 °C), or "auto": one-standard-error selection
+        by leave-one-run-out (contiguous blocks in time with a single run), ALGORITHM.md §6.
     features
-        Non-empty subset of ("t", "temperature"): the GRNN's inputs.
+        For method "paper": a non-empty subset of ("t", "temperature"), the GRNN's inputs.
     anchor_s
-        None, or W > 0: learn the drift relative to each run's mean over its first W seconds
-        (turn-on anchoring, §7); compensation then takes the device's own offset from the
-        first W seconds of a stream or body when it is given `anchor_s`.
+        None, or W > 0: anchored candidates learn the drift relative to each run's mean over
+        its first W seconds (turn-on anchoring, §7); compensation then takes the device's
+        own offset from the first W seconds of a stream or body when it is given `anchor_s`.
     axes
         Axes to model; None: every axis that all training runs carry.
     denoise
         False trains on the raw drift (the evaluation's "GRNN only" row).
+    min_temperature_span_c
+        Temperature candidates need the runs to span at least this much (°C).
 
-    Fitted attributes (trailing underscore):
-    axes_, features_, level_ (wavelet level actually used), notes_ (list of str),
-    sigma_ {axis: float}, threshold_ {axis: float | list[float]} (frozen for streams),
-    noise_sigma_ {axis: float}, reference_mg_ {axis: float} (training input, mean over runs),
-    anchor_offset_mg_ {axis: float} (training runs' mean turn-on offset; 0 without
-    anchoring), grnn_ {axis: GRNN}, cv_curve_ {axis: {"sigma": [...], "mse": [...]}},
-    training_runs_ [run_id], t_range_ (min, max) of the training times,
-    has_temperature_ (the model needs temperature to compensate).
+    Fitted attributes (trailing underscore), per axis unless said:
+    axes_, choice_ (candidate name), shape_ ("none" | "grnn" | "cubic"), anchored_,
+    axis_features_, features_ (all axes' inputs), has_temperature_ (compensation needs
+    temperature), sigma_ (float, list per feature, or None), grnn_ {axis: GRNN}, cubic_
+    {axis: CubicInTemperature}, selection_ (the evidence of the choice), cv_curve_ (the σ
+    search of a GRNN on one feature: {"sigma": [...], "rms_mg": [...]}), threshold_ (frozen
+    for streams), noise_sigma_, reference_mg_ (training input, mean over runs),
+    anchor_offset_mg_ (training runs' mean turn-on offset; 0 when not anchored), level_
+    (wavelet level used), notes_, training_runs_, t_range_ (min, max of training times).
     """
 
     def __init__(
         self,
+        method: str = "auto",
         wavelet: str = "sym6",
         level: int = 6,
         alpha: float = 2.0,
@@ -95,7 +115,9 @@ class DriftModel:
         anchor_s: float | None = None,
         axes: Sequence[str] | None = None,
         denoise: bool = True,
+        min_temperature_span_c: float = 10.0,
     ) -> None:
+        self.method = method
         self.wavelet = wavelet
         self.level = level
         self.alpha = alpha
@@ -107,76 +129,116 @@ class DriftModel:
         self.anchor_s = anchor_s
         self.axes = axes
         self.denoise = denoise
+        self.min_temperature_span_c = min_temperature_span_c
 
     # ------------------------------------------------------------------ fit
 
-    def fit(self, runs: Sequence[Run]) -> DriftModel:
-        """Fit one GRNN per axis on the (denoised) drift of `runs`; returns self."""
+    def selection_config(self) -> SelectionConfig:
+        """How the candidates are trained and chosen (validates the parameters)."""
+        features = self._check_params()
+        named = None
+        if self.method != "auto":
+            named = method_candidate(self.method, features, self.anchor_s is not None)
+        return SelectionConfig(
+            denoiser=self._denoiser_params(),
+            denoise=bool(self.denoise),
+            sigma=self.sigma,
+            anchor_s=self.anchor_s,
+            candidate=named,
+            min_temperature_span_c=float(self.min_temperature_span_c),
+        )
+
+    def fit(
+        self,
+        runs: Sequence[Run],
+        engines: Mapping[str, AxisEngine] | None = None,
+        progress=None,
+    ) -> DriftModel:
+        """Fit each axis's candidate on the (denoised) drift of `runs`; returns self.
+
+        engines: per axis, an `AxisEngine` already built on exactly these runs with this
+        model's `selection_config()` (the evaluation's, so that nothing is done twice);
+        None builds them. progress: called with (stage, fraction).
+        """
         runs = list(runs)
         if not runs:
             raise ValueError("fit needs at least one training run")
-        features = self._check_params()
+        config = self.selection_config()
+        named = CANDIDATES[config.candidate] if config.candidate else None
         for i, run in enumerate(runs):
-            _check_run(run, i, need_temperature="temperature" in features)
+            _check_run(run, i, need_temperature=named is not None and named.uses_temperature)
         axes = self._resolve_axes(runs)
 
-        self.features_ = list(features)
         self.axes_ = axes
-        self.has_temperature_ = "temperature" in features
         self.training_runs_ = [run.run_id for run in runs]
         t_all = np.concatenate([np.asarray(r.t_s, dtype=np.float64) for r in runs])
         self.t_range_ = (float(t_all.min()), float(t_all.max()))
         self.notes_ = []
-        self.sigma_, self.threshold_, self.noise_sigma_ = {}, {}, {}
+        for name in ("choice_", "shape_", "anchored_", "axis_features_", "sigma_", "grnn_"):
+            setattr(self, name, {})
+        self.cubic_, self.selection_, self.cv_curve_ = {}, {}, {}
+        self.threshold_, self.noise_sigma_ = {}, {}
         self.reference_mg_, self.anchor_offset_mg_ = {}, {}
-        self.grnn_, self.cv_curve_ = {}, {}
         levels: list[int] = []
-
-        X = np.concatenate([self._design(r.t_s, r.temperature_c) for r in runs])
-        groups = np.concatenate([np.full(r.n_samples, i) for i, r in enumerate(runs)])
         for axis in axes:
-            targets, offsets, thresholds, noise = [], [], [], []
-            for i, run in enumerate(runs):
-                drift = run.drift(axis)
-                target = drift
-                if self.denoise:
-                    res = wp_denoise(drift, **self._denoiser_params())
-                    target = res.signal
-                    thresholds.append(np.asarray(res.threshold, dtype=np.float64))
-                    noise.append(float(res.sigma))
+            engine = engines[axis] if engines is not None else None
+            if engine is None:
+                engine = AxisEngine(runs, axis, config, nested=False, progress=progress)
+            self._fit_axis(axis, runs, engine)
+            for i, res in enumerate(engine.denoised[: len(runs)]):
+                if res is not None:
                     levels.append(int(res.level))
                     if res.note:
-                        self.notes_.append(f"run {run.run_id or i}, axis {axis}: {res.note}")
-                if self.anchor_s is not None:
-                    offset = float(np.mean(drift[_anchor_window(run.t_s, self.anchor_s)]))
-                    offsets.append(offset)
-                    target = target - offset
-                targets.append(target)
-            grnn = GRNN(sigma=self.sigma, feature_scales=[1.0] * len(features))
-            grnn.fit(X, np.concatenate(targets), groups=groups)
-            self.grnn_[axis] = grnn
-            self.sigma_[axis] = float(grnn.sigma_)
-            self.cv_curve_[axis] = {
-                "sigma": [float(s) for s in getattr(grnn, "cv_sigmas_", [])],
-                "mse": [float(e) for e in getattr(grnn, "cv_errors_", [])],
-            }
-            self.reference_mg_[axis] = float(
-                np.mean([float(r.reference_mg.get(axis, 0.0)) for r in runs])
-            )
-            self.anchor_offset_mg_[axis] = float(np.mean(offsets)) if offsets else 0.0
-            if thresholds:
-                # Streams reuse one threshold per axis (§8): the median over training runs.
-                median = np.median(np.stack(_pad_levels(thresholds)), axis=0)
-                self.threshold_[axis] = median.tolist() if median.ndim else float(median)
-                self.noise_sigma_[axis] = float(np.median(noise))
-            else:
-                self.threshold_[axis] = 0.0
-                self.noise_sigma_[axis] = 0.0
+                        self.notes_.append(f"run {runs[i].run_id or i}, axis {axis}: {res.note}")
+            self.notes_.extend(f"axis {axis}: {note}" for note in engine.notes)
+        self.features_ = [f for f in FEATURES if any(f in v for v in self.axis_features_.values())]
+        self.has_temperature_ = "temperature" in self.features_
         self.level_ = int(min(levels)) if levels else int(self.level)
         self._fast = {}
         return self
 
+    def _fit_axis(self, axis: str, runs: Sequence[Run], engine: AxisEngine) -> None:
+        choice = engine.choose(None)
+        candidate = CANDIDATES[choice.name]
+        self.choice_[axis] = candidate.name
+        self.shape_[axis] = candidate.shape
+        self.anchored_[axis] = candidate.anchored
+        self.axis_features_[axis] = list(candidate.features)
+        self.selection_[axis] = choice.evidence
+        self.sigma_[axis] = choice.sigma
+        self.anchor_offset_mg_[axis] = engine.mean_offset(None) if candidate.anchored else 0.0
+        self.reference_mg_[axis] = float(
+            np.mean([float(r.reference_mg.get(axis, 0.0)) for r in runs])
+        )
+        units = engine.train_units(None)
+        if candidate.shape == "grnn":
+            features = candidate.features
+            X = np.concatenate([engine.design(u, features) for u in units])
+            y = np.concatenate([engine.target(u, candidate.anchored) for u in units])
+            grnn = GRNN(
+                sigma=engine.sigma(candidate.name, None), feature_scales=[1.0] * len(features)
+            )
+            self.grnn_[axis] = grnn.fit(X, y)
+            self.cv_curve_[axis] = engine.sigma_curve(candidate.name, None)
+        elif candidate.shape == "cubic":
+            cubic = engine.cubic(candidate.anchored, units)
+            if cubic is None:
+                raise ValueError(f"axis {axis}: the runs span too little temperature for a cubic")
+            self.cubic_[axis] = cubic
+        done = [res for res in engine.denoised[: len(runs)] if res is not None]
+        if done:
+            # Streams reuse one threshold per axis (§8): the median over training runs.
+            thresholds = [np.asarray(res.threshold, dtype=np.float64) for res in done]
+            median = np.median(np.stack(_pad_levels(thresholds)), axis=0)
+            self.threshold_[axis] = median.tolist() if median.ndim else float(median)
+            self.noise_sigma_[axis] = float(np.median([float(res.sigma) for res in done]))
+        else:
+            self.threshold_[axis] = 0.0
+            self.noise_sigma_[axis] = 0.0
+
     def _check_params(self) -> tuple[str, ...]:
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {list(METHODS)}, got {self.method!r}")
         features = tuple(self.features)
         if (
             not features
@@ -197,6 +259,8 @@ class DriftModel:
             )
         if not isinstance(self.level, int | np.integer) or self.level < 1:
             raise ValueError(f"level must be a positive integer, got {self.level!r}")
+        if self.method == "offset" and self.anchor_s is None:
+            raise ValueError("method 'offset' needs an anchor window (anchor_s)")
         return features
 
     def _resolve_axes(self, runs: Sequence[Run]) -> list[str]:
@@ -217,70 +281,80 @@ class DriftModel:
             raise ValueError(f"axis {missing[0]!r} is missing from at least one training run")
         return axes
 
-    def _design(self, t_s, temperature_c) -> np.ndarray:
-        """The GRNN's input matrix for samples at `t_s` (and temperature)."""
-        t = np.asarray(t_s, dtype=np.float64)
+    def _design(self, axis: str, t: np.ndarray, temperature_c) -> np.ndarray:
+        """The GRNN's input matrix of `axis` for samples at `t` (and temperature)."""
         columns = []
-        for feature in self.features_:
+        for feature in self.axis_features_[axis]:
             if feature == "t":
                 columns.append(t)
             else:
-                columns.append(
-                    np.broadcast_to(np.asarray(temperature_c, dtype=np.float64), t.shape)
-                )
+                temp = np.asarray(temperature_c, dtype=np.float64)
+                columns.append(np.broadcast_to(temp, t.shape))
+            columns[-1] = columns[-1] / FEATURE_SCALES[feature]
         return np.column_stack(columns)
 
     # ------------------------------------------------------------ predict
 
     def _check_fitted(self) -> None:
-        if not hasattr(self, "grnn_"):
+        if not hasattr(self, "choice_"):
             raise ValueError("this DriftModel is not fitted yet: call fit(runs) first")
 
-    def drift_shape(
-        self, axis: str, t_s, temperature_c=None, exact: bool = False, increasing: bool = False
-    ) -> np.ndarray:
-        """The GRNN's output ĝ_rel (mg): the drift relative to the turn-on offset when the
-        model is anchored, the whole drift otherwise. Elementwise, so a stream cut into
-        frames gets bit-identical values to the whole batch.
-
-        A time-only model is evaluated by its tabulated fast predictor (within 1e-6 mg of
-        the exact sum); `exact=True` computes the GRNN sum itself, which is cheaper for a
-        single small offline batch (the evaluation) but not what streams use.
-        `increasing=True` promises finite, strictly increasing times (a validated stream
-        frame): the same values, fewer array passes.
-        """
-        self._check_fitted()
-        if axis not in self.grnn_:
-            raise ValueError(f"the model has no axis {axis!r}; it has {self.axes_}")
-        t = np.asarray(t_s, dtype=np.float64)
-        if self.features_ == ["t"] and not exact:
-            fast = self._fast.get(axis)
-            if fast is None:
-                fast = self._fast[axis] = self.grnn_[axis].make_fast_predictor()
-            return np.asarray(fast(t, increasing=increasing), dtype=np.float64)
-        if self.has_temperature_ and temperature_c is None:
-            raise ValueError("this model uses temperature: give temperature_c")
-        return self.grnn_[axis].predict(self._design(t, temperature_c))
-
-    def drift_shape_list(self, axis: str, t_s: Sequence[float]) -> list[float] | None:
-        """drift_shape of a few times given as Python floats, in plain Python (a stream's
-        small frames, where numpy's per-call cost dominates): the same bits. None when the
-        array path is needed: a model with temperature, or a time beyond the fast table."""
-        self._check_fitted()
-        if self.features_ != ["t"] or axis not in self.grnn_:
+    def _fast_predictor(self, axis: str) -> FastPredictor | None:
+        """The streaming table of an axis whose shape is a GRNN on time alone (built on
+        first use), else None."""
+        if self.shape_[axis] != "grnn" or self.axis_features_[axis] != ["t"]:
             return None
         fast = self._fast.get(axis)
         if fast is None:
             fast = self._fast[axis] = self.grnn_[axis].make_fast_predictor()
-        return fast.predict_list(t_s)
+        return fast
+
+    def drift_shape(
+        self, axis: str, t_s, temperature_c=None, exact: bool = False, increasing: bool = False
+    ) -> np.ndarray:
+        """The shape ĝ_rel (mg) of an axis: the drift relative to the turn-on offset when
+        the axis is anchored, the whole drift otherwise (0 for identity and offset-only).
+        Elementwise, so a stream cut into frames gets bit-identical values to the batch.
+
+        A GRNN on time alone is evaluated by its tabulated fast predictor (within 1e-6 mg
+        of the exact sum); `exact=True` computes the GRNN sum itself. `increasing=True`
+        promises finite, strictly increasing times (a validated stream frame): the same
+        values, fewer array passes.
+        """
+        self._check_fitted()
+        if axis not in self.choice_:
+            raise ValueError(f"the model has no axis {axis!r}; it has {self.axes_}")
+        t = np.asarray(t_s, dtype=np.float64)
+        shape = self.shape_[axis]
+        if shape == "none":
+            return np.zeros(t.shape)
+        fast = None if exact else self._fast_predictor(axis)
+        if fast is not None:
+            return np.asarray(fast(t, increasing=increasing), dtype=np.float64)
+        if "temperature" in self.axis_features_[axis] and temperature_c is None:
+            raise ValueError("this model uses temperature: give temperature_c")
+        if shape == "cubic":
+            return self.cubic_[axis].predict(np.broadcast_to(temperature_c, t.shape))
+        return self.grnn_[axis].predict(self._design(axis, t, temperature_c))
+
+    def drift_shape_list(self, axis: str, t_s: Sequence[float]) -> list[float] | None:
+        """drift_shape of a few times given as Python floats, in plain Python (a stream's
+        small frames, where numpy's per-call cost dominates): the same bits. None when the
+        array path is needed: temperature, or a time beyond the fast table."""
+        self._check_fitted()
+        if axis not in self.choice_:
+            return None
+        if self.shape_[axis] == "none":
+            return [0.0] * len(t_s)
+        fast = self._fast_predictor(axis)
+        return None if fast is None else fast.predict_list(t_s)
 
     def prepare(self) -> DriftModel:
         """Build the per-axis fast predictors now (they are otherwise built on first use,
-        which takes up to a few seconds for a very flat model); returns self."""
+        which can take a second for a long, flat model); returns self."""
         self._check_fitted()
-        if self.features_ == ["t"]:
-            for axis in self.axes_:
-                self.drift_shape(axis, np.array([self.t_range_[0]]))
+        for axis in self.axes_:
+            self._fast_predictor(axis)
         return self
 
     def predict_drift(self, axis: str, t_s, temperature_c=None) -> np.ndarray:
@@ -299,10 +373,11 @@ class DriftModel:
         """Compensated samples (mg) per axis: x − ĝ(t[, T]), optionally denoised ("batch").
 
         With `anchor_s`, the body's first `anchor_s` seconds (t − t[0] < anchor_s) are
-        declared static at the training input: they are compensated with the training runs'
-        mean offset, and every later sample with the device's own offset measured there,
-        mean(x − reference − ĝ_rel) over the window. A stream gives the same numbers
-        (with the default `exact=False`; see `drift_shape`).
+        declared static at the training input: on an anchored axis they are compensated
+        with the training runs' mean offset, and every later sample with the device's own
+        offset measured there, mean(x − reference) over the window. An axis that is
+        not anchored has no offset to take from it. A stream gives the same numbers (with
+        the default `exact=False`; see `drift_shape`).
         """
         self._check_fitted()
         t = _check_times(t_s)
@@ -316,21 +391,22 @@ class DriftModel:
         for axis, values in axes.items():
             x = _check_values(axis, values, len(t))
             shape = self.drift_shape(axis, t, temperature, exact=exact)
-            offsets = self.offsets(axis, t, x, shape, window)
+            offsets = self.offsets(axis, x, window)
             signal = self.denoise_window(axis, x) if denoise == "batch" else x
             out[axis] = signal - shape - offsets
         return out
 
-    def offsets(self, axis, t, x, shape, window) -> np.ndarray | float:
+    def offsets(self, axis, x, window) -> np.ndarray | float:
         """The offset subtracted from each sample besides the shape (see `compensate`)."""
-        if window is None or not window.any():
+        if window is None or not window.any() or not self.anchored_[axis]:
             return self.anchor_offset_mg_[axis]
-        own = self.device_offset(axis, x[window], shape[window])
+        own = self.device_offset(axis, x[window])
         return np.where(window, self.anchor_offset_mg_[axis], own)
 
-    def device_offset(self, axis: str, x_window: np.ndarray, shape_window: np.ndarray) -> float:
-        """A device's own turn-on offset from its static anchor window."""
-        return float(np.mean(x_window - self.reference_mg_[axis] - shape_window))
+    def device_offset(self, axis: str, x_window: np.ndarray) -> float:
+        """A device's own turn-on offset from its static anchor window: the mean drift
+        there, as each training run's offset was taken (the shape is relative to it)."""
+        return float(np.mean(x_window - self.reference_mg_[axis]))
 
     def denoise_window(self, axis: str, x: np.ndarray) -> np.ndarray:
         """BM wavelet-packet denoise `x` with the threshold frozen at training (§8).
@@ -357,35 +433,46 @@ class DriftModel:
         }
 
     def extrapolating(self, axis: str, t_s, temperature_c=None) -> np.ndarray:
-        """True where a query lies outside the training range (prediction tends to the
-        nearest patterns' value there, ALGORITHM.md §6)."""
+        """True where a query lies outside the training range of the axis's inputs (a
+        GRNN tends to the nearest patterns' value there, a cubic is held at its ends)."""
         self._check_fitted()
         t = np.asarray(t_s, dtype=np.float64)
-        return self.grnn_[axis].extrapolating(self._design(t, temperature_c))
+        if self.shape_[axis] == "grnn":
+            return self.grnn_[axis].extrapolating(self._design(axis, t, temperature_c))
+        if self.shape_[axis] == "cubic":
+            temp = np.broadcast_to(np.asarray(temperature_c, dtype=np.float64), t.shape)
+            cubic = self.cubic_[axis]
+            return (temp < cubic.t_min) | (temp > cubic.t_max)
+        return np.zeros(t.shape, dtype=bool)
 
     # ----------------------------------------------------------- artifact
 
     def get_params(self) -> dict:
         """The constructor's parameters, as given."""
         return {
+            "method": self.method,
             **self._denoiser_params(),
             "sigma": self.sigma,
             "features": list(self.features),
             "anchor_s": self.anchor_s,
             "axes": None if self.axes is None else list(self.axes),
             "denoise": self.denoise,
+            "min_temperature_span_c": self.min_temperature_span_c,
         }
 
     def summary(self) -> dict:
-        """JSON-serialisable parameters as used, σ and threshold per axis included."""
+        """JSON-serialisable parameters as used, the choice and σ per axis included."""
         self._check_fitted()
         params = self.get_params()
         params["axes"] = list(self.axes_)
-        params["features"] = list(self.features_)
         return {
             "params": params,
             "level_used": self.level_,
+            "choice_per_axis": dict(self.choice_),
+            "features_per_axis": {a: list(f) for a, f in self.axis_features_.items()},
+            "anchored_per_axis": dict(self.anchored_),
             "sigma_per_axis": dict(self.sigma_),
+            "cubic_per_axis": {a: c.to_dict() for a, c in self.cubic_.items()},
             "threshold_per_axis": dict(self.threshold_),
             "noise_sigma_per_axis": dict(self.noise_sigma_),
             "reference_mg": dict(self.reference_mg_),
@@ -393,6 +480,26 @@ class DriftModel:
             "t_range_s": list(self.t_range_),
             "notes": list(self.notes_),
         }
+
+    _HEADER_FIELDS = (
+        "axes_",
+        "choice_",
+        "shape_",
+        "anchored_",
+        "axis_features_",
+        "features_",
+        "has_temperature_",
+        "level_",
+        "notes_",
+        "sigma_",
+        "selection_",
+        "threshold_",
+        "noise_sigma_",
+        "reference_mg_",
+        "anchor_offset_mg_",
+        "cv_curve_",
+        "training_runs_",
+    )
 
     def to_bytes(self) -> bytes:
         """The artifact: an npz of arrays plus a JSON header (schema version, a sha256 of the
@@ -410,25 +517,14 @@ class DriftModel:
                 else:
                     scalars[name] = _jsonable(value)
             grnn_state[axis] = {"params": _jsonable(grnn.get_params()), "fitted": scalars}
+        fitted = {name: _jsonable(getattr(self, name)) for name in self._HEADER_FIELDS}
+        fitted["t_range_"] = list(self.t_range_)
+        fitted["cubic_"] = {a: c.to_dict() for a, c in self.cubic_.items()}
         header = {
             "schema": ARTIFACT_SCHEMA,
             "schema_version": ARTIFACT_SCHEMA_VERSION,
-            "params": self.get_params(),
-            "fitted": {
-                "axes_": self.axes_,
-                "features_": self.features_,
-                "level_": self.level_,
-                "notes_": self.notes_,
-                "sigma_": self.sigma_,
-                "threshold_": self.threshold_,
-                "noise_sigma_": self.noise_sigma_,
-                "reference_mg_": self.reference_mg_,
-                "anchor_offset_mg_": self.anchor_offset_mg_,
-                "cv_curve_": self.cv_curve_,
-                "training_runs_": self.training_runs_,
-                "t_range_": list(self.t_range_),
-                "has_temperature_": self.has_temperature_,
-            },
+            "params": _jsonable(self.get_params()),
+            "fitted": fitted,
             "grnn": grnn_state,
             "arrays_sha256": _arrays_digest(arrays),
         }
@@ -439,7 +535,8 @@ class DriftModel:
 
     @classmethod
     def from_bytes(cls, data: bytes) -> DriftModel:
-        """Load an artifact written by `to_bytes`; checks its schema and array digest."""
+        """Load an artifact written by `to_bytes` (this schema version or the first one);
+        checks its schema and array digest."""
         try:
             with np.load(io.BytesIO(data), allow_pickle=False) as npz:
                 header = json.loads(npz["header"].tobytes().decode())
@@ -448,15 +545,20 @@ class DriftModel:
             raise ValueError(f"not a drift-model artifact: {exc}") from exc
         if header.get("schema") != ARTIFACT_SCHEMA:
             raise ValueError(f"not a drift-model artifact (schema {header.get('schema')!r})")
-        if header.get("schema_version") != ARTIFACT_SCHEMA_VERSION:
+        version = header.get("schema_version")
+        if version not in (1, ARTIFACT_SCHEMA_VERSION):
             raise ValueError(
-                f"artifact schema version {header.get('schema_version')} is not supported "
-                f"(this build reads {ARTIFACT_SCHEMA_VERSION})"
+                f"artifact schema version {version} is not supported "
+                f"(this build reads 1 and {ARTIFACT_SCHEMA_VERSION})"
             )
         if _arrays_digest(arrays) != header["arrays_sha256"]:
             raise ValueError("artifact arrays do not match their sha256: the artifact is corrupt")
+        if version == 1:
+            header = _upgrade_v1(header)
         model = cls(**header["params"])
-        for name, value in header["fitted"].items():
+        fitted = dict(header["fitted"])
+        model.cubic_ = {a: CubicInTemperature.from_dict(c) for a, c in fitted.pop("cubic_").items()}
+        for name, value in fitted.items():
             setattr(model, name, value)
         model.t_range_ = tuple(model.t_range_)
         model.grnn_ = {}
@@ -474,7 +576,37 @@ class DriftModel:
 
 
 ARTIFACT_SCHEMA = "driftcomp.drift-model"
-ARTIFACT_SCHEMA_VERSION = 1
+ARTIFACT_SCHEMA_VERSION = 2
+
+
+def _upgrade_v1(header: dict) -> dict:
+    """A first-schema artifact (one GRNN per axis, the paper's method) in this schema."""
+    params = {**header["params"], "method": "paper"}
+    fitted = dict(header["fitted"])
+    anchored = params.get("anchor_s") is not None
+    features = list(fitted["features_"])
+    name = method_candidate("paper", features, anchored)
+    axes = fitted["axes_"]
+    fitted.update(
+        choice_={a: name for a in axes},
+        shape_={a: "grnn" for a in axes},
+        anchored_={a: anchored for a in axes},
+        axis_features_={a: features for a in axes},
+        selection_={
+            a: {"chosen": name, "reason": "the paper's method (first schema)"} for a in axes
+        },
+        cubic_={},
+    )
+    # its σ curve held the mean of the folds' MSE: shown as its root
+    fitted["cv_curve_"] = {
+        a: {"sigma": c.get("sigma", []), "rms_mg": [float(np.sqrt(e)) for e in c.get("mse", [])]}
+        for a, c in fitted.get("cv_curve_", {}).items()
+    }
+    grnn = {
+        axis: {**state, "params": {k: v for k, v in state["params"].items() if k != "refine"}}
+        for axis, state in header["grnn"].items()
+    }
+    return {**header, "params": params, "fitted": fitted, "grnn": grnn}
 
 
 def _jsonable(value):

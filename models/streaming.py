@@ -307,11 +307,13 @@ class StreamCompensator:
             self._own_offset = self._offsets_from(_concat(self._anchor_parts))
 
     def _offsets_from(self, window: _Block) -> dict[str, float]:
-        offsets = {}
-        for axis in self.axes:
-            shape = self.model.drift_shape(axis, window.t, window.temp)
-            offsets[axis] = self.model.device_offset(axis, window.x[axis], shape)
-        return offsets
+        """The device's own offset of each anchored axis, from its anchor window."""
+        model = self.model
+        return {
+            axis: model.device_offset(axis, window.x[axis])
+            for axis in self.axes
+            if model.anchored_[axis]
+        }
 
     def _compensate(self, block: _Block, signal: Mapping[str, np.ndarray]) -> StreamOutput:
         """signal − ĝ_rel − offset for each sample of `block` (the formula of

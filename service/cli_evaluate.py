@@ -2,10 +2,14 @@
 
     drift evaluate --simulate [--seed N] [--sim sigma_b0_mg=3 ...]
     drift evaluate --csv FILE [FILE ...] [--axes x,y] [--unit g] [--validate-on N|name]
-    common: [--loro] [--anchor-s W] [--sigma S|auto] [--level L] [--wavelet W] [--json]
+    common: [--method auto|paper|cubic|offset|identity] [--loro] [--anchor-s W]
+            [--sigma S|auto] [--level L] [--wavelet W] [--json]
 
---simulate: a paper-like device (models.simulate defaults): 9 runs, train on the first 8,
-validate on the 9th. --csv: one run per file, columns `t_s,<axes>[,temp_c]`; axis columns
+Per axis it prints which model the automatic choice serves and why (every candidate's
+leave-one-run-out errors), then Table 1 of the validation run and, with --loro, the
+medians over the leave-one-run-out folds. --simulate: a paper-like device
+(models.simulate defaults): 9 runs, train on the first 8, validate on the 9th.
+--csv: one run per file, columns `t_s,<axes>[,temp_c]`; axis columns
 named `x,y,z` (unit from --unit) or e.g. `ax_g,ay_g,az_g` (unit from the suffix: _g, _mg,
 _ms2, _lsb). The reference per axis is not in the files: the nominal input is used, i.e.
 the run's mean rounded to the nearest whole g (0 or ±1 g on a level rig); it is printed.
@@ -58,9 +62,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--anchor-s", type=float, help="anchor window W in s (default min(30, 10%%))")
     p.add_argument("--sigma", default="auto", help="GRNN σ in s, or auto (default)")
     p.add_argument(
-        "--temperature-sigma",
+        "--method",
         default="auto",
-        help="σ of the temperature rows (scaled units: s and °C), or auto (default)",
+        choices=["auto", "paper", "cubic", "offset", "identity"],
+        help="the model to serve (default auto: chosen per axis)",
     )
     p.add_argument("--level", type=int, default=6, help="wavelet-packet level (default 6)")
     p.add_argument("--wavelet", default="sym6", help="wavelet (default sym6)")
@@ -134,10 +139,8 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         sigma = args.sigma if args.sigma == "auto" else float(args.sigma)
-        t_sigma = args.temperature_sigma
-        t_sigma = t_sigma if t_sigma == "auto" else float(t_sigma)
-        params = {"wavelet": args.wavelet, "level": args.level, "alpha": args.alpha}
-        params["sigma"] = sigma
+        params = {"method": args.method, "wavelet": args.wavelet, "level": args.level}
+        params.update(alpha=args.alpha, sigma=sigma, anchor_s=args.anchor_s)
         source: dict = {}
         if args.simulate:
             from models.simulate import simulate_runs
@@ -173,39 +176,12 @@ def run(args: argparse.Namespace) -> int:
         iv = _pick(runs, args.validate_on)
         validation = runs[iv]
         train = [r for i, r in enumerate(runs) if i != iv]
+        progress(f"validation run {validation.run_id}, trained on {len(train)} runs")
+        result = evaluation.evaluate_model_version(train, params, axes, validation)
     except (ValueError, OSError, TypeError) as exc:
         print(f"drift evaluate: error: {exc}", file=sys.stderr)
         return 2
-
-    dn_params = {k: params[k] for k in ("wavelet", "level", "alpha")}
-    cache = evaluation.DenoiseCache(dn_params)
-    params_out = dict(params, temperature_sigma=t_sigma)
-    result = {"schema": evaluation.SCHEMA, "source": source, "params": params_out, "axes": {}}
-    for axis in axes:
-        progress(f"[{axis}] validation run {validation.run_id}, trained on {len(train)} runs")
-        entry = {
-            "validation": evaluation.evaluate_validation(
-                train,
-                validation,
-                params,
-                axis,
-                args.anchor_s,
-                temperature_sigma=t_sigma,
-                cache=cache,
-            )
-        }
-        if args.loro:
-            entry["loro"] = evaluation.leave_one_run_out(
-                runs,
-                params,
-                axis,
-                args.anchor_s,
-                temperature_sigma=t_sigma,
-                progress=progress,
-                cache=cache,
-            )
-        result["axes"][axis] = entry
-    result = evaluation._jsonable(result)
+    result["source"] = evaluation._jsonable(source)
 
     if args.json:
         print(json.dumps(result, allow_nan=False, indent=1))
@@ -215,10 +191,34 @@ def run(args: argparse.Namespace) -> int:
             refs = ", ".join(f"{a}={v:+g}" for a, v in info["reference_mg"].items())
             print(f"reference used for {info['run_id']} (mean rounded to whole g, mg): {refs}")
         print()
-    for entry in result["axes"].values():
+    for axis, entry in result["axes"].items():
+        print(format_choice(axis, entry))
+        print()
         print(evaluation.format_table(entry["validation"], title="Table 1"))
         print()
-        if "loro" in entry:
+        if args.loro and entry["loro"]:
             print(evaluation.format_table(entry["loro"], title="Leave-one-run-out"))
             print()
     return 0
+
+
+def format_choice(axis: str, entry: dict) -> str:
+    """Which model an axis serves and why: every candidate's cross-validated errors."""
+    served = entry["served"]
+    lines = [f"axis {axis}: serves {served['choice']} — {served['reason']}"]
+    if entry["gate"]:
+        lines.append(
+            f"quality gate: {'passed' if entry['gate']['passed'] else 'HELD BACK'}: "
+            f"{entry['gate']['reason']}"
+        )
+    rows = served.get("candidates") or {}
+    if rows:
+        lines.append(f"{'candidate':<28}{'mean err /mg':>13}{'excess /mg':>12}{'± SE':>8}  σ")
+        for name, r in rows.items():
+            mark = "*" if name == served["choice"] else " "
+            lines.append(
+                f"{mark}{name:<27}{r['mean_error_mg']:>13.4f}{r['excess_over_best_mg']:>12.4f}"
+                f"{r['excess_se_mg']:>8.4f}  {r['sigma'] if r['sigma'] is not None else '—'}"
+            )
+    lines.extend(f"note: {n}" for n in entry.get("notes", []))
+    return "\n".join(lines)

@@ -138,6 +138,8 @@ class ModelVersion(Base):
     library_versions: Mapped[dict[str, Any]] = mapped_column(JSON)
     job_id: Mapped[str | None] = mapped_column(String(32))
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    # the quality gate's verdict: {"passed", "reason", "axes": {axis: ...}}
+    gate: Mapped[dict[str, Any] | None] = mapped_column(JSON)
 
 
 class Job(Base):
@@ -167,6 +169,7 @@ class Job(Base):
     attempts: Mapped[int] = mapped_column(Integer, default=0)
     error: Mapped[str | None] = mapped_column(Text)
     model_version: Mapped[int | None] = mapped_column(Integer)
+    progress: Mapped[dict[str, Any] | None] = mapped_column(JSON)  # {"stage", "fraction"}
 
 
 class ApiKey(Base):

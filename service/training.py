@@ -1,10 +1,10 @@
-"""Training of a model version: load runs → DriftModel.fit → evaluation → persist.
+"""Training of a model version: load runs → selection and evaluation → fit → persist.
 
 `check_request` validates a training request against the device's runs at POST time (422
 problem, nothing written). `train_job` does the work of one claimed job: it reads the runs in
-a short session, fits and evaluates with no session open, then allocates the version number,
-inserts the immutable ModelVersion, activates it and marks the job succeeded in ONE
-transaction.
+a short session, fits and evaluates with no session open (reporting its progress on the job),
+then allocates the version number, inserts the immutable ModelVersion, activates it unless
+the quality gate holds it back, and marks the job succeeded in ONE transaction.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
 from models.drift import DriftModel, Run
-from models.evaluation import evaluate_model_version
+from models.evaluation import build_engines, report
 from service.db import session_scope
 from service.errors import ProblemError
 from service.ingest import to_engine_run
@@ -134,13 +134,17 @@ def resolve_plan(
                 f"axis {missing[0]!r} is missing from at least one of the runs used",
                 ["body", "axes"],
             )
-    if "temperature" in request.params.features:
+    params = request.params
+    needs_temperature = params.method == "cubic" or (
+        params.method == "paper" and "temperature" in params.features
+    )
+    if needs_temperature:
         lacking = [info.id for info in used if not info.has_temperature]
         if lacking:
             raise _invalid(
-                f"feature 'temperature' needs runs that carry temperature; run {lacking[0]!r} "
-                "has none",
-                ["body", "params", "features"],
+                f"method {params.method!r} with temperature needs runs that carry it; run "
+                f"{lacking[0]!r} has none",
+                ["body", "params", "method" if params.method == "cubic" else "features"],
             )
     min_len = pywt.Wavelet(request.params.wavelet).dec_len
     short = [info.id for info in used if info.n_samples < min_len]
@@ -181,6 +185,7 @@ class TrainingOutput:
     params: dict[str, Any]
     axes: list[str]
     metrics: dict[str, Any]
+    gate: dict[str, Any]
     artifact: bytes
     artifact_sha256: str
     library_versions: dict[str, str] = field(default_factory=library_versions)
@@ -221,17 +226,29 @@ def load_input(session: Session, job_id: str) -> TrainingInput:
     )
 
 
-def fit_and_evaluate(inp: TrainingInput) -> TrainingOutput:
-    """Fit `DriftModel(**params)` on the training runs and evaluate it (ALGORITHM.md §9)."""
-    model = DriftModel(**inp.params, axes=inp.axes).fit(inp.runs)
-    summary = model.summary()
-    metrics = evaluate_model_version(
-        inp.runs,
-        inp.params,
-        model.axes_,
-        validation_run=inp.validation,
-        anchor_s=inp.params.get("anchor_s"),
+def version_gate(metrics: dict[str, Any]) -> dict[str, Any]:
+    """The version's quality gate: it passes when every axis's does (ALGORITHM.md §7)."""
+    axes = {axis: entry["gate"] for axis, entry in metrics["axes"].items()}
+    failed = [axis for axis, gate in axes.items() if not gate["passed"]]
+    if failed:
+        reason = "held back: " + "; ".join(f"axis {a}: {axes[a]['reason']}" for a in failed)
+    else:
+        reason = "every axis is at least as good as raw on its leave-one-run-out median"
+    return {"passed": not failed, "reason": reason, "axes": axes}
+
+
+def fit_and_evaluate(
+    inp: TrainingInput, progress: Callable[[str, float], None] | None = None
+) -> TrainingOutput:
+    """Choose, fit and evaluate (ALGORITHM.md §7, §9): one engine per axis serves both the
+    fit and the nested evaluation, so every run is denoised and searched once."""
+    model = DriftModel(**inp.params, axes=inp.axes)
+    engines = build_engines(
+        inp.runs, model.selection_config(), inp.axes, inp.validation, progress=progress
     )
+    model.fit(inp.runs, engines=engines)
+    metrics = report(engines, inp.params)
+    summary = model.summary()
     params = dict(inp.params)
     params.update({k: v for k, v in summary.items() if k != "params"})
     params["axes"] = list(model.axes_)
@@ -240,13 +257,15 @@ def fit_and_evaluate(inp: TrainingInput) -> TrainingOutput:
         params=params,
         axes=list(model.axes_),
         metrics=metrics,
+        gate=version_gate(metrics),
         artifact=artifact,
         artifact_sha256=hashlib.sha256(artifact).hexdigest(),
     )
 
 
 def persist(session: Session, inp: TrainingInput, out: TrainingOutput, worker_id: str) -> int:
-    """Allocate the version, insert it, activate it, finish the job: one transaction.
+    """Allocate the version, insert it, activate it (when asked and the quality gate lets
+    it), finish the job: one transaction.
 
     Raises LeaseLost (the caller rolls back) when the job is no longer this worker's.
     """
@@ -271,9 +290,10 @@ def persist(session: Session, inp: TrainingInput, out: TrainingOutput, worker_id
             library_versions=out.library_versions,
             job_id=inp.job_id,
             created_at=now,
+            gate=out.gate,
         )
     )
-    if inp.activate:
+    if inp.activate and out.gate["passed"]:
         device.active_version = version
     session.flush()
     if not job_queries.finish(
@@ -308,19 +328,45 @@ def train_job(
     )
     if delay_s > 0:
         time.sleep(delay_s)
-    out = fit_and_evaluate(inp)
+    out = fit_and_evaluate(inp, ProgressReporter(factory, job_id, worker_id))
     if not lease_ok():
         raise LeaseLost(f"job {job_id}: lease lost during the fit")
     with session_scope(factory) as session:
         version = persist(session, inp, out, worker_id)
     log.info(
-        "job %s succeeded: serial=%s model_version=%d active=%s",
+        "job %s succeeded: serial=%s model_version=%d active=%s (%s)",
         job_id,
         inp.serial,
         version,
-        inp.activate,
+        inp.activate and out.gate["passed"],
+        out.gate["reason"],
     )
     return version
+
+
+class ProgressReporter:
+    """Writes a job's (stage, fraction) to its row, at most every `interval_s` (a fit
+    reports far more often than is worth a write)."""
+
+    def __init__(
+        self, factory: sessionmaker, job_id: str, worker_id: str, interval_s: float = 0.5
+    ) -> None:
+        self.factory, self.job_id, self.worker_id = factory, job_id, worker_id
+        self.interval_s = interval_s
+        self._last = 0.0
+
+    def __call__(self, stage: str, fraction: float) -> None:
+        now = time.monotonic()
+        if now - self._last < self.interval_s:
+            return
+        self._last = now
+        try:
+            with session_scope(self.factory) as session:
+                job_queries.report_progress(
+                    session, self.job_id, self.worker_id, {"stage": stage, "fraction": fraction}
+                )
+        except Exception:  # progress is informative: a hiccup must not fail the fit
+            log.debug("job %s: progress not written", self.job_id, exc_info=True)
 
 
 __all__ = [
@@ -335,4 +381,5 @@ __all__ = [
     "persist",
     "resolve_plan",
     "train_job",
+    "version_gate",
 ]

@@ -14,7 +14,7 @@ endpoints the page needs that the rest of the API does not offer.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated
 
 from fastapi import APIRouter, Request
 from fastapi import Path as PathParam
@@ -107,12 +107,17 @@ def whoami(key: CurrentKey) -> WhoAmI:
 
 
 class SigmaCurve(BaseModel):
-    """One axis's σ search: CV mean squared error (mg²) against σ (sorted by σ)."""
+    """One axis's served model and, for a GRNN on one feature, its σ search: the mean fold
+    RMS (mg) of the leave-one-run-out error against σ (sorted by σ)."""
 
+    choice: str = Field(description="The candidate served on this axis.")
+    features: list[str] = Field(description="Its inputs.")
     sigma: list[float]
-    mse: list[float]
+    rms_mg: list[float]
     sigma_chosen: float | None
-    searched: bool = Field(description="false when σ was given (no search, empty curve)")
+    searched: bool = Field(
+        description="false when there is no 1-D σ curve (σ given, or no GRNN on one feature)"
+    )
 
 
 class SigmaCurves(BaseModel):
@@ -144,17 +149,17 @@ def sigma_curve(
     if loaded is None:
         raise ProblemError(404, "Not Found", f"device {serial!r} has no model version {version}")
     model = loaded.model
-    curves: dict[str, Any] = getattr(model, "cv_curve_", {}) or {}
     axes = {}
     for axis in model.axes_:
-        curve = curves.get(axis) or {}
-        sig = [float(s) for s in curve.get("sigma", [])]
-        mse = [float(e) for e in curve.get("mse", [])]
-        chosen = getattr(model, "sigma_", {}).get(axis)
+        curve = model.cv_curve_.get(axis) or {}
+        chosen = model.sigma_.get(axis)
+        one_d = bool(curve.get("sigma")) and not isinstance(curve["sigma"][0], list)
         axes[axis] = SigmaCurve(
-            sigma=sig,
-            mse=mse,
-            sigma_chosen=float(chosen) if chosen is not None else None,
-            searched=bool(sig),
+            choice=model.choice_[axis],
+            features=list(model.axis_features_[axis]),
+            sigma=[float(v) for v in curve.get("sigma", [])] if one_d else [],
+            rms_mg=[float(e) for e in curve.get("rms_mg", [])] if one_d else [],
+            sigma_chosen=float(chosen) if isinstance(chosen, int | float) else None,
+            searched=one_d and len(curve["sigma"]) > 1,
         )
     return SigmaCurves(serial=serial, version=version, features=list(model.features_), axes=axes)

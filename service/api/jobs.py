@@ -10,6 +10,7 @@ from service.auth import Principal, check_serial, require_scope
 from service.db import SessionDep
 from service.errors import ProblemError
 from service.queries import jobs as queries
+from service.queries import versions as version_queries
 from service.schemas.jobs import JobOut
 
 router = APIRouter(tags=["models"])
@@ -25,12 +26,20 @@ def get_job(job_id: str, session: SessionDep, key: ReadKey) -> JobOut:
         raise ProblemError(404, "Not Found", f"job {job_id!r} does not exist")
     job, serial = found
     check_serial(key, serial)
+    activated = gate = None
+    if job.status == "succeeded" and job.model_version is not None:
+        gate = version_queries.gate_of(session, job.device_id, job.model_version)
+        asked = bool(job.request.get("activate", True))
+        activated = asked and (gate is None or bool(gate.get("passed", True)))
     return JobOut(
         id=job.id,
         serial=serial,
         status=job.status,
         model_version=job.model_version,
         error=job.error,
+        progress=job.progress,
+        activated=activated,
+        gate=gate,
         request=job.request,
         attempts=job.attempts,
         created_at=job.created_at,

@@ -47,6 +47,7 @@ def version_out(mv: ModelVersion, serial: str, active_version: int | None) -> Mo
         training_runs=mv.training_runs,
         validation_run_id=mv.validation_run_id,
         metrics=mv.metrics,
+        gate=mv.gate,
         artifact_sha256=mv.artifact_sha256,
         library_versions=mv.library_versions,
         job_id=mv.job_id,
@@ -181,8 +182,12 @@ def activate(
     response: Response,
     session: SessionDep,
     _key: ModelsWriteKey,
+    force: Annotated[
+        bool, Query(description="Activate a version the quality gate held back.")
+    ] = False,
 ) -> ModelVersionOut:
-    """Activate `version`; open streams switch to it at their next frame."""
+    """Activate `version`; open streams switch to it at their next frame. A version the
+    quality gate held back (worse than raw on its own leave-one-run-out) needs `force`."""
     validate_serial(serial)
     device = queries.device_by_serial(session, serial, for_update=True)
     if device is None:
@@ -190,10 +195,17 @@ def activate(
     mv = queries.get_version(session, device.id, version)
     if mv is None:
         raise ProblemError(404, "Not Found", f"device {serial!r} has no model version {version}")
+    if mv.gate is not None and not mv.gate.get("passed", True) and not force:
+        raise ProblemError(
+            409,
+            "Held back by the quality gate",
+            f"model version {version} of {serial!r} is {mv.gate.get('reason')}; "
+            "activate it with ?force=true",
+        )
     device.active_version = version
     session.commit()
     cache = getattr(request.app.state, "model_cache", None)
     if cache is not None:
         cache.note_activation(serial, version)
-    log.info("activated: serial=%s model_version=%d", serial, version)
+    log.info("activated: serial=%s model_version=%d forced=%s", serial, version, force)
     return version_out(mv, serial, version)

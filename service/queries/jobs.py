@@ -71,6 +71,17 @@ def renew(session: Session, job_id: str, worker_id: str, lease_until: datetime) 
     return result.rowcount == 1
 
 
+def report_progress(session: Session, job_id: str, worker_id: str, progress: dict) -> bool:
+    """Record how far a job this worker holds is; False if it lost it."""
+    result = session.execute(
+        update(Job)
+        .where(Job.id == job_id, Job.worker_id == worker_id, Job.status == "running")
+        .values(progress=progress)
+        .execution_options(synchronize_session=False)
+    )
+    return result.rowcount == 1
+
+
 def finish(
     session: Session,
     job_id: str,
@@ -91,6 +102,7 @@ def finish(
             model_version=model_version,
             finished_at=now,
             lease_until=None,
+            progress={"stage": status, "fraction": 1.0} if status == "succeeded" else Job.progress,
         )
         .execution_options(synchronize_session=False)
     )

@@ -48,6 +48,15 @@ def get_version(
     return session.scalars(stmt).first()
 
 
+def gate_of(session: Session, device_id: int, version: int) -> dict | None:
+    """The quality gate of one version (None for versions stored without one)."""
+    return session.scalar(
+        select(ModelVersion.gate).where(
+            ModelVersion.device_id == device_id, ModelVersion.version == version
+        )
+    )
+
+
 def artifact_of(session: Session, serial: str, version: int) -> tuple[bytes, str] | None:
     """(artifact bytes, artifact_sha256) of `serial`'s `version`, or None."""
     row = session.execute(

@@ -25,6 +25,13 @@ class JobAccepted(BaseModel):
     job: JobRef
 
 
+class JobProgress(BaseModel):
+    """How far a running job is."""
+
+    stage: str = Field(description="What the job is doing, e.g. 'σ search (t) [x]'.")
+    fraction: float = Field(ge=0.0, le=1.0, description="Done so far, 0 … 1.")
+
+
 class JobOut(BaseModel):
     """`GET /v1/jobs/{id}`."""
 
@@ -33,6 +40,13 @@ class JobOut(BaseModel):
     status: JobStatus
     model_version: int | None = Field(None, description="Set when the job succeeded.")
     error: str | None = Field(None, description="Set when the job failed.")
+    progress: JobProgress | None = Field(None, description="While running (and when done).")
+    activated: bool | None = Field(
+        None, description="When succeeded: whether the new version was made active."
+    )
+    gate: dict[str, Any] | None = Field(
+        None, description="When succeeded: the version's quality gate (why it is not active)."
+    )
     request: dict[str, Any]
     attempts: int
     created_at: datetime

@@ -7,15 +7,18 @@ from datetime import datetime
 from typing import Annotated, Any, Literal
 
 import pywt
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from service.schemas.common import Page
 
 Axis = Literal["x", "y", "z"]
 Feature = Literal["t", "temperature"]
+Method = Literal["auto", "paper", "identity", "offset", "cubic"]
 
-#: The paper's method: what a training request uses for every parameter it leaves out.
+#: What a training request uses for every parameter it leaves out: the automatic choice
+#: per axis, with the paper's denoiser and σ search.
 DEFAULT_PARAMS: dict[str, Any] = {
+    "method": "auto",
     "wavelet": "sym6",
     "level": 6,
     "alpha": 2.0,
@@ -29,10 +32,19 @@ DEFAULT_PARAMS: dict[str, Any] = {
 
 
 class TrainingParams(BaseModel):
-    """Parameters of the method; every field defaults to the paper's choice."""
+    """Parameters of the method; the denoiser and σ search default to the paper's."""
 
     model_config = ConfigDict(extra="forbid")
 
+    method: Method = Field(
+        "auto",
+        description=(
+            "auto: per axis, the candidate that generalises best across the device's runs "
+            "(ALGORITHM.md §7); paper: a GRNN on `features`; cubic: the PX4-style cubic in "
+            "temperature; offset: offset-only anchoring (needs anchor_s); identity: none. "
+            "With anchor_s the named model is anchored."
+        ),
+    )
     wavelet: str = Field("sym6", description="A discrete PyWavelets wavelet name.")
     level: int = Field(6, ge=1, le=12, description="Wavelet-packet decomposition depth.")
     alpha: float = Field(2.0, gt=1, le=100, description="Birgé–Massart sparsity parameter.")
@@ -44,10 +56,23 @@ class TrainingParams(BaseModel):
     sigma: Annotated[float, Field(gt=0)] | Literal["auto"] = Field(
         "auto", description="GRNN spread, or 'auto' (leave-one-run-out selection)."
     )
-    features: list[Feature] = Field(["t"], min_length=1, max_length=2)
+    features: list[Feature] = Field(
+        ["t"], min_length=1, max_length=2, description="Inputs of method 'paper'."
+    )
     anchor_s: Annotated[float, Field(gt=0)] | None = Field(
         None, description="Turn-on anchoring window W in seconds (ALGORITHM.md §7)."
     )
+
+    @model_validator(mode="after")
+    def _coherent(self) -> TrainingParams:
+        if self.method == "offset" and self.anchor_s is None:
+            raise ValueError("method 'offset' needs anchor_s")
+        if self.method != "paper" and self.features != ["t"]:
+            raise ValueError(
+                f"features name the inputs of method 'paper'; method {self.method!r} does not "
+                "take them (the automatic choice weighs every input the runs qualify for)"
+            )
+        return self
 
     @field_validator("wavelet")
     @classmethod
@@ -85,7 +110,10 @@ class TrainingRequest(BaseModel):
     axes: list[Axis] | None = Field(
         None, min_length=1, description="Axes to model (default: every axis the runs share)."
     )
-    activate: bool = Field(True, description="Make the new version the active one.")
+    activate: bool = Field(
+        True,
+        description="Make the new version the active one (unless the quality gate holds it back).",
+    )
     params: TrainingParams = Field(default_factory=TrainingParams)
 
     @field_validator("run_ids", "axes")
@@ -115,6 +143,13 @@ class ModelVersionOut(BaseModel):
     training_runs: list[TrainingRunRef]
     validation_run_id: str | None
     metrics: dict[str, Any] = Field(description="The evaluation of ALGORITHM.md §9.")
+    gate: dict[str, Any] | None = Field(
+        None,
+        description=(
+            "The quality gate: `passed` is false when a served model is worse than raw on its "
+            "own leave-one-run-out median; such a version is not activated unless forced."
+        ),
+    )
     artifact_sha256: str
     library_versions: dict[str, str]
     job_id: str | None

@@ -13,7 +13,7 @@ from websockets.sync.client import connect
 
 from service.cli_stream import stream_url
 from tests.conftest import ADMIN_TOKEN, drift_serve_process
-from tests.service.s2_helpers import run_body, sim_runs
+from tests.service.helpers import run_body, sim_runs
 
 HEADERS = {"Authorization": f"Bearer {ADMIN_TOKEN}"}
 

@@ -11,7 +11,7 @@ from websockets.sync.client import connect
 
 from service.cli_stream import read_csv, replay, stream_url
 from tests.conftest import ADMIN_TOKEN, drift_command
-from tests.service.s2_helpers import run_body, sim_runs
+from tests.service.helpers import run_body, sim_runs
 
 HEADERS = {"Authorization": f"Bearer {ADMIN_TOKEN}"}
 

@@ -20,7 +20,7 @@ def paper_runs():
 @pytest.fixture(scope="module")
 def fitted(paper_runs):
     runs, _ = paper_runs
-    return DriftModel().fit(runs[:8])
+    return DriftModel(method="paper").fit(runs[:8])
 
 
 def test_fit_selects_sigma_and_freezes_thresholds(fitted):
@@ -30,7 +30,7 @@ def test_fit_selects_sigma_and_freezes_thresholds(fitted):
     assert fitted.sigma_["x"] > 0
     assert fitted.threshold_["x"] > 0
     assert fitted.noise_sigma_["x"] > 0
-    assert len(fitted.cv_curve_["x"]["sigma"]) == len(fitted.cv_curve_["x"]["mse"]) > 5
+    assert len(fitted.cv_curve_["x"]["sigma"]) == len(fitted.cv_curve_["x"]["rms_mg"]) > 5
     assert fitted.training_runs_ == [f"sim-3-{i}" for i in range(8)]
 
 
@@ -85,8 +85,8 @@ def test_corrupt_or_foreign_artifacts_are_refused(fitted):
 def test_anchoring_follows_a_non_repeating_turn_on_offset():
     runs = simulate_runs(n_runs=7, seed=11, sigma_b0_mg=4.0)
     train, val = runs[:6], runs[6]
-    plain = DriftModel(sigma=80.0).fit(train)
-    anchored = DriftModel(sigma=80.0, anchor_s=60.0).fit(train)
+    plain = DriftModel(method="paper", sigma=80.0).fit(train)
+    anchored = DriftModel(method="paper", sigma=80.0, anchor_s=60.0).fit(train)
     err_plain = plain.compensate(val.t_s, val.axes)["x"] - val.reference_mg["x"]
     err_anchor = anchored.compensate(val.t_s, val.axes, anchor_s=60.0)["x"] - val.reference_mg["x"]
     late = (val.t_s - val.t_s[0]) >= 60.0
@@ -95,20 +95,21 @@ def test_anchoring_follows_a_non_repeating_turn_on_offset():
 
 def test_anchor_window_uses_the_training_mean_offset():
     runs = simulate_runs(n_runs=4, seed=5, sigma_b0_mg=2.0)
-    model = DriftModel(sigma=50.0, anchor_s=30.0).fit(runs[:3])
+    model = DriftModel(method="paper", sigma=50.0, anchor_s=30.0).fit(runs[:3])
     run = runs[3]
     out = model.compensate(run.t_s, run.axes, anchor_s=30.0)["x"]
     shape = model.drift_shape("x", run.t_s)
     x = run.axes["x"]
     win = (run.t_s - run.t_s[0]) < 30.0
     assert np.array_equal(out[win], x[win] - shape[win] - model.anchor_offset_mg_["x"])
-    own = np.mean(x[win] - model.reference_mg_["x"] - shape[win])
+    # the device's own offset is its mean drift over the window, as each training run's was
+    own = np.mean(x[win] - model.reference_mg_["x"])
     assert np.allclose(out[~win], x[~win] - shape[~win] - own, rtol=0, atol=1e-12)
 
 
 def test_temperature_feature_needs_temperature():
     runs = simulate_runs(n_runs=3, seed=2, n_samples=256)
-    model = DriftModel(sigma=5.0, features=["t", "temperature"]).fit(runs)
+    model = DriftModel(method="paper", sigma=5.0, features=["t", "temperature"]).fit(runs)
     assert model.has_temperature_
     run = runs[0]
     with pytest.raises(ValueError, match="temperature"):
@@ -117,16 +118,16 @@ def test_temperature_feature_needs_temperature():
     assert np.all(np.isfinite(out["x"]))
     no_temp = simulate_runs(n_runs=2, seed=2, n_samples=256, with_temperature=False)
     with pytest.raises(ValueError, match="temperature"):
-        DriftModel(sigma=5.0, features=["temperature"]).fit(no_temp)
+        DriftModel(method="paper", sigma=5.0, features=["temperature"]).fit(no_temp)
 
 
 def test_three_axes_in_one_model():
     runs = simulate_runs(n_runs=3, seed=4, n_samples=512, axes=("x", "y", "z"))
-    model = DriftModel(sigma=40.0).fit(runs)
+    model = DriftModel(method="paper", sigma=40.0).fit(runs)
     assert model.axes_ == ["x", "y", "z"]
     out = model.compensate(runs[0].t_s, runs[0].axes)
     assert set(out) == {"x", "y", "z"}
-    only_z = DriftModel(sigma=40.0, axes=["z"]).fit(runs)
+    only_z = DriftModel(method="paper", sigma=40.0, axes=["z"]).fit(runs)
     assert only_z.axes_ == ["z"]
 
 
@@ -209,6 +210,10 @@ def test_unit_factors():
 def test_single_run_with_auto_sigma_uses_blocked_folds_in_time():
     # ALGORITHM.md §6: with one run, sigma="auto" validates on contiguous blocks in time.
     run = simulate_runs(n_runs=1, seed=9, n_samples=1024)[0]
-    model = DriftModel().fit([run])
-    assert model.grnn_["x"].cv_scheme_.startswith("blocked")
+    model = DriftModel(method="paper").fit([run])
+    assert model.selection_["x"]["scheme"] == "blocked-5"
     assert np.isfinite(model.sigma_["x"]) and model.sigma_["x"] > 0
+    auto = DriftModel(anchor_s=30.0).fit([run])
+    assert auto.selection_["x"]["scheme"] == "blocked-5"
+    assert not auto.anchored_["x"]  # one power-on says nothing of the offset's repeatability
+    assert any("single run" in note for note in auto.notes_)

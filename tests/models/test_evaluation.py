@@ -13,10 +13,12 @@ import pytest
 
 from models import evaluation as ev
 from models.drift import DriftModel, Run
+from models.selection import AxisEngine, choose
 from models.simulate import DeviceSpec, simulate_runs
+from models.wavelet import wp_denoise
 from service import cli_evaluate
 
-DATA = Path("/work/shared/data/mpu6050-static")
+DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "mpu6050-static"
 BASE_ROWS = (
     "raw",
     "wp_denoised",
@@ -31,7 +33,7 @@ BASE_ROWS = (
 
 def _finite_rows(rows):
     for r in rows:
-        for k in ("max_abs", "mean", "std"):
+        for k in ("max_abs", "mean", "std", "rms"):
             assert isinstance(r[k], float) and math.isfinite(r[k]), (r["name"], k)
 
 
@@ -45,20 +47,23 @@ def test_metrics_population_std_and_max_abs():
     assert m["mean"] == 1.0
     assert m["std"] == pytest.approx(np.sqrt(np.mean((x - 1.0) ** 2)))
     assert m["std"] != pytest.approx(np.std(x, ddof=1))
+    assert m["rms"] == pytest.approx(np.sqrt(np.mean(x**2)))
 
 
 def test_reductions_formula_and_zero_raw():
-    raw = {"max_abs": 10.0, "mean": -2.0, "std": 4.0}
-    comp = {"max_abs": 2.5, "mean": 0.5, "std": 5.0}
+    raw = {"max_abs": 10.0, "mean": -2.0, "std": 4.0, "rms": 6.0}
+    comp = {"max_abs": 2.5, "mean": 0.5, "std": 5.0, "rms": 3.0}
     r = ev.reductions(comp, raw)
     assert r["max_reduction_pct"] == pytest.approx(75.0)
     assert r["mean_reduction_pct"] == pytest.approx(75.0)  # |mean| is compared
     assert r["std_reduction_pct"] == pytest.approx(-25.0)
-    zero = ev.reductions(comp, {"max_abs": 0.0, "mean": 0.0, "std": 0.0})
+    assert r["rms_reduction_pct"] == pytest.approx(50.0)
+    zero = ev.reductions(comp, {"max_abs": 0.0, "mean": 0.0, "std": 0.0, "rms": 0.0})
     assert zero == {
         "max_reduction_pct": None,
         "mean_reduction_pct": None,
         "std_reduction_pct": None,
+        "rms_reduction_pct": None,
     }
 
 
@@ -78,22 +83,24 @@ def test_allan_matches_allantools_and_too_long_is_none():
     assert ev.allan_deviation(y, 1.0)["10"] == pytest.approx(1 / np.sqrt(10), rel=0.15)
 
 
-# --------------------------------------------------------------------------- one validation
+# --------------------------------------------------------------------------- tables
 
 
 @pytest.fixture(scope="module")
-def paper_tables():
+def paper_reports():
     out = {}
     for seed in (0, 1, 2):
         runs = simulate_runs(seed=seed, with_temperature=seed == 0)
-        out[seed] = ev.evaluate_validation(runs[:8], runs[8], {}, "x")
+        out[seed] = ev.evaluate_model_version(runs[:8], {}, ["x"], validation_run=runs[8])
     return out
 
 
-def test_rows_order_names_and_anchor(paper_tables):
-    tab = paper_tables[0]
+def test_rows_order_names_and_anchor(paper_reports):
+    entry = paper_reports[0]["axes"]["x"]
+    tab = entry["validation"]
     names = [r["name"] for r in tab["rows"]]
-    assert names == [*BASE_ROWS, "temperature", "temperature_only"]
+    assert names == [*BASE_ROWS, "auto"]  # the runs span under 10 °C: no temperature rows
+    assert any("under 10 °C" in n for n in entry["notes"])
     assert tab["anchor_s"] == 30.0  # min(30 s, 10 % of 1023 s)
     _finite_rows(tab["rows"])
     raw = ev.row(tab, "raw")
@@ -101,15 +108,14 @@ def test_rows_order_names_and_anchor(paper_tables):
         expect = ev.reductions(r, raw)
         for k, v in expect.items():
             assert r[k] == pytest.approx(v)
-    # no temperature: rows omitted with a reason
-    tab1 = paper_tables[1]
-    assert [r["name"] for r in tab1["rows"]] == list(BASE_ROWS)
-    assert any("temperature" in n and "omitted" in n for n in tab1["notes"])
+    assert ev.row(tab, "auto")["choice"] == entry["served"]["choice"]
+    no_temp = paper_reports[1]["axes"]["x"]
+    assert any("not every run carries temperature" in n for n in no_temp["notes"])
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_paper_beats_raw_wp_grnn_and_least_squares(paper_tables, seed):
-    tab = paper_tables[seed]
+def test_paper_beats_raw_wp_grnn_and_least_squares(paper_reports, seed):
+    tab = paper_reports[seed]["axes"]["x"]["validation"]
     paper = ev.row(tab, "paper")
     for other in ("raw", "wp_denoised", "grnn_only", "least_squares"):
         o = ev.row(tab, other)
@@ -117,17 +123,27 @@ def test_paper_beats_raw_wp_grnn_and_least_squares(paper_tables, seed):
         assert paper["max_abs"] < o["max_abs"], other
 
 
-def test_paper_row_is_the_models_batch_compensation():
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_auto_serves_the_paper_on_a_paper_like_device(paper_reports, seed):
+    # the warm-up repeats from one power-on to the next: a shape is worth serving
+    entry = paper_reports[seed]["axes"]["x"]
+    assert entry["served"]["choice"] == "paper"
+    assert all(c["choice"] == "paper" for c in entry["loro"]["choices"])
+    assert entry["gate"]["passed"]
+
+
+def test_paper_row_is_the_models_compensation():
     runs = simulate_runs(n_runs=4, seed=3, n_samples=512)
-    tab = ev.evaluate_validation(runs[:3], runs[3], {"sigma": 40.0}, "x")
-    model = DriftModel(sigma=40.0, axes=["x"]).fit(runs[:3])
+    params = {"method": "paper", "sigma": 40.0}
+    tab = ev.evaluate_model_version(runs[:3], params, ["x"], validation_run=runs[3])
+    tab = tab["axes"]["x"]["validation"]
+    model = DriftModel(**params, axes=["x"]).fit(runs[:3])
     v = runs[3]
-    comp = model.compensate(v.t_s, {"x": v.axes["x"]}, denoise="batch")["x"]
-    # equal up to the streaming FastPredictor's tabulation error (~1e-8 mg)
-    assert ev.row(tab, "paper")["std"] == pytest.approx(np.std(comp), rel=1e-6)
-    raw_comp = v.drift("x") - model.predict_drift("x", v.t_s)
+    shape = model.drift_shape("x", v.t_s, exact=True)
+    denoised = wp_denoise(v.drift("x")).signal
+    assert ev.row(tab, "paper")["std"] == pytest.approx(np.std(denoised - shape), rel=1e-9)
     assert ev.row(tab, "paper_no_output_denoise")["mean"] == pytest.approx(
-        np.mean(raw_comp), rel=1e-6
+        np.mean(v.drift("x") - shape), rel=1e-9
     )
     ls = np.polynomial.Polynomial.fit(
         np.concatenate([r.t_s for r in runs[:3]]),
@@ -137,31 +153,48 @@ def test_paper_row_is_the_models_batch_compensation():
     assert ev.row(tab, "least_squares")["std"] == pytest.approx(np.std(v.drift("x") - ls(v.t_s)))
 
 
+def test_anchored_row_is_the_models_anchored_compensation():
+    runs = simulate_runs(n_runs=4, seed=8, n_samples=512, sigma_b0_mg=3.0)
+    params = {"method": "paper", "sigma": 40.0, "anchor_s": 30.0}
+    tab = ev.evaluate_model_version(runs[:3], params, ["x"], validation_run=runs[3])
+    tab = tab["axes"]["x"]["validation"]
+    model = DriftModel(**params, axes=["x"]).fit(runs[:3])
+    v = runs[3]
+    comp = model.compensate(v.t_s, {"x": v.axes["x"]}, anchor_s=30.0, exact=True)["x"]
+    # the row is output-denoised: the model's compensation of the denoised input
+    noise = v.axes["x"] - (wp_denoise(v.drift("x")).signal + v.reference_mg["x"])
+    expected = comp - noise - v.reference_mg["x"]
+    assert ev.row(tab, "anchored")["rms"] == pytest.approx(
+        float(np.sqrt(np.mean(expected**2))), rel=1e-9
+    )
+
+
 def test_offset_only_anchor_beats_paper_when_offset_does_not_repeat():
     # turn-on offset scatter (σ_b0 = 5 mg) dominates a small warm-up (1 mg): the run's own
-    # offset is worth more than any drift learnt across power-ons. Judged over every fold,
-    # since a single validation run may happen to have an offset near the training mean.
+    # offset is worth more than any drift learnt across power-ons, and with an anchor
+    # window the automatic choice finds it.
     spec = DeviceSpec(sigma_b0_mg=5.0, warmup_mg=1.0)
     for seed in (0, 1):
         runs = simulate_runs(n_runs=6, seed=seed, spec=spec, n_samples=512, with_temperature=False)
-        res = ev.leave_one_run_out(runs, {}, "x")
-
-        def med_abs_mean(name, res=res):
-            return np.median([abs(ev.row(f, name)["mean"]) for f in res["folds"]])
-
-        assert med_abs_mean("offset_only_anchor") < med_abs_mean("paper")
-        assert med_abs_mean("anchored") < med_abs_mean("paper")
+        entry = ev.evaluate_model_version(runs, {"anchor_s": 30.0}, ["x"])["axes"]["x"]
+        loro = entry["loro"]
+        assert ev.row(loro, "offset_only_anchor")["rms"] < ev.row(loro, "paper")["rms"]
+        assert entry["served"]["choice"] in ("offset_only_anchor", "anchored")
+        assert ev.row(loro, "auto")["rms"] <= 1.05 * ev.row(loro, "offset_only_anchor")["rms"]
 
 
 # --------------------------------------------------------------------------- LORO
 
 
-def test_leave_one_run_out_each_run_once_and_median():
+def test_leave_one_run_out_each_run_once_median_and_worst():
     runs = simulate_runs(n_runs=4, seed=5, n_samples=256, with_temperature=False)
     seen = []
-    res = ev.leave_one_run_out(runs, {"level": 4}, "x", progress=seen.append)
+    res = ev.evaluate_model_version(
+        runs, {"level": 4}, ["x"], progress=lambda stage, f: seen.append((stage, f))
+    )["axes"]["x"]["loro"]
+    assert seen and all(0.0 <= f <= 1.0 for _, f in seen)
     assert res["validated"] == [r.run_id for r in runs]
-    assert len(res["folds"]) == 4 and len(seen) == 4
+    assert len(res["folds"]) == 4
     for fold, run in zip(res["folds"], runs, strict=True):
         assert fold["validation_run"] == run.run_id
         assert run.run_id not in fold["training_runs"]
@@ -171,35 +204,87 @@ def test_leave_one_run_out_each_run_once_and_median():
             vals = [ev.row(f, med["name"])[k] for f in res["folds"]]
             vals = [v for v in vals if v is not None]
             assert med[k] == pytest.approx(float(np.median(vals)))
-    assert [m["name"] for m in res["median"]] == list(BASE_ROWS)
+        worst = max(ev.row(f, med["name"])["rms"] for f in res["folds"])
+        assert med["rms_worst"] == pytest.approx(worst)
+    assert [m["name"] for m in res["median"]] == [*BASE_ROWS, "auto"]
     text = ev.format_table(res)
     assert "median over 4 folds" in text and "paper" in text
-    with pytest.raises(ValueError):
-        ev.leave_one_run_out(runs[:1], {}, "x")
+
+
+def test_nested_choice_never_sees_its_held_out_run():
+    # Replace run 2 by something else entirely: the choice made in fold 2 (trained on the
+    # other runs) and its evidence stay exactly the same.
+    runs = simulate_runs(n_runs=5, seed=12, n_samples=512, sigma_b0_mg=2.0)
+    other = simulate_runs(n_runs=5, seed=99, n_samples=512, sigma_b0_mg=6.0, warmup_mg=-4.0)
+    changed = [*runs[:2], Run(other[2].t_s, other[2].axes, run_id=runs[2].run_id), *runs[3:]]
+    config = DriftModel(anchor_s=30.0).selection_config()
+    first = AxisEngine(runs, "x", config).choose(2)
+    second = AxisEngine(changed, "x", config).choose(2)
+    assert first.name == second.name and first.sigma == second.sigma
+    # equal up to the FFT's rounding of the all-runs sums the fold's are taken from
+    assert _numbers(first.evidence) == pytest.approx(_numbers(second.evidence), rel=1e-12)
+    assert _numbers(first.evidence, texts=True) == _numbers(second.evidence, texts=True)
+    # ... while a choice that saw run 2 does change its evidence
+    seen = AxisEngine(runs, "x", config).choose(None).evidence
+    assert _numbers(seen) != pytest.approx(
+        _numbers(AxisEngine(changed, "x", config).choose(None).evidence), rel=1e-6
+    )
+
+
+def _numbers(tree, texts: bool = False) -> list:
+    """The numbers (or, with `texts`, everything else) of a nested evidence dict, in order."""
+    if isinstance(tree, dict):
+        return [v for k in sorted(tree) for v in _numbers(tree[k], texts)]
+    if isinstance(tree, list | tuple):
+        return [v for item in tree for v in _numbers(item, texts)]
+    is_number = isinstance(tree, float | int) and not isinstance(tree, bool)
+    return [tree] if is_number != texts else []
+
+
+def test_one_standard_error_rule_between_candidates():
+    order = ["offset_only_anchor", "identity", "anchored", "paper"]
+    errors = {
+        "offset_only_anchor": np.array([1.00, 1.50, 0.80, 1.20]),
+        "identity": np.array([2.0, 2.5, 1.9, 2.4]),
+        # a consistent gain of about 0.1 mg: more than its standard error, so chosen
+        "anchored": np.array([0.90, 1.38, 0.71, 1.12]),
+        "paper": np.array([0.80, 1.90, 0.60, 1.50]),
+    }
+    name, evidence = choose(order, errors)
+    assert name == "anchored" and evidence["best"] == "anchored"
+    # a gain that comes and goes (the paired differences scatter): the baseline stays
+    errors["anchored"] = np.array([0.60, 1.70, 0.55, 1.30])
+    name, evidence = choose(order, errors)
+    assert evidence["best"] == "anchored" and name == "offset_only_anchor"
+    assert evidence["candidates"]["offset_only_anchor"]["within_one_se"]
+    assert "baseline" in evidence["reason"]
+
+
+def test_quality_gate():
+    def entry(auto_rms, raw_rms):
+        rows = [{"name": "wp_denoised", "rms": raw_rms}, {"name": "auto", "rms": auto_rms}]
+        return {"loro": {"median": rows}}
+
+    assert ev.quality_gate(entry(1.0, 2.0))["passed"]
+    held = ev.quality_gate(entry(2.5, 2.0))
+    assert not held["passed"] and "worse than raw" in held["reason"]
+    assert ev.quality_gate({"loro": None})["passed"]
 
 
 # --------------------------------------------------------------------------- service entry
 
 
-def test_evaluate_model_version_is_json_and_notes_single_run():
+def test_evaluate_model_version_is_json_and_single_run_uses_blocks():
     runs = simulate_runs(n_runs=4, seed=6, n_samples=256, axes=("x", "y"))
     res = ev.evaluate_model_version(runs[:3], {"level": 4}, ["x", "y"], validation_run=runs[3])
     json.dumps(res, allow_nan=False)
     for axis in ("x", "y"):
         assert len(res["axes"][axis]["loro"]["folds"]) == 3
         assert res["axes"][axis]["validation"]["validation_run"] == runs[3].run_id
-    assert any("searched once" in n for n in res["notes"])
-    names = [r["name"] for r in res["axes"]["x"]["validation"]["rows"]]
-    assert names[-2:] == ["temperature", "temperature_only"]
-    quick = ev.evaluate_model_version(
-        runs[:3], {"level": 4}, ["x"], validation_run=runs[3], temperature_rows=False
-    )
-    names = [r["name"] for r in quick["axes"]["x"]["validation"]["rows"]]
-    assert names == list(BASE_ROWS)
     one = ev.evaluate_model_version(runs[:1], {"level": 4}, ["x"], validation_run=runs[3])
     json.dumps(one, allow_nan=False)
-    assert one["axes"]["x"]["loro"] is None
-    assert any("at least 2 runs" in n for n in one["notes"])
+    loro = one["axes"]["x"]["loro"]
+    assert loro["scheme"] == "blocked-5" and len(loro["folds"]) == 5
     assert one["axes"]["x"]["validation"] is not None
 
 
@@ -207,9 +292,12 @@ def test_zero_raw_mean_gives_none_not_nan():
     t = np.arange(256.0)
     base = np.tile([1.0, -1.0], 128)
     runs = [Run(t, {"x": base * (1 + 0.1 * i)}, run_id=f"r{i}") for i in range(3)]
-    tab = ev.evaluate_validation(runs[:2], Run(t, {"x": base}, run_id="v"), {"level": 3}, "x")
+    res = ev.evaluate_model_version(
+        runs[:2], {"level": 3}, ["x"], validation_run=Run(t, {"x": base}, run_id="v")
+    )
+    tab = res["axes"]["x"]["validation"]
     assert ev.row(tab, "paper")["mean_reduction_pct"] is None
-    json.dumps(ev._jsonable(tab), allow_nan=False)
+    json.dumps(res, allow_nan=False)
 
 
 # --------------------------------------------------------------------------- CLI
@@ -231,19 +319,21 @@ def test_cli_simulate_json():
     res = json.loads(out)
     tab = res["axes"]["x"]["validation"]
     assert tab["validation_run"] == "sim-1-8" and len(tab["training_runs"]) == 8
-    assert [r["name"] for r in tab["rows"]][: len(BASE_ROWS)] == list(BASE_ROWS)
+    assert [r["name"] for r in tab["rows"]] == [*BASE_ROWS, "auto"]
     _finite_rows(tab["rows"])
+    assert res["axes"]["x"]["served"]["choice"] == "paper"
 
 
 @pytest.mark.skipif(not DATA.exists(), reason="MPU6050 recordings not available")
 def test_cli_csv_real_files():
-    files = sorted(str(p) for p in DATA.glob("set1-*.csv"))[:2]
-    fast = ["--sigma", "5", "--temperature-sigma", "0.5"]  # skip σ searches on 100 Hz data
+    files = sorted(str(p) for p in DATA.glob("set1-*.csv"))[:3]
+    fast = ["--sigma", "5"]  # one σ: no search on 100 Hz data
     rc, out, err = _cli(["evaluate", "--csv", *files, "--axes", "z", *fast])
     assert rc == 0, err
     assert "reference used for set1-unmoved-x-pointing-forward" in out
     assert "z=+1000" in out  # Z up: the nominal input is +1 g
-    for name in BASE_ROWS + ("temperature", "temperature_only"):
+    assert "axis z: serves " in out
+    for name in (*BASE_ROWS, "auto"):
         lines = [ln for ln in out.splitlines() if ln.startswith(name + " ")]
         assert len(lines) == 1, name
         for ln in lines:

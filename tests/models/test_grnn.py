@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 from sklearn.utils.estimator_checks import parametrize_with_checks
 
-from models.grnn import _SMALL_CALL, GRNN, FastPredictor
+from models.fast_predictor import SMALL_CALL as _SMALL_CALL
+from models.fast_predictor import FastPredictor
+from models.grnn import GRNN, LatticeCV, choose_sigma
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")
@@ -175,16 +177,37 @@ def test_auto_sigma_on_shared_curve():
     x, y, g = _runs(9, 1024, seed=8)
     model = GRNN().fit(x, y, groups=g)
     assert model.cv_scheme_ == "leave-one-group-out"
-    s, e = model.cv_sigmas_, model.cv_errors_
+    s, e, folds = model.cv_sigmas_, model.cv_errors_, model.cv_fold_errors_
     assert np.all(np.diff(s) > 0) and s.shape == e.shape and s.shape[0] >= 32
+    assert folds.shape == (s.shape[0], 9)
     i = int(np.argmin(e))
-    assert model.sigma_ == s[i]
     assert 0 < i < s.shape[0] - 1  # an interior minimum: not the flat model
-    assert e[i] < e[-1] and e[i] < e[0]
+    # the one-standard-error rule: the largest σ within one SE of the minimum
+    se = np.std(folds[i], ddof=1) / 3.0
+    chosen = int(np.flatnonzero(s == model.sigma_)[0])
+    assert chosen >= i and e[chosen] <= e[i] + se
+    assert np.all(e[chosen + 1 :] > e[i] + se)
     t = np.arange(1024.0)
     rms = np.sqrt(np.mean((model.predict(t[:, None]) - _warmup(t)) ** 2))
     assert rms < 0.3  # noise σ is 1.5 mg
     assert 2.0 <= model.sigma_ <= 1024.0
+    # the plain minimum is still available
+    assert GRNN(sigma_rule="min").fit(x, y, groups=g).sigma_ == s[i]
+
+
+def test_choose_sigma_rule():
+    grid = np.array([[1.0], [2.0], [4.0], [8.0]])
+    folds = np.array([[3.0, 3.2], [1.0, 1.4], [1.1, 1.5], [2.0, 2.0]])
+    # minimum at σ = 2 (mean 1.2, SE 0.2): σ = 4 (mean 1.3) is within reach, 8 is not
+    assert choose_sigma(grid, folds, "min") == 1
+    assert choose_sigma(grid, folds) == 2
+    # NaN folds are not scored
+    folds_nan = np.array([[3.0, np.nan], [1.0, np.nan], [1.1, np.nan], [2.0, np.nan]])
+    assert choose_sigma(grid, folds_nan) == 1  # one fold: no standard error
+    # several features: the largest geometric mean among those within reach
+    grid2 = np.array([[1.0, 100.0], [10.0, 1.0], [10.0, 50.0]])
+    folds2 = np.array([[1.0, 1.0], [1.0, 1.0], [5.0, 5.0]])
+    assert choose_sigma(grid2, folds2) == 0
 
 
 @pytest.mark.parametrize("kind", ["offsets", "shapes"])
@@ -208,16 +231,24 @@ def test_single_group_uses_blocked_folds():
     assert fixed.cv_sigmas_.shape == (0,) and fixed.cv_errors_.shape == (0,)
 
 
+def _brute_force_folds(x, y, folds, sigma, excluded=(), shifts=None):
+    """Each fold's RMS, trained on the other folds but `excluded`, by the plain GRNN."""
+    target = y.copy()
+    if shifts is not None:
+        target -= np.asarray(shifts)[folds]
+    out = np.full(int(folds.max()) + 1, np.nan)
+    for f in np.unique(folds):
+        if f in excluded:
+            continue
+        test = folds == f
+        train = ~test & ~np.isin(folds, excluded)
+        m = GRNN(sigma=sigma, clustered=False).fit(x[train], target[train])
+        out[f] = np.sqrt(np.mean((m.predict(x[test]) - target[test]) ** 2))
+    return out
+
+
 def _brute_force_cv(x, y, folds, sigmas):
-    out = []
-    for s in sigmas:
-        errs = []
-        for f in np.unique(folds):
-            test = folds == f
-            m = GRNN(sigma=s, clustered=False).fit(x[~test], y[~test])
-            errs.append(np.mean((m.predict(x[test]) - y[test]) ** 2))
-        out.append(np.mean(errs))
-    return np.array(out)
+    return np.array([np.nanmean(_brute_force_folds(x, y, folds, s)) for s in sigmas])
 
 
 def test_logo_fft_matches_brute_force():
@@ -227,7 +258,7 @@ def test_logo_fft_matches_brute_force():
     g = np.concatenate([np.full(p.size, i) for i, p in enumerate(parts)])
     y = np.sin(x[:, 0] / 15.0) + 0.5 * g + rng.normal(0.0, 0.3, x.shape[0])
     sigmas = [0.2, 0.7, 2.0, 6.0, 20.0, 80.0, 1e4]
-    model = GRNN(sigma_grid=sigmas, refine=False).fit(x, y, groups=g)
+    model = GRNN(sigma_grid=sigmas).fit(x, y, groups=g)
     assert model.cv_scheme_ == "leave-one-group-out"
     np.testing.assert_allclose(model.cv_sigmas_, sigmas)
     np.testing.assert_allclose(
@@ -240,24 +271,75 @@ def test_blocked_cv_matches_brute_force():
     x = np.arange(250.0)[:, None]
     y = np.sin(x[:, 0] / 20.0) + rng.normal(0.0, 0.2, 250)
     sigmas = [0.5, 3.0, 30.0]
-    model = GRNN(sigma_grid=sigmas, refine=False, n_blocks=5).fit(x, y)
+    model = GRNN(sigma_grid=sigmas, n_blocks=5).fit(x, y)
     blocks = (np.arange(250) * 5) // 250
     np.testing.assert_allclose(
         model.cv_errors_, _brute_force_cv(x, y, blocks, sigmas), rtol=1e-9, atol=1e-12
     )
 
 
-def test_auto_sigma_2d_is_fast_enough_and_sane():
-    import time
+@pytest.mark.parametrize("sigma", [0.7, 6.0, 1e4])
+def test_lattice_cv_subsets_and_shifts_match_brute_force(sigma):
+    # Any training subset (groups left out) and per-group target shifts (anchoring) from
+    # the same per-group convolutions: what nested cross-validation needs.
+    rng = np.random.default_rng(21)
+    parts = [np.arange(0, 150), np.arange(20, 180), np.arange(0, 160, 2), np.arange(10, 90)]
+    x = np.concatenate(parts).astype(float)[:, None]
+    g = np.concatenate([np.full(p.size, i) for i, p in enumerate(parts)])
+    y = np.sin(x[:, 0] / 15.0) + 2.0 * g + rng.normal(0.0, 0.3, x.shape[0])
+    cv = LatticeCV(x, y, g, 4, steps=[1.0])
+    shifts = np.array([0.1, 2.0, 4.2, 5.9])
+    for excluded in ((), (1,), (0, 3)):
+        for sh in (None, shifts):
+            np.testing.assert_allclose(
+                cv.fold_errors(sigma, excluded, sh),
+                _brute_force_folds(x, y, g, sigma, excluded, sh),
+                rtol=1e-9,
+                atol=1e-12,
+            )
+    # the held-out predictions themselves, sample by sample
+    m = GRNN(sigma=sigma, clustered=False).fit(x[g >= 2], (y - shifts[g])[g >= 2])
+    np.testing.assert_allclose(
+        cv.predict_group(sigma, 1, excluded=(0,), shifts=shifts),
+        m.predict(x[g == 1]),
+        rtol=1e-9,
+        atol=1e-12,
+    )
 
-    x, y, g = _runs(9, 1024, seed=13)
-    temp = 25.0 + 0.5 * g + np.random.default_rng(0).normal(0, 0.01, g.size)
-    x2 = np.column_stack([x[:, 0], temp])
-    start = time.perf_counter()
-    model = GRNN().fit(x2, y, groups=g)
-    assert time.perf_counter() - start < 4.0  # ≤ 2 s unloaded; slack for shared CI cores
-    assert np.all(np.isfinite(model.cv_errors_))
-    assert model.cv_sigmas_[0] < model.sigma_ < model.cv_sigmas_[-1]
+
+def test_per_feature_sigma_finds_the_feature_that_matters():
+    # y depends on the second feature only: its σ is searched small, the first one's flat.
+    rng = np.random.default_rng(22)
+    g = np.repeat(np.arange(6), 300)
+    t = np.tile(np.arange(300.0), 6)
+    temp = rng.uniform(0.0, 20.0, t.size)
+    y = 0.05 * (temp - 10.0) ** 2 + rng.normal(0.0, 0.2, t.size)
+    model = GRNN().fit(np.column_stack([t, temp]), y, groups=g)
+    assert model.sigma_.shape == (2,)
+    assert model.sigma_[0] > 300.0  # time: beyond its span, flat
+    assert model.sigma_[1] < 5.0  # temperature: a shape
+    q = np.column_stack([np.full(50, 150.0), np.linspace(1.0, 19.0, 50)])
+    truth = 0.05 * (q[:, 1] - 10.0) ** 2
+    assert np.sqrt(np.mean((model.predict(q) - truth) ** 2)) < 0.3
+
+
+def test_lattice_cv_2d_matches_brute_force():
+    # inputs on a grid (1 s, 0.5 °C): the 2-D lattice is exact, σ one per feature
+    rng = np.random.default_rng(23)
+    g = np.repeat(np.arange(4), 120)
+    t = np.tile(np.arange(120.0), 4)
+    temp = np.round(rng.uniform(0.0, 10.0, t.size) * 2.0) / 2.0
+    x = np.column_stack([t, temp])
+    y = np.sin(temp) + 0.01 * t + rng.normal(0.0, 0.1, t.size)
+    cv = LatticeCV(x, y, g, 4, steps=[1.0, 0.5])
+    for sigma in ([3.0, 0.7], [50.0, 2.0]):
+        sig = np.asarray(sigma)
+        np.testing.assert_allclose(
+            cv.fold_errors(sig, excluded=(2,)),
+            _brute_force_folds(x / sig, y, g, 1.0, excluded=(2,)),
+            rtol=1e-8,
+            atol=1e-10,
+        )
 
 
 # -------------------------------------------------------------- fast predictor

@@ -18,7 +18,8 @@ def runs():
 
 @pytest.fixture(scope="module")
 def model(runs):
-    return DriftModel(sigma=120.0).fit(runs[:3])
+    # anchored: a stream with anchor_s takes its own offset, one without the training mean
+    return DriftModel(method="paper", sigma=120.0, anchor_s=45.0).fit(runs[:3])
 
 
 def _frames(n, rng, max_frame=300):
@@ -44,6 +45,48 @@ def _stream(sc, run, cuts, temperature=False):
     for ax in sc.axes:
         x_out[ax].append(out.axes[ax])
     return np.concatenate(t_out), {ax: np.concatenate(v) for ax, v in x_out.items()}
+
+
+CANDIDATE_PARAMS = {
+    "identity": {"method": "identity"},
+    "offset_only_anchor": {"method": "offset", "anchor_s": 45.0},
+    "paper": {"method": "paper"},
+    "anchored": {"method": "paper", "anchor_s": 45.0},
+    "cubic_temperature": {"method": "cubic"},
+    "anchored_cubic_temperature": {"method": "cubic", "anchor_s": 45.0},
+    "temperature_only": {"method": "paper", "features": ["temperature"]},
+    "anchored_temperature_only": {"method": "paper", "features": ["temperature"], "anchor_s": 45.0},
+    "temperature": {"method": "paper", "features": ["t", "temperature"]},
+    "anchored_temperature": {
+        "method": "paper",
+        "features": ["t", "temperature"],
+        "anchor_s": 45.0,
+    },
+}
+
+
+@pytest.mark.parametrize("name", list(CANDIDATE_PARAMS))
+def test_every_candidate_streams_the_batch_bits(runs, name):
+    model = DriftModel(**CANDIDATE_PARAMS[name]).fit(runs[:3])
+    assert model.choice_ == {"x": name, "y": name}
+    run = runs[3]
+    temp = run.temperature_c if model.has_temperature_ else None
+    for anchor_s in (None, 45.0):
+        batch = model.compensate(run.t_s, run.axes, temperature_c=temp, anchor_s=anchor_s)
+        sc = StreamCompensator(model, denoise="off", anchor_s=anchor_s)
+        cuts = _frames(run.n_samples, np.random.default_rng(4))
+        t, out = _stream(sc, run, cuts, temperature=temp is not None)
+        assert np.array_equal(t, run.t_s)
+        for axis in ("x", "y"):
+            assert np.array_equal(out[axis], batch[axis])
+        if temp is None:  # frames of Python floats too
+            sc = StreamCompensator(model, denoise="off", anchor_s=anchor_s)
+            got = []
+            for a, b in _frames(run.n_samples, np.random.default_rng(5), max_frame=24):
+                got += sc.push_list(
+                    run.t_s[a:b].tolist(), {ax: run.axes[ax][a:b].tolist() for ax in ("x", "y")}
+                )[1]["x"]
+            assert np.array_equal(got, batch["x"])
 
 
 @pytest.mark.parametrize("anchor_s", [None, 45.0])
@@ -152,7 +195,7 @@ def test_push_list_rejects_what_push_rejects(model, t, values, match):
 
 
 def test_off_mode_with_a_temperature_model_equals_batch(runs):
-    model = DriftModel(sigma=30.0, features=["t", "temperature"]).fit(runs[:2])
+    model = DriftModel(method="paper", sigma=30.0, features=["t", "temperature"]).fit(runs[:2])
     run = runs[3]
     batch = model.compensate(run.t_s, run.axes, temperature_c=run.temperature_c, anchor_s=20.0)
     sc = StreamCompensator(model, anchor_s=20.0)
@@ -226,7 +269,7 @@ def test_causal_mode_answers_every_sample_at_once_and_equals_its_window(model, r
 
 def test_model_switch_applies_from_the_next_frame(model, runs):
     run = runs[3]
-    other = DriftModel(sigma=10.0).fit(runs[1:3])
+    other = DriftModel(method="paper", sigma=10.0).fit(runs[1:3])
     sc = StreamCompensator(model)
     first = sc.push(run.t_s[:100], {ax: run.axes[ax][:100] for ax in sc.axes})
     sc.set_model(other)

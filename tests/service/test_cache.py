@@ -7,15 +7,13 @@ import time
 import pytest
 from sqlalchemy import update
 
-from service import training
 from service.cache import ArtifactError, ModelCache
 from service.tables import Device, ModelVersion
-from tests.service.s2_helpers import ADMIN, seed_device, stub_evaluation, train
+from tests.service.helpers import ADMIN, seed_device, train
 
 
 @pytest.fixture
 def three_versions(client, monkeypatch):
-    monkeypatch.setattr(training, "evaluate_model_version", stub_evaluation)
     seed_device(client, "K-1")
     for _ in range(3):
         assert train(client, "K-1", {"params": {"sigma": 10.0}}).status_code == 201

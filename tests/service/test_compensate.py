@@ -9,7 +9,7 @@ from sqlalchemy import select
 from models.drift import DriftModel
 from service.db import session_scope
 from service.tables import Device, ModelVersion
-from tests.service.s2_helpers import (
+from tests.service.helpers import (
     ADMIN,
     seed_device,
     sim_runs,
@@ -29,7 +29,7 @@ def artifact_model(client, serial: str, version: int) -> DriftModel:
 
 
 @pytest.fixture
-def trained(client, fast):
+def trained(client):
     seed_device(client, "C-1", axes=("x", "y"))
     assert train(client, "C-1").status_code == 201
     return artifact_model(client, "C-1", 1)
@@ -124,9 +124,14 @@ def test_no_active_model_is_409(client):
     assert r.headers["content-type"].startswith("application/problem+json")
 
 
-def test_temperature_models_need_temperature(client, fast):
+def test_temperature_models_need_temperature(client):
     store_runs(client.app, "C-3", sim_runs(temperature=True), temperature=True)
-    assert train(client, "C-3", {"params": {"features": ["t", "temperature"]}}).status_code == 201
+    assert (
+        train(
+            client, "C-3", {"params": {"method": "paper", "features": ["t", "temperature"]}}
+        ).status_code
+        == 201
+    )
     body = {"sample_rate_hz": 1.0, "axes": {"x": [1.0, 2.0, 3.0]}}
     r = client.post("/v1/devices/C-3/compensate", json=body, headers=ADMIN)
     assert r.status_code == 422 and "temperature" in r.json()["detail"]

@@ -14,11 +14,10 @@ from service.db import is_postgres, session_scope
 from service.jobs import claim_next, process_one
 from service.tables import Device, Job, ModelVersion
 from service.training import LeaseLost, train_job
-from tests.service.s2_helpers import (
+from tests.service.helpers import (
     ADMIN,
     make_client,
     seed_device,
-    stub_evaluation,
     train,
     wait_job,
 )
@@ -35,7 +34,7 @@ def _job(c, job_id):
     return c.get(f"/v1/jobs/{job_id}", headers=ADMIN).json()
 
 
-def test_lifecycle_queued_running_succeeded(no_worker, fast):
+def test_lifecycle_queued_running_succeeded(no_worker):
     c = no_worker
     seed_device(c, "J-1")
     r = train(c, "J-1", wait=False)
@@ -57,7 +56,7 @@ def test_lifecycle_queued_running_succeeded(no_worker, fast):
         assert claim_next(s, "w1", 60) is None
 
 
-def test_a_second_request_returns_the_same_job(no_worker, fast):
+def test_a_second_request_returns_the_same_job(no_worker):
     c = no_worker
     seed_device(c, "J-2")
     first = train(c, "J-2", wait=False).json()["job"]
@@ -84,8 +83,8 @@ def test_the_partial_unique_index_holds_one_active_job_per_device(no_worker, db_
         s.rollback()
 
 
-def test_a_failing_fit_fails_the_job_readably_and_stores_no_version(no_worker, monkeypatch, fast):
-    def boom(inp):
+def test_a_failing_fit_fails_the_job_readably_and_stores_no_version(no_worker, monkeypatch):
+    def boom(inp, progress=None):
         raise ValueError("the GRNN found no usable sigma")
 
     monkeypatch.setattr(training, "fit_and_evaluate", boom)
@@ -106,7 +105,7 @@ def test_a_failing_fit_fails_the_job_readably_and_stores_no_version(no_worker, m
 
 
 def test_wait_true_on_a_failing_job_answers_202_with_the_error(client, monkeypatch):
-    def boom(inp):
+    def boom(inp, progress=None):
         raise RuntimeError("out of memory")
 
     monkeypatch.setattr(training, "fit_and_evaluate", boom)
@@ -117,7 +116,7 @@ def test_wait_true_on_a_failing_job_answers_202_with_the_error(client, monkeypat
     assert job["status"] == "failed" and "out of memory" in job["error"]
 
 
-def test_in_process_worker_runs_jobs(client, fast):
+def test_in_process_worker_runs_jobs(client):
     seed_device(client, "J-6")
     job_id = train(client, "J-6", wait=False).json()["job"]["id"]
     job = wait_job(client, job_id)
@@ -125,7 +124,7 @@ def test_in_process_worker_runs_jobs(client, fast):
     assert 'drift_training_jobs_total{status="succeeded"} 1.0' in client.get("/metrics").text
 
 
-def test_an_expired_lease_is_claimed_again(no_worker, fast):
+def test_an_expired_lease_is_claimed_again(no_worker):
     c = no_worker
     factory = c.app.state.session_factory
     seed_device(c, "J-7")
@@ -198,11 +197,10 @@ def test_skip_locked_lets_two_workers_take_different_jobs(no_worker, db_url):
 def test_the_heartbeat_keeps_a_long_fit_its_own(no_worker, monkeypatch):
     real = training.fit_and_evaluate
 
-    def slow(inp):
+    def slow(inp, progress=None):
         time.sleep(1.0)  # longer than the lease: only renewals keep the job
-        return real(inp)
+        return real(inp, progress)
 
-    monkeypatch.setattr(training, "evaluate_model_version", stub_evaluation)
     monkeypatch.setattr(training, "fit_and_evaluate", slow)
     c = no_worker
     factory = c.app.state.session_factory

@@ -11,7 +11,7 @@ import pytest
 from starlette.websockets import WebSocketDisconnect
 
 from models.streaming import SMALL_FRAME
-from tests.service.s2_helpers import (
+from tests.service.helpers import (
     ADMIN,
     make_client,
     seed_device,
@@ -24,7 +24,7 @@ URL = "/v1/devices/S-1/stream"
 
 
 @pytest.fixture
-def trained(client, fast):
+def trained(client):
     seed_device(client, "S-1", axes=("x", "y"))
     assert train(client, "S-1").status_code == 201
     return client
@@ -336,7 +336,7 @@ def test_time_must_increase_across_frames_and_binary_shapes(trained):
         expect_close(ws, 1007, 422)
 
 
-def test_too_big_frames_close_1009(settings, fast):
+def test_too_big_frames_close_1009(settings):
     with make_client(settings, max_ws_frame_bytes=512) as c:
         seed_device(c, "S-1", axes=("x", "y"))
         assert train(c, "S-1").status_code == 201
@@ -360,7 +360,7 @@ def test_too_big_frames_close_1009(settings, fast):
             expect_close(ws, 1009, 413)
 
 
-def test_small_binary_frames_obey_the_frame_size_limit(settings, fast):
+def test_small_binary_frames_obey_the_frame_size_limit(settings):
     # small frames take an inline path; the limit still applies to them
     with make_client(settings, max_ws_frame_bytes=200) as c:
         seed_device(c, "S-1", axes=("x", "y"))
@@ -376,7 +376,7 @@ def test_small_binary_frames_obey_the_frame_size_limit(settings, fast):
             expect_close(ws, 1009, 413)
 
 
-def test_too_many_streams_close_1013(settings, fast, make_key):
+def test_too_many_streams_close_1013(settings, make_key):
     with make_client(settings, max_streams_per_key=1, max_streams=2) as c:
         seed_device(c, "S-1", axes=("x", "y"))
         assert train(c, "S-1").status_code == 201

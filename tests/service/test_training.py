@@ -14,7 +14,7 @@ from service.jobs import claim_next, enqueue_training
 from service.schemas.versions import DEFAULT_PARAMS, TrainingRequest
 from service.tables import Device, ModelVersion
 from service.training import LeaseLost, fit_and_evaluate, load_input, merged_params, persist
-from tests.service.s2_helpers import make_client, seed_device, sim_runs, store_runs
+from tests.service.helpers import make_client, seed_device, sim_runs, store_runs
 
 
 def test_params_are_merged_over_the_paper_defaults():

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.service.s2_helpers import (
+from tests.service.helpers import (
     ADMIN,
     seed_device,
     sim_runs,
@@ -44,7 +44,7 @@ def test_train_wait_answers_201_with_the_version(client):
         assert device.json().get("active_version") == 1
 
 
-def test_without_wait_answers_202_with_the_job(client, fast):
+def test_without_wait_answers_202_with_the_job(client):
     seed_device(client, "DEV-2")
     r = train(client, "DEV-2", wait=False)
     assert r.status_code == 202
@@ -53,7 +53,7 @@ def test_without_wait_answers_202_with_the_job(client, fast):
     assert job["url"] == f"/v1/jobs/{job['id']}" == r.headers["location"]
 
 
-def test_versions_are_1_2_3_and_listed_newest_first(client, fast):
+def test_versions_are_1_2_3_and_listed_newest_first(client):
     seed_device(client, "DEV-3")
     versions = [train(client, "DEV-3").json()["version"] for _ in range(3)]
     assert versions == [1, 2, 3]
@@ -67,7 +67,7 @@ def test_versions_are_1_2_3_and_listed_newest_first(client, fast):
     assert client.get("/v1/devices/DEV-3/models?cursor=zz", headers=ADMIN).status_code == 422
 
 
-def test_version_numbers_are_never_reused(client, fast, db_engine):
+def test_version_numbers_are_never_reused(client, db_engine):
     from sqlalchemy import delete
 
     from service.tables import ModelVersion
@@ -80,7 +80,7 @@ def test_version_numbers_are_never_reused(client, fast, db_engine):
     assert train(client, "DEV-4").json()["version"] == 3
 
 
-def test_activation(client, fast):
+def test_activation(client):
     seed_device(client, "DEV-5")
     assert train(client, "DEV-5").json()["version"] == 1
     second = train(client, "DEV-5", {"activate": False}).json()
@@ -109,7 +109,11 @@ def test_unknown_device_and_version_are_404(client):
         ({"run_ids": ["nope"]}, ["body", "run_ids", 0]),
         ({"validation_run_id": "nope"}, ["body", "validation_run_id"]),
         ({"axes": ["y"]}, ["body", "axes"]),
-        ({"params": {"features": ["temperature"]}}, ["body", "params", "features"]),
+        (
+            {"params": {"method": "paper", "features": ["temperature"]}},
+            ["body", "params", "features"],
+        ),
+        ({"params": {"features": ["temperature"]}}, None),
         ({"params": {"wavelet": "nope"}}, None),
         ({"params": {"alpha": 0.5}}, None),
         ({"params": {"level": 0}}, None),
@@ -118,6 +122,9 @@ def test_unknown_device_and_version_are_404(client):
         ({"params": {"mode": "medium"}}, None),
         ({"params": {"unknown": 1}}, None),
         ({"run_ids": []}, None),
+        ({"params": {"method": "offset"}}, None),
+        ({"params": {"method": "cubic"}}, ["body", "params", "method"]),
+        ({"params": {"method": "best"}}, None),
     ],
 )
 def test_bad_training_requests_are_422_and_write_nothing(client, row_counts, body, loc):
@@ -155,13 +162,15 @@ def test_validation_run_is_held_out(client):
     assert mv["metrics"]["axes"]["x"]["validation"]["rows"]
 
 
-def test_temperature_feature_with_runs_that_carry_it(client, fast):
+def test_temperature_feature_with_runs_that_carry_it(client):
     store_runs(client.app, "TEMP-1", sim_runs(temperature=True), temperature=True)
-    mv = train(client, "TEMP-1", {"params": {"features": ["t", "temperature"]}}).json()
+    mv = train(
+        client, "TEMP-1", {"params": {"method": "paper", "features": ["t", "temperature"]}}
+    ).json()
     assert mv["params"]["features"] == ["t", "temperature"]
 
 
-def test_scopes_and_serial_patterns(client, make_key, fast):
+def test_scopes_and_serial_patterns(client, make_key):
     seed_device(client, "LINE3-1")
     read_only = {"Authorization": f"Bearer {make_key(['read'])}"}
     assert train(client, "LINE3-1", headers=read_only).status_code == 403

@@ -5,10 +5,10 @@ from __future__ import annotations
 import threading
 
 from service.jobs import default_worker_id, run_worker
-from tests.service.s2_helpers import make_client, seed_device, train, wait_job
+from tests.service.helpers import make_client, seed_device, train, wait_job
 
 
-def test_a_separate_worker_trains_and_stops(settings, fast):
+def test_a_separate_worker_trains_and_stops(settings):
     worker_settings = settings.model_copy(update={"worker_poll_s": 0.05})
     with make_client(settings, in_process_worker=False) as c:
         assert c.app.state.worker_thread is None

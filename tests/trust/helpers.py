@@ -7,7 +7,7 @@ import time
 import httpx
 import numpy as np
 
-from tests.service.s2_helpers import run_body, sim_runs
+from tests.service.helpers import run_body, sim_runs
 from tests.trust.conftest import ADMIN
 
 

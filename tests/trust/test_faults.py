@@ -20,7 +20,7 @@ from sqlalchemy import create_engine, func, select
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from tests.service.s2_helpers import run_body, sim_runs
+from tests.service.helpers import run_body, sim_runs
 from tests.trust.conftest import ADMIN, wait_until
 from tests.trust.helpers import seed_runs, wait_job, ws_url
 

@@ -15,9 +15,8 @@ from starlette.websockets import WebSocketDisconnect
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from service import training
 from tests.conftest import drift_command
-from tests.service.s2_helpers import ADMIN, run_body, seed_device, sim_runs, stub_evaluation, train
+from tests.service.helpers import ADMIN, run_body, seed_device, sim_runs, train
 from tests.trust.conftest import OTHER, OWN, wait_until
 from tests.trust.helpers import ws_url
 
@@ -33,7 +32,6 @@ def bearer(token: str) -> dict[str, str]:
 @pytest.fixture
 def devices(client, monkeypatch):
     """OWN (LINE3-001) and OTHER (OTHER-001), each with 3 runs and a trained version 1."""
-    monkeypatch.setattr(training, "evaluate_model_version", stub_evaluation)
     info = {}
     for serial in (OWN, OTHER, "LINEX3-9"):
         run_ids = seed_device(client, serial, axes=("x", "y"))
@@ -304,7 +302,7 @@ def test_tokens_never_in_a_served_process_log(trained_server, tally):
 
 
 def test_rate_limit_per_key_429_with_retry_after(settings, make_key, tally):
-    from tests.service.s2_helpers import make_client
+    from tests.service.helpers import make_client
 
     with make_client(settings, rate_limit_per_min=60, rate_limit_burst=5) as limited:
         from service.db import session_scope
@@ -342,7 +340,7 @@ def test_rate_limit_per_key_429_with_retry_after(settings, make_key, tally):
 
 @pytest.mark.parametrize("origins", [[], ["https://ok.example"]])
 def test_cors_closed_unless_configured(settings, origins, tally):
-    from tests.service.s2_helpers import make_client
+    from tests.service.helpers import make_client
 
     with make_client(settings, cors_origins=origins) as c:
         for origin in ("https://evil.example", "https://ok.example", "null"):

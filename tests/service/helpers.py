@@ -1,4 +1,4 @@
-"""Helpers shared by the training / compensation / streaming tests (workstream S2)."""
+"""Helpers shared by the training, compensation and streaming tests."""
 
 from __future__ import annotations
 
@@ -77,11 +77,6 @@ def wait_job(client, job_id, timeout=30.0) -> dict:
         if job["status"] in ("succeeded", "failed") or time.monotonic() > deadline:
             return job
         time.sleep(0.05)
-
-
-def stub_evaluation(runs, params, axes, validation_run=None, **kwargs) -> dict:
-    """A cheap stand-in for models.evaluation.evaluate_model_version (speed)."""
-    return {"schema": "stub", "axes": {a: {"loro": None, "validation": None} for a in axes}}
 
 
 def make_client(settings, **overrides):
