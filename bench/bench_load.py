@@ -431,8 +431,9 @@ def _upload_devices(srv: Server, serials: list[str]) -> None:
     asyncio.run(go())
 
 
-def _train_all(srv: Server, serials: list[str]) -> dict:
-    """Queue one job per device at once; wait until every version is ready."""
+def _train_all(srv: Server, serials: list[str], request: dict | None = None) -> dict:
+    """Queue one job per device at once (training `request`); wait until every version
+    is ready."""
     headers = {"Authorization": f"Bearer {TOKEN}"}
 
     async def go() -> dict:
@@ -440,7 +441,7 @@ def _train_all(srv: Server, serials: list[str]) -> dict:
             c = _Retrying(raw)
             started = time.perf_counter()
             rs = await asyncio.gather(
-                *(c.post(f"/v1/devices/{s}/models", json={}) for s in serials)
+                *(c.post(f"/v1/devices/{s}/models", json=request or {}) for s in serials)
             )
             queued = time.perf_counter() - started
             jobs = {

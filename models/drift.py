@@ -11,7 +11,7 @@ import hashlib
 import io
 import json
 import zipfile
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -151,14 +151,18 @@ class DriftModel:
     def fit(
         self,
         runs: Sequence[Run],
-        engines: Mapping[str, AxisEngine] | None = None,
-        progress=None,
+        validation_run: Run | None = None,
+        evaluate: Callable[[str, AxisEngine], None] | None = None,
+        progress: Callable[[str, float], None] | None = None,
     ) -> DriftModel:
         """Fit each axis's candidate on the (denoised) drift of `runs`; returns self.
 
-        engines: per axis, an `AxisEngine` already built on exactly these runs with this
-        model's `selection_config()` (the evaluation's, so that nothing is done twice);
-        None builds them. progress: called with (stage, fraction).
+        Each axis's `models.selection.AxisEngine` denoises, searches and chooses once.
+        With `evaluate`, the engine also chooses inside every leave-one-run-out fold
+        (nested, and scores `validation_run`, never trained on) and is handed to
+        `evaluate(axis, engine)` before the next axis is built, so that one axis's
+        engine is in memory at a time (`models.evaluation.fit_and_evaluate`).
+        progress: called with (stage, fraction of the whole fit).
         """
         runs = list(runs)
         if not runs:
@@ -180,17 +184,24 @@ class DriftModel:
         self.threshold_, self.noise_sigma_ = {}, {}
         self.reference_mg_, self.anchor_offset_mg_ = {}, {}
         levels: list[int] = []
-        for axis in axes:
-            engine = engines[axis] if engines is not None else None
-            if engine is None:
-                engine = AxisEngine(runs, axis, config, nested=False, progress=progress)
+        for i, axis in enumerate(axes):
+
+            def per_axis(stage: str, fraction: float, i: int = i, axis: str = axis) -> None:
+                if progress is not None:
+                    progress(f"{stage} [{axis}]", (i + fraction) / len(axes))
+
+            nested = evaluate is not None
+            engine = AxisEngine(runs, axis, config, validation_run, nested, per_axis)
             self._fit_axis(axis, runs, engine)
-            for i, res in enumerate(engine.denoised[: len(runs)]):
+            for j, res in enumerate(engine.denoised[: len(runs)]):
                 if res is not None:
                     levels.append(int(res.level))
                     if res.note:
-                        self.notes_.append(f"run {runs[i].run_id or i}, axis {axis}: {res.note}")
+                        self.notes_.append(f"run {runs[j].run_id or j}, axis {axis}: {res.note}")
             self.notes_.extend(f"axis {axis}: {note}" for note in engine.notes)
+            if evaluate is not None:
+                evaluate(axis, engine)
+            del engine
         self.features_ = [f for f in FEATURES if any(f in v for v in self.axis_features_.values())]
         self.has_temperature_ = "temperature" in self.features_
         self.level_ = int(min(levels)) if levels else int(self.level)

@@ -10,11 +10,11 @@ Public API
 - `evaluate_engine(engine) -> dict`: one axis's tables from a nested
   `models.selection.AxisEngine`: leave-one-run-out (or blocked) folds, their medians and
   worst folds, the validation run's table, the choice served and the choice of every fold.
-- `evaluate_model_version(runs, params, axes, validation_run=None) -> dict` (JSON-safe):
-  the engines and their tables for a training request's params; `report(engines, params)`
-  does the same from engines already built (training shares them with the fit).
-- `quality_gate(metrics, served)`: whether the served choice is worse than raw on its own
-  leave-one-run-out median.
+- `fit_and_evaluate(model, runs, validation_run=None) -> dict` (JSON-safe): fits a
+  `DriftModel` and evaluates it from the same engines, one axis at a time;
+  `evaluate_model_version(runs, params, axes, validation_run=None)` for given params.
+- `quality_gate(axis_entry, served)`: whether the served candidate is worse than raw on its
+  own leave-one-run-out median.
 - `format_table(table)`: plain-text Table 1 (a LORO result prints its medians).
 
 Rows of a table (`name` is the stable key; `ROW_ORDER`)
@@ -47,11 +47,11 @@ __all__ = [
     "allan_deviation",
     "evaluate_engine",
     "evaluate_model_version",
+    "fit_and_evaluate",
     "format_table",
     "metrics",
     "quality_gate",
     "reductions",
-    "report",
     "row",
 ]
 
@@ -183,12 +183,7 @@ def _table(engine: AxisEngine, unit: int, level: int | None, auto: str) -> dict:
     extra: dict[str, dict] = {}
     series["grnn_only"] = u.raw - engine.predict_raw(unit, level)
     extra["grnn_only"] = {"sigma": _sigma(engine.sigma("paper", level))}
-    t_train = np.concatenate([engine.units[g].t for g in train])
-    if np.unique(t_train).shape[0] > LS_DEGREE:
-        d_train = np.concatenate([engine.units[g].raw for g in train])
-        poly = np.polynomial.Polynomial.fit(t_train, d_train, LS_DEGREE)
-        series["least_squares"] = u.raw - poly(u.t)
-        extra["least_squares"] = {"coefficients": [_f(c) for c in poly.convert().coef]}
+    series["least_squares"] = u.raw - engine.predict_least_squares(unit, level)
     for name in engine.rows:
         if name == "identity":
             continue
@@ -274,6 +269,7 @@ def evaluate_engine(engine: AxisEngine) -> dict:
     if len(engine.levels) > 1:
         folds, choices = [], []
         for k in range(engine.n):
+            engine.report("evaluating", 0.8 + 0.2 * k / engine.n)
             choice = engine.choose(k)
             choices.append({"fold": engine.units[k].name, "choice": choice.name, **choice.evidence})
             folds.append(_table(engine, k, k, choice.name))
@@ -289,22 +285,20 @@ def evaluate_engine(engine: AxisEngine) -> dict:
     return entry
 
 
-def quality_gate(axis_entry: Mapping, served: str | None = None) -> dict:
+def quality_gate(axis_entry: Mapping, served: str) -> dict:
     """Whether an axis's served model is worse than raw on its own leave-one-run-out.
 
-    The served model's per-fold figure is the "auto" row (the nested choice) for the
-    automatic method, the named candidate's row otherwise; "raw" is scored like every
-    other row, after the same output denoising (the wp_denoised row). Held back when its
-    median RMS exceeds raw's.
+    The served candidate's row (its σ chosen inside each fold) against raw scored like
+    every other row, after the same output denoising (the wp_denoised row, which is also
+    the identity candidate's): held back when its median RMS exceeds raw's.
     """
     loro = axis_entry.get("loro")
     if not loro:
         return {"passed": True, "reason": "no leave-one-run-out to judge by"}
-    name = served or "auto"
-    model = row(loro, name)
+    model = row(loro, "wp_denoised" if served == "identity" else served)
     raw = row(loro, "wp_denoised")
     if model is None or raw is None:
-        return {"passed": True, "reason": f"no {name} row to judge by"}
+        return {"passed": True, "reason": f"no {served} row to judge by"}
     passed = model["rms"] <= raw["rms"]
     verdict = "not worse than" if passed else "worse than"
     return {
@@ -312,7 +306,7 @@ def quality_gate(axis_entry: Mapping, served: str | None = None) -> dict:
         "model_rms_median_mg": model["rms"],
         "raw_rms_median_mg": raw["rms"],
         "reason": (
-            f"{name}: leave-one-run-out median RMS {model['rms']:.4g} mg, {verdict} raw "
+            f"{served}: leave-one-run-out median RMS {model['rms']:.4g} mg, {verdict} raw "
             f"({raw['rms']:.4g} mg)"
         ),
     }
@@ -337,34 +331,27 @@ def _jsonable(obj):
     return obj
 
 
-def build_engines(
+def axis_entry(engine: AxisEngine) -> dict:
+    """One axis's evaluation with its quality gate."""
+    entry = evaluate_engine(engine)
+    entry["gate"] = quality_gate(entry, entry["served"]["choice"])
+    return entry
+
+
+def fit_and_evaluate(
+    model,
     runs: Sequence,
-    config,
-    axes: Sequence[str],
     validation_run=None,
-    *,
-    nested: bool = True,
     progress: Callable[[str, float], None] | None = None,
-) -> dict[str, AxisEngine]:
-    """One engine per axis (progress: (stage, fraction over all axes))."""
-    engines = {}
-    for i, axis in enumerate(axes):
-
-        def per_axis(stage: str, fraction: float, i: int = i, axis: str = axis) -> None:
-            if progress is not None:
-                progress(f"{stage} [{axis}]", (i + fraction) / len(axes))
-
-        engines[axis] = AxisEngine(runs, axis, config, validation_run, nested, per_axis)
-    return engines
-
-
-def report(engines: Mapping[str, AxisEngine], params: Mapping | None = None) -> dict:
-    """The evaluation stored with a model version (JSON-serialisable)."""
-    axes = {}
-    for axis, engine in engines.items():
-        axes[axis] = entry = evaluate_engine(engine)
-        entry["gate"] = quality_gate(entry, engine.config.candidate)
-    return _jsonable({"schema": SCHEMA, "params": dict(params or {}), "axes": axes})
+) -> dict:
+    """Fit `model` (a `models.drift.DriftModel`) on `runs` and return its evaluation
+    (JSON-serialisable): each axis's engine serves both, one axis at a time."""
+    axes: dict[str, dict] = {}
+    runs = [r for r in runs if r is not validation_run]
+    model.fit(
+        runs, validation_run, lambda axis, engine: axes.update({axis: axis_entry(engine)}), progress
+    )
+    return _jsonable({"schema": SCHEMA, "params": model.get_params(), "axes": axes})
 
 
 def evaluate_model_version(
@@ -379,9 +366,7 @@ def evaluate_model_version(
     from models.drift import DriftModel
 
     kwargs = {k: v for k, v in dict(params or {}).items() if k != "axes"}
-    config = DriftModel(**kwargs).selection_config()
-    runs = [r for r in runs if r is not validation_run]
-    return report(build_engines(runs, config, axes, validation_run, progress=progress), params)
+    return fit_and_evaluate(DriftModel(**kwargs, axes=list(axes)), runs, validation_run, progress)
 
 
 # --------------------------------------------------------------------------- formatting

@@ -47,6 +47,7 @@ a held-out denominator is too small for the FFT's rounding are recomputed exactl
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Iterable, Sequence
 from typing import Any
@@ -256,31 +257,46 @@ class LatticeCV:
         m = int(np.prod(self.shape))
         idx = _cell_indices(xs, self.x0, self.steps, np.asarray(self.shape))
         flat = np.ravel_multi_index(tuple(idx.T), self.shape) if d > 1 else idx[:, 0]
-        self.y_mean = float(y.mean())
-        yc = y - self.y_mean  # prediction is shift-invariant; centring reduces FFT error
+        del idx
         key = groups * m + flat
-        a = np.bincount(key, weights=yc, minlength=self.n_groups * m).reshape(self.n_groups, m)
+        self._key = key.astype(np.int32) if self.n_groups * m < 2**31 else key
+        self._groups = groups.astype(np.int32)  # small: a job holds millions of samples
         b = np.bincount(key, minlength=self.n_groups * m).reshape(self.n_groups, m)
-        b = b.astype(np.float64)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            mean = np.where(b > 0, a / b, 0.0)
-        resid = yc - mean.reshape(-1)[key]
-        self.ss_within = np.bincount(groups, weights=resid * resid, minlength=self.n_groups)
+        self.b = b.astype(np.float64)
         self.count = np.bincount(groups, minlength=self.n_groups).astype(np.float64)
-        self.a, self.b = a, b
-        self.occ = [np.flatnonzero(b[g] > 0) for g in range(self.n_groups)]
-        self.b_occ = [b[g, o] for g, o in enumerate(self.occ)]
-        self.mean_occ = [mean[g, o] for g, o in enumerate(self.occ)]
+        self.occ = [np.flatnonzero(self.b[g] > 0) for g in range(self.n_groups)]
+        self._take = [slice(None) if o.shape[0] == m else o for o in self.occ]
+        self.b_occ = [self.b[g, o] for g, o in enumerate(self.occ)]
         # each sample's position among its group's occupied cells (to map predictions)
-        self._sample_cell = np.empty(n, dtype=np.int64)
-        self._members = [np.flatnonzero(groups == g) for g in range(self.n_groups)]
+        self._sample_cell = np.empty(n, dtype=np.int32)
+        self._members = [np.flatnonzero(groups == g).astype(np.int32) for g in range(self.n_groups)]
         for g, rows in enumerate(self._members):
             self._sample_cell[rows] = np.searchsorted(self.occ[g], flat[rows])
         self.pad = padded_shape(self.shape)
-        grid = (self.n_groups, *self.shape)
-        self._fa = spectra(a.reshape(grid), self.pad)
-        self._fb = spectra(b.reshape(grid), self.pad)
-        self._cached: tuple | None = None
+        self._fb = spectra(self.b.reshape(self.n_groups, *self.shape), self.pad)
+        self._set_targets(y)
+
+    def _set_targets(self, y: np.ndarray) -> None:
+        """The per-group Σ y lattices of targets `y` and their spectra."""
+        y = np.asarray(y, dtype=np.float64)
+        m = self.b.shape[1]
+        self.y_mean = float(y.mean())
+        yc = y - self.y_mean  # prediction is shift-invariant; centring reduces FFT error
+        a = np.bincount(self._key, weights=yc, minlength=self.n_groups * m)
+        self.a = a.reshape(self.n_groups, m)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = np.where(self.b > 0, self.a / self.b, 0.0)
+        resid = yc - mean.reshape(-1)[self._key]
+        self.ss_within = np.bincount(self._groups, weights=resid * resid, minlength=self.n_groups)
+        self.mean_occ = [mean[g, o] for g, o in enumerate(self.occ)]
+        self._fa = spectra(self.a.reshape(self.n_groups, *self.shape), self.pad)
+        self._cached = None
+
+    def retarget(self, y: np.ndarray) -> LatticeCV:
+        """The same lattice and groups with other targets (one pass over the samples)."""
+        other = copy.copy(self)
+        other._set_targets(y)
+        return other
 
     # ------------------------------------------------------------- sums
 
@@ -300,29 +316,51 @@ class LatticeCV:
         out = {held_out, *excluded}
         return [g for g in range(self.n_groups) if g not in out]
 
-    def _held_out_sums(
-        self, sigma, held_out: int, excluded: Sequence[int], shifts: np.ndarray | None
-    ) -> np.ndarray:
-        """ŷ (centred, in the shifted target's units) at the held-out group's occupied
-        cells, from the groups not held out or excluded: the all-groups sums minus those
-        of the groups left out."""
+    def _training_sums(
+        self, sigma, excluded: Sequence[int], shifts: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Numerator and denominator at every cell from every group but `excluded` (the
+        all-groups sums minus theirs), with the groups' targets shifted by `shifts`."""
         ca, cb, ta, tb = self._convolved(sigma)
-        left_out = [held_out, *excluded]
-        occ = self.occ[held_out]
-        rows = np.ix_(left_out, occ)
-        cb_out = cb[rows]
-        num = ta[occ] - ca[rows].sum(axis=0)
-        den = tb[occ] - cb_out.sum(axis=0)
+        excluded = list(excluded)
+        num = ta - ca[excluded].sum(axis=0)
+        den = tb - cb[excluded].sum(axis=0)
         if shifts is not None:
             shifted = np.asarray(shifts, dtype=np.float64)
-            num -= shifted @ cb[:, occ] - shifted[left_out] @ cb_out
+            num -= shifted @ cb - shifted[excluded] @ cb[excluded]
+        return num, den
+
+    def _held_out_sums(
+        self,
+        sigma,
+        held_out: int,
+        excluded: Sequence[int],
+        shifts: np.ndarray | None,
+        sums: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> np.ndarray:
+        """ŷ (centred, in the shifted target's units) at the held-out group's occupied
+        cells, from the groups not held out or excluded. `sums`: `_training_sums` of
+        `excluded`, when the caller has them."""
+        ca, cb, _, _ = self._convolved(sigma)
+        if sums is None:
+            sums = self._training_sums(sigma, excluded, shifts)
+        num_all, den_all = sums
+        occ = self.occ[held_out]
+        take = self._take[held_out]  # a slice (no gather) when every cell is occupied
+        cb_g = cb[held_out, take]
+        # in place: these arrays span the whole lattice, and a fold is scored many times
+        num = np.subtract(num_all[take], ca[held_out, take])
+        den = np.subtract(den_all[take], cb_g)
+        if shifts is not None:
+            num += float(shifts[held_out]) * cb_g
         tau = _FFT_DEN_RTOL * float(self.count[self._training(held_out, excluded)].sum())
         bad = den < tau
+        if not bad.any():
+            return np.divide(num, den, out=num)
         pred = np.empty(occ.shape[0])
         good = ~bad
         pred[good] = num[good] / den[good]
-        if bad.any():
-            pred[bad] = self._direct(sigma, occ[bad], self._training(held_out, excluded), shifts)
+        pred[bad] = self._direct(sigma, occ[bad], self._training(held_out, excluded), shifts)
         return pred
 
     def _positions(self, cells: np.ndarray) -> np.ndarray:
@@ -352,15 +390,19 @@ class LatticeCV:
         """RMS of each group's held-out residuals (n_groups,), each trained on every group
         but itself and `excluded`; NaN for the excluded groups."""
         out = np.full(self.n_groups, np.nan)
+        sums = self._training_sums(sigma, excluded, shifts)
         for g in range(self.n_groups):
             if g in excluded:
                 continue
             if not self._training(g, excluded):
                 raise ValueError("no group left to train on")
-            target = self.mean_occ[g] - (0.0 if shifts is None else shifts[g])
-            r = target - self._held_out_sums(sigma, g, excluded, shifts)
+            r = self._held_out_sums(sigma, g, excluded, shifts, sums)
+            np.subtract(self.mean_occ[g], r, out=r)  # residuals, in place
+            if shifts is not None:
+                r -= shifts[g]
+            r *= r
             out[g] = math.sqrt(
-                (float(np.dot(self.b_occ[g], r * r)) + self.ss_within[g]) / self.count[g]
+                (float(np.dot(self.b_occ[g], r)) + self.ss_within[g]) / self.count[g]
             )
         return out
 

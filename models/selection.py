@@ -294,7 +294,7 @@ class AxisEngine:
         all_runs = self.runs + ([validation] if validation is not None else [])
         denoised = []
         for i, run in enumerate(all_runs):
-            self._report("denoising", i / len(all_runs))
+            self.report("denoising", 0.1 * i / len(all_runs))
             raw = run.drift(axis)
             res = wp_denoise(raw, **cfg.denoiser) if cfg.denoise else None
             self.denoised.append(res)
@@ -378,7 +378,9 @@ class AxisEngine:
             raise ValueError(f"candidate {cfg.candidate!r} cannot be fitted on these runs")
         return rows, eligible
 
-    def _report(self, stage: str, fraction: float) -> None:
+    def report(self, stage: str, fraction: float) -> None:
+        """Tell the progress callback how far this axis is (0 … 1): denoising to 0.1, the
+        σ searches to 0.8, the evaluation's tables (`models.evaluation`) the rest."""
         if self._progress is not None:
             self._progress(stage, min(1.0, max(0.0, fraction)))
 
@@ -427,6 +429,7 @@ class AxisEngine:
         (absolute and anchored targets), in one pass over the grid."""
         self._cv: dict[tuple, LatticeCV] = {}
         self._cv_raw: LatticeCV | None = None
+        self._ls_sums: CubicSums | None = None
         self._grid: dict[tuple, np.ndarray] = {}
         self._curves: dict[tuple, dict] = {}
         self._sigma: dict[tuple, dict] = {}
@@ -451,9 +454,8 @@ class AxisEngine:
                 for lv in self.levels
             }
             for i, sigma in enumerate(grid):
-                self._report(
-                    f"σ search ({', '.join(features)})", (s_i + i / grid.shape[0]) / len(sets)
-                )
+                done = (s_i + i / grid.shape[0]) / len(sets)
+                self.report(f"σ search ({', '.join(features)})", 0.1 + 0.7 * done)
                 for v in variants:
                     shifts = self._shifts(v)
                     for lv in self.levels:
@@ -552,16 +554,21 @@ class AxisEngine:
             self.sigma(name, level), unit, excluded, self._shifts(c.anchored)
         )
 
+    def predict_least_squares(self, unit: int, level: int | None) -> np.ndarray:
+        """A cubic of the raw drift against t, fitted on the training units of `level`
+        and extrapolated as a polynomial (the evaluation's "least squares" row)."""
+        if self._ls_sums is None:
+            self._ls_sums = CubicSums([u.t for u in self.units], [u.raw for u in self.units])
+        cubic = self._ls_sums.fit(self.train_units(level))
+        t = self.units[unit].t
+        return np.zeros(t.shape) if cubic is None else cubic.predict(t, clip=False)
+
     def predict_raw(self, unit: int, level: int | None) -> np.ndarray:
         """The paper's GRNN (its σ at `level`) trained on the raw drift instead of the
         denoised one, predicted at `unit` (the evaluation's "GRNN only" row)."""
         features = ("t",)
         if self._cv_raw is None:
-            cv = self._cv[features]
-            xs = np.concatenate([self.design(i, features) for i in range(len(self.units))])
-            y = np.concatenate([u.raw for u in self.units])
-            groups = np.concatenate([np.full(len(u.t), i) for i, u in enumerate(self.units)])
-            self._cv_raw = LatticeCV(xs, y, groups, len(self.units), cv.steps)
+            self._cv_raw = self._cv[features].retarget(np.concatenate([u.raw for u in self.units]))
         excluded = [g for g in self._excluded(level) if g != unit]
         return self._cv_raw.predict_group(self.sigma("paper", level), unit, excluded)
 

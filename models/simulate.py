@@ -2,8 +2,8 @@
 
 Per axis and run, in mg:
 
-    y(t) = ref + b0_run + A_run (1 − e^(−t/τ_w,run)) + c_T (T(t) − T₀)
-           + b_GM(t) + b_RW(t) + w(t) + spikes,
+    y(t) = ref + b0_run + A_run (1 − e^(−t/τ_w,run)) + c_T (T_e(t) − T₀) + c_2 (T_e(t) − T₀)²
+           + h·tanh(Ṫ_e / r_h) + b_GM(t) + b_RW(t) + w(t) + spikes,
 
 quantised to multiples of 1000 / lsb_per_g mg (one LSB). t is seconds since power-on.
 
@@ -14,8 +14,15 @@ quantised to multiples of 1000 / lsb_per_g mg (one LSB). t is seconds since powe
   around the defaults; overrides are applied afterwards and exactly.
 - Per run: a fresh turn-on offset b0_run = b₀ + N(0, σ_b₀), warm-up amplitude
   A_run = A·(1 + A_jitter·N(0, 1)), time constant τ_w,run = τ_w·exp(tau_jitter·N(0, 1)),
-  a temperature profile T(t) = T₀,run + ΔT (1 − e^(−t/τ_T)) + noise, quantised to
-  `temp_step_c` like a sensor, and fresh noise (white, Gauss–Markov, random walk, spikes).
+  a temperature profile T(t) = T₀,run + ΔT (1 − e^(−t/τ_T)) + C·sin(2πt/P + φ_run) + noise,
+  quantised to `temp_step_c` like a sensor, and fresh noise (white, Gauss–Markov, random
+  walk, spikes).
+- Thermal drift beyond the linear term (all off by default): an ambient cycle of amplitude C
+  (`temp_cycle_c`) and period P; a quadratic c_2; a sensing element whose temperature T_e
+  lags the temperature sensor's by a first-order τ (`temp_lag_s`; with no lag T_e is the
+  sensor's reading), and a hysteresis of half-width h that follows the sign of its rate
+  of change (`temp_hysteresis_mg`, open at |Ṫ_e| ≈ r_h): the same temperature is met
+  at different offsets warming and cooling, which no function of T alone can follow.
   `sigma_b0_mg` large makes the turn-on offset not repeat; `A_jitter` / `tau_jitter`
   make the warm-up shape vary per run (the cases where anchoring helps or hurts).
 - `simulate_runs(...) -> list[Run]` (deterministic for a seed); with
@@ -62,6 +69,12 @@ class DeviceSpec:
     tau_t_s: float = 300.0  # self-heating time constant
     temp_noise_c: float = 0.02  # white noise of the temperature sensor
     temp_step_c: float = 0.0625  # temperature sensor resolution (0: not quantised)
+    temp_cycle_c: float = 0.0  # C: amplitude of an ambient temperature cycle
+    temp_cycle_s: float = 86400.0  # P: its period
+    temp_quad_mg_per_c2: float = 0.0  # c_2: quadratic thermal coefficient
+    temp_lag_s: float = 0.0  # τ of the sensing element behind the temperature sensor
+    temp_hysteresis_mg: float = 0.0  # h: half-width of the thermal hysteresis
+    temp_hysteresis_rate_c_per_s: float = 2e-4  # r_h: |dT_e/dt| at which it is 76 % open
     gm_sigma_mg: float = 0.1  # first-order Gauss–Markov bias, stationary std
     gm_tau_s: float = 100.0  # ... and its correlation time
     rw_mg_per_sqrt_s: float = 0.02  # bias random walk
@@ -126,10 +139,11 @@ def true_drift(
     warmup_mg: float | None = None,
     tau_w_s: float | None = None,
 ) -> np.ndarray:
-    """Noise-free drift (mg): b₀ + A (1 − e^(−t/τ_w)) + c_T (T − T₀).
+    """Noise-free drift (mg): b₀ + A (1 − e^(−t/τ_w)) + c_T (T − T₀) + c_2 (T − T₀)² +
+    h·tanh(Ṫ / r_h), with T the sensing element's temperature.
 
     b0_mg / warmup_mg / tau_w_s default to the spec's (device mean); pass a run's own
-    values (from `SimulatedTruth`) for that run's truth. Temperature None: no T term.
+    values (from `SimulatedTruth`) for that run's truth. Temperature None: no T terms.
     """
     t = np.asarray(t_s, dtype=np.float64)
     b0 = spec.b0_mg if b0_mg is None else float(b0_mg)
@@ -137,17 +151,42 @@ def true_drift(
     tau = spec.tau_w_s if tau_w_s is None else float(tau_w_s)
     out = b0 + a * (1.0 - np.exp(-t / tau))
     if temperature_c is not None:
-        out = out + spec.temp_coeff_mg_per_c * (np.asarray(temperature_c, float) - spec.temp0_c)
+        d = np.asarray(temperature_c, float) - spec.temp0_c
+        out = out + spec.temp_coeff_mg_per_c * d
+        if spec.temp_quad_mg_per_c2:
+            out = out + spec.temp_quad_mg_per_c2 * d * d
+        if spec.temp_hysteresis_mg and len(t) > 1:
+            rate = np.gradient(np.asarray(temperature_c, float), t)
+            out = out + spec.temp_hysteresis_mg * np.tanh(rate / spec.temp_hysteresis_rate_c_per_s)
     return out
 
 
-def _temperature(spec: DeviceSpec, t: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+def _temperature(
+    spec: DeviceSpec, t: np.ndarray, rng: np.random.Generator, phase_rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """(the temperature sensor's reading, the sensing element's temperature)."""
     t0c = spec.temp0_c + spec.temp0_jitter_c * rng.standard_normal()
-    temp = t0c + spec.temp_rise_c * (1.0 - np.exp(-t / spec.tau_t_s))
-    temp = temp + spec.temp_noise_c * rng.standard_normal(len(t))
+    clean = t0c + spec.temp_rise_c * (1.0 - np.exp(-t / spec.tau_t_s))
+    if spec.temp_cycle_c:
+        phase = phase_rng.uniform(0.0, 2.0 * np.pi)
+        clean = clean + spec.temp_cycle_c * np.sin(2.0 * np.pi * t / spec.temp_cycle_s + phase)
+    temp = clean + spec.temp_noise_c * rng.standard_normal(len(t))
     if spec.temp_step_c > 0:
         temp = np.round(temp / spec.temp_step_c) * spec.temp_step_c
-    return temp
+    if spec.temp_lag_s <= 0:
+        return temp, temp
+    # first-order lag of the noise-free profile, exact for any sample spacing
+    alpha = 1.0 - np.exp(-np.diff(t, prepend=t[0]) / spec.temp_lag_s)
+    element = np.empty_like(clean)
+    element[0] = clean[0]
+    if np.allclose(alpha[1:], alpha[1]):
+        element[1:] = lfilter(
+            [alpha[1]], [1.0, alpha[1] - 1.0], clean[1:], zi=[(1 - alpha[1]) * clean[0]]
+        )[0]
+    else:
+        for k in range(1, len(t)):
+            element[k] = element[k - 1] + alpha[k] * (clean[k] - element[k - 1])
+    return temp, element
 
 
 def _noise(spec: DeviceSpec, t: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -196,7 +235,12 @@ def simulate_run(
         raise ValueError("at least one axis")
     rid = run_id if run_id is not None else f"sim-{seed}-{run_index}"
     first = specs[axes[0]]
-    temp = _temperature(first, t, np.random.default_rng([int(seed), 29, int(run_index)]))
+    temp, element = _temperature(
+        first,
+        t,
+        np.random.default_rng([int(seed), 29, int(run_index)]),
+        np.random.default_rng([int(seed), 31, int(run_index)]),
+    )
     values, truth, b0s, amps, taus = {}, {}, {}, {}, {}
     for i, axis in enumerate(axes):
         spec = specs[axis]
@@ -205,7 +249,7 @@ def simulate_run(
         b0 = spec.b0_mg + spec.sigma_b0_mg * z[0]
         amp = spec.warmup_mg * (1.0 + spec.A_jitter * z[1])
         tau = spec.tau_w_s * float(np.exp(spec.tau_jitter * z[2]))
-        g = true_drift(spec, t, temp, b0_mg=b0, warmup_mg=amp, tau_w_s=tau)
+        g = true_drift(spec, t, element, b0_mg=b0, warmup_mg=amp, tau_w_s=tau)
         y = spec.reference_mg + g + _noise(spec, t, rng)
         values[axis] = quantise(y, spec.lsb_per_g)
         truth[axis], b0s[axis], amps[axis], taus[axis] = g, float(b0), float(amp), float(tau)

@@ -7,7 +7,8 @@ least squares on every training sample, exactly `numpy.polyfit(Δ, drift, 3)`.
 
 `CubicSums` holds the normal-equation sums per run, so that the fit on any subset of the
 runs is the sum of theirs: the leave-one-run-out folds of the automatic selection need a
-cubic for each subset, and this makes each of them a 4×4 solve.
+cubic for each subset, and this makes each of them a 4×4 solve. (It fits a cubic in any one
+input: the evaluation's least-squares row is the same fit against time.)
 """
 
 from __future__ import annotations
@@ -31,9 +32,11 @@ class CubicInTemperature:
     t_min: float
     t_max: float
 
-    def predict(self, temperature_c) -> np.ndarray:
-        delta = np.clip(np.asarray(temperature_c, dtype=np.float64), self.t_min, self.t_max)
-        delta = delta - self.t_ref
+    def predict(self, temperature_c, clip: bool = True) -> np.ndarray:
+        """The cubic at `temperature_c`, held at its ends beyond the training range
+        (`clip=False`: the plain polynomial, as the evaluation's least-squares row in t)."""
+        x = np.asarray(temperature_c, dtype=np.float64)
+        delta = (np.clip(x, self.t_min, self.t_max) if clip else x) - self.t_ref
         c0, c1, c2, c3 = self.coef
         return c0 + delta * (c1 + delta * (c2 + delta * c3))
 

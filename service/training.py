@@ -27,7 +27,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
 from models.drift import DriftModel, Run
-from models.evaluation import build_engines, report
+from models.evaluation import fit_and_evaluate as evaluate_fit
 from service.db import session_scope
 from service.errors import ProblemError
 from service.ingest import to_engine_run
@@ -243,11 +243,8 @@ def fit_and_evaluate(
     """Choose, fit and evaluate (ALGORITHM.md §7, §9): one engine per axis serves both the
     fit and the nested evaluation, so every run is denoised and searched once."""
     model = DriftModel(**inp.params, axes=inp.axes)
-    engines = build_engines(
-        inp.runs, model.selection_config(), inp.axes, inp.validation, progress=progress
-    )
-    model.fit(inp.runs, engines=engines)
-    metrics = report(engines, inp.params)
+    metrics = evaluate_fit(model, inp.runs, inp.validation, progress)
+    metrics["params"] = dict(inp.params)
     summary = model.summary()
     params = dict(inp.params)
     params.update({k: v for k, v in summary.items() if k != "params"})

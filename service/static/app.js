@@ -60,7 +60,9 @@
     return v === null || v === undefined || !Number.isFinite(v) ? "—" : v.toFixed(digits);
   }
 
+  /** σ for display: one number, or one per feature ([s, °C]) as "a, b". */
   function fmtSig(v, digits = 4) {
+    if (Array.isArray(v)) return v.map((x) => fmtSig(x, digits)).join(", ");
     return v === null || v === undefined || !Number.isFinite(v) ? "—" : Number(v.toPrecision(digits)).toString();
   }
 
@@ -462,7 +464,7 @@
   }
 
   function paramsSummary(p) {
-    const keys = ["wavelet", "level", "level_used", "alpha", "mode", "best_basis", "threshold", "sigma", "features", "anchor_s"];
+    const keys = ["method", "wavelet", "level", "level_used", "alpha", "mode", "best_basis", "threshold", "sigma", "features", "anchor_s"];
     return keys.filter((k) => k in p).map((k) => `${k}=${Array.isArray(p[k]) ? p[k].join("+") : p[k]}`).join(", ");
   }
 
@@ -475,10 +477,14 @@
     }
     for (const m of state.models) {
       const sig = m.params.sigma_per_axis || {};
+      const choice = m.params.choice_per_axis || {};
+      const held = m.gate && m.gate.passed === false;
       tb.append(h("tr", { dataset: { version: m.version }, class: state.evalVersion === m.version ? "selected" : "" },
-        h("th", { scope: "row" }, `v${m.version} `, m.active ? h("span", { class: "badge active" }, "active") : null),
+        h("th", { scope: "row" }, `v${m.version} `, m.active ? h("span", { class: "badge active" }, "active") : null,
+          held ? h("span", { class: "badge held", title: m.gate.reason }, "held back") : null),
         h("td", {}, h("span", { class: "badge" }, m.status)),
-        h("td", {}, Object.keys(sig).length ? Object.entries(sig).map(([a, v]) => h("div", {}, h("code", {}, a), ` ${fmtSig(v)}`)) : "—"),
+        h("td", { class: "models-per-axis" }, Object.keys(sig).length ? Object.keys(sig).map((a) => h("div", {}, h("code", {}, a),
+          ` ${LABELS[choice[a]] || choice[a] || "paper"}`, sig[a] != null ? h("span", { class: "desc" }, `σ ${fmtSig(sig[a])}`) : null)) : "—"),
         h("td", { class: "params" }, paramsSummary(m.params)),
         h("td", { title: m.training_runs.map((r) => r.id).join(", ") },
           `${m.training_runs.length} run${m.training_runs.length === 1 ? "" : "s"}`,
@@ -491,8 +497,8 @@
           }, "Evaluation"),
           canWrite && !m.active ? h("button", {
             type: "button", class: "activate", "aria-label": `Activate version ${m.version}`,
-            onclick: () => activate(m.version),
-          }, "Activate") : null,
+            onclick: () => activate(m.version, held ? m.gate.reason : null),
+          }, held ? "Activate anyway" : "Activate") : null,
         ),
       ));
     }
@@ -506,10 +512,11 @@
     denied.textContent = can ? "" : "This key has no 'models:write' scope: it can look at versions but not train or activate them.";
   }
 
-  async function activate(version) {
+  async function activate(version, heldBecause) {
     clearError();
+    if (heldBecause && !window.confirm(`Version ${version} was held back by the quality gate (${heldBecause}). Activate it anyway?`)) return;
     try {
-      await api(`${devPath(state.serial)}/models/${version}/activate`, { method: "POST" });
+      await api(`${devPath(state.serial)}/models/${version}/activate`, { method: "POST", query: heldBecause ? { force: "true" } : undefined });
     } catch (e) {
       showError(e, `Activate v${version}`);
       return;
@@ -536,19 +543,26 @@
       const { status: code, data } = await apiRaw(`${devPath(serial)}/models`, { method: "POST", body });
       let job = code === 201 ? null : data.job;
       let version = code === 201 ? data.version : null;
+      const bar = $("job-progress");
       while (job && job.status !== "succeeded" && job.status !== "failed") {
-        status.textContent = `Job ${job.id.slice(0, 8)}: ${job.status}…`;
+        const p = job.progress;
+        status.textContent = `Job ${job.id.slice(0, 8)}: ${job.status}` + (p ? ` — ${p.stage}, ${Math.round(100 * p.fraction)} %` : "…");
+        bar.hidden = !p;
+        if (p) bar.value = p.fraction;
         await new Promise((r) => setTimeout(r, 500));
         job = await api(`/v1/jobs/${enc(job.id)}`);
         state.job = job;
       }
+      bar.hidden = true;
       if (job && job.status === "failed") {
         status.textContent = `Job ${job.id.slice(0, 8)} failed.`;
         showError(new ApiError(0, "Training failed", job.error || "no reason given"));
         return;
       }
       if (job) version = job.model_version;
-      status.textContent = `Version ${version} is ready` + (body.activate ? " and active." : " (not activated).");
+      const gate = job ? job.gate : data.gate;
+      if (gate && gate.passed === false) status.textContent = `Version ${version} is ready but held back: ${gate.reason}`;
+      else status.textContent = `Version ${version} is ready` + (body.activate ? " and active." : " (not activated).");
       if (state.serial === serial) {
         await loadModels();
         await refreshDevice();
@@ -580,6 +594,7 @@
     }
     fillEvalViews();
     renderEvaluation();
+    renderWhy();
     loadSigmaCurve();
   }
 
@@ -638,11 +653,13 @@
   const LABELS = {
     raw: "raw", wp_denoised: "WP denoised only", grnn_only: "GRNN only", least_squares: "least squares (deg. 3)",
     paper: "paper (BM-WP + GRNN)", paper_no_output_denoise: "paper, no output denoise",
-    offset_only_anchor: "offset-only anchor", anchored: "anchored (ours)", temperature: "temperature (t, T)",
-    temperature_only: "temperature only",
+    identity: "identity (none)", offset_only_anchor: "offset-only anchor", anchored: "anchored GRNN on t",
+    cubic_temperature: "cubic in T (PX4)", anchored_cubic_temperature: "anchored cubic in T",
+    temperature_only: "GRNN on T", anchored_temperature_only: "anchored GRNN on T",
+    temperature: "GRNN on (t, T)", anchored_temperature: "anchored GRNN on (t, T)", auto: "auto (nested choice)",
   };
   const METRIC_COLS = [
-    ["max_abs", 3], ["mean", 3], ["std", 3], ["max_reduction_pct", 1], ["mean_reduction_pct", 1], ["std_reduction_pct", 1],
+    ["max_abs", 3], ["mean", 3], ["std", 3], ["rms", 3], ["std_reduction_pct", 1], ["rms_reduction_pct", 1],
   ];
 
   function renderEvaluation() {
@@ -653,9 +670,9 @@
     tb.textContent = "";
     for (const r of rows) {
       const adev = r.allan_adev_mg || {};
-      tb.append(h("tr", { dataset: { row: r.name }, class: r.name === "paper" ? "row-paper" : "" },
+      tb.append(h("tr", { dataset: { row: r.name }, class: r.name === "auto" ? "row-paper" : "" },
         h("th", { scope: "row", title: r.description || "" }, LABELS[r.name] || r.name,
-          h("span", { class: "desc" }, r.name + (r.sigma ? ` · σ ${fmtSig(r.sigma)}` : ""))),
+          h("span", { class: "desc" }, r.name + (r.choice ? ` → ${r.choice}` : "") + (r.sigma ? ` · σ ${fmtSig(r.sigma)}` : ""))),
         ...METRIC_COLS.map(([k, d]) => h("td", { class: "num", dataset: { key: k, value: r[k] ?? "" } }, fmt(r[k], d))),
         ...["1", "10", "100"].map((tau) => h("td", { class: "num", dataset: { key: `adev_${tau}` } }, fmt(adev[tau], 3))),
       ));
@@ -666,9 +683,44 @@
     drawBars($("eval-bars"), rows);
   }
 
+  /** The "why this model" panel: the choice served on the axis, every candidate's
+   *  cross-validated errors, the choice of each fold and the quality gate. */
+  function renderWhy() {
+    const { entry, axis } = evalEntry();
+    const box = $("why");
+    box.textContent = "";
+    if (!entry || !entry.served) { box.append(h("p", { class: "note" }, "No choice stored for this axis.")); return; }
+    const s = entry.served;
+    box.append(h("p", { id: "why-choice" }, `Axis ${axis} serves `, h("strong", {}, LABELS[s.choice] || s.choice),
+      s.sigma != null ? ` (σ ${fmtSig(s.sigma)})` : "", ` — ${s.reason}.`));
+    if (entry.gate) {
+      box.append(h("p", { class: entry.gate.passed ? "note" : "note held" },
+        `Quality gate: ${entry.gate.passed ? "passed" : "held back"} — ${entry.gate.reason}.`));
+    }
+    const rows = s.candidates || {};
+    if (Object.keys(rows).length) {
+      const table = h("table", { id: "why-table", class: "eval" },
+        h("caption", {}, `Candidates on axis ${axis}, simplest first: leave-one-run-out error on the training runs (mg)`),
+        h("thead", {}, h("tr", {},
+          h("th", { scope: "col" }, "Candidate"), h("th", { scope: "col", class: "num" }, "mean error"),
+          h("th", { scope: "col", class: "num" }, "excess over best"), h("th", { scope: "col", class: "num" }, "± SE"),
+          h("th", { scope: "col" }, "within 1 SE"), h("th", { scope: "col" }, "σ"))),
+        h("tbody", {}, ...Object.entries(rows).map(([name, r]) => h("tr", { dataset: { candidate: name }, class: name === s.choice ? "row-paper" : "" },
+          h("th", { scope: "row", title: name }, LABELS[name] || name),
+          h("td", { class: "num" }, fmt(r.mean_error_mg, 3)), h("td", { class: "num" }, fmt(r.excess_over_best_mg, 3)),
+          h("td", { class: "num" }, fmt(r.excess_se_mg, 3)), h("td", {}, r.within_one_se ? "yes" : "no"),
+          h("td", {}, r.sigma == null ? "—" : fmtSig(r.sigma))))));
+      box.append(h("div", { class: "table-wrap" }, table));
+    }
+    if (entry.loro && entry.loro.choices) {
+      box.append(h("p", { class: "note" }, "Chosen inside each leave-one-run-out fold, on that fold's training runs alone: " +
+        entry.loro.choices.map((c) => `${runName(c.fold)} → ${LABELS[c.choice] || c.choice}`).join("; ") + "."));
+    }
+  }
+
   /** Grouped horizontal bars: per method, the max / mean / std reductions (%) against raw. */
   function drawBars(canvas, rows) {
-    const keys = [["max_reduction_pct", "max", COLORS.max], ["mean_reduction_pct", "mean", COLORS.mean], ["std_reduction_pct", "std", COLORS.std]];
+    const keys = [["rms_reduction_pct", "RMS", COLORS.max], ["mean_reduction_pct", "mean", COLORS.mean], ["std_reduction_pct", "std", COLORS.std]];
     const bh = 9, gap = 10, top = 26, bottom = 24;
     const left = Math.min(200, Math.max(120, canvas.parentElement.clientWidth * 0.22));
     const width = Math.max(300, canvas.parentElement.clientWidth - 4);
@@ -707,7 +759,7 @@
     rows.forEach((r, i) => {
       const y0 = top + i * (keys.length * bh + gap);
       ctx.fillStyle = "#1b1f24"; ctx.textAlign = "right";
-      ctx.font = r.name === "paper" ? "bold 12px system-ui, sans-serif" : "12px system-ui, sans-serif";
+      ctx.font = r.name === "auto" ? "bold 12px system-ui, sans-serif" : "12px system-ui, sans-serif";
       ctx.fillText(LABELS[r.name] || r.name, left - 8, y0 + (keys.length * bh) / 2);
       ctx.font = "9px system-ui, sans-serif";
       keys.forEach(([k, , color], j) => {
@@ -758,17 +810,20 @@
     const c = data && data.axes[axis];
     if (!c) { note.textContent = "No σ curve for this axis."; return; }
     if (!c.searched) {
-      note.textContent = `σ was given (${fmtSig(c.sigma_chosen)}), not searched: no curve.`;
+      note.textContent = c.sigma_chosen != null && c.features.length === 1
+        ? `Axis ${axis} serves ${LABELS[c.choice] || c.choice}; σ was given (${fmtSig(c.sigma_chosen)}), not searched: no curve.`
+        : `Axis ${axis} serves ${LABELS[c.choice] || c.choice}: no σ curve over one feature to show.`;
       return;
     }
-    note.textContent = `Axis ${axis}: σ chosen ${fmtSig(c.sigma_chosen)} (red line), from ${c.sigma.length} evaluated σ ` +
-      `(features ${data.features.join(", ")}; σ in scaled feature units: s, °C). Stored in the version's artifact.`;
-    const positive = c.mse.every((v) => v > 0);
+    note.textContent = `Axis ${axis} serves ${LABELS[c.choice] || c.choice}: σ chosen ${fmtSig(c.sigma_chosen)} (red line, the ` +
+      `largest within one standard error of the best), from ${c.sigma.length} evaluated σ (feature ${c.features.join(", ")}; ` +
+      `s or °C). Stored in the version's artifact.`;
+    const positive = c.rms_mg.every((v) => v > 0);
     const chosen = c.sigma_chosen;
     const opts = {
       width: chartWidth(box), height: 240,
       scales: { x: { time: false, distr: 3 }, y: { distr: positive ? 3 : 1 } },
-      axes: [{ label: "σ (log scale)" }, { label: "CV MSE (mg²)", size: 70 }],
+      axes: [{ label: "σ (log scale)" }, { label: "CV RMS (mg)", size: 70 }],
       series: [
         { label: "σ", value: (u, v) => (v == null ? "—" : fmtSig(v)) },
         { label: "CV error", stroke: COLORS.comp, width: 2, points: { show: true, size: 5 }, value: (u, v) => (v == null ? "—" : fmtSig(v)) },
@@ -786,7 +841,7 @@
         }],
       },
     };
-    state.charts.sigma = new uPlot(opts, [c.sigma, c.mse], box);
+    state.charts.sigma = new uPlot(opts, [c.sigma, c.rms_mg], box);
   }
 
   // ------------------------------------------------------------------ live stream
@@ -1050,7 +1105,7 @@
       if (u && u.data[0].length) u.setScale("x", { min: u.data[0][0], max: u.data[0][u.data[0].length - 1] });
     });
     $("train-form").addEventListener("submit", train);
-    $("eval-axis").addEventListener("change", () => { fillEvalViews(); renderEvaluation(); });
+    $("eval-axis").addEventListener("change", () => { fillEvalViews(); renderEvaluation(); renderWhy(); });
     $("eval-view").addEventListener("change", renderEvaluation);
     $("sigma-axis").addEventListener("change", drawSigma);
     $("live-form").addEventListener("submit", startLive);

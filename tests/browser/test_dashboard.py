@@ -24,9 +24,9 @@ COLUMNS = {
     "max_abs": 3,
     "mean": 3,
     "std": 3,
-    "max_reduction_pct": 1,
-    "mean_reduction_pct": 1,
+    "rms": 3,
     "std_reduction_pct": 1,
+    "rms_reduction_pct": 1,
 }
 
 #: JS: how many pixels of a canvas are neither transparent nor (near) white
@@ -135,6 +135,16 @@ def test_dashboard_end_to_end(page, server: Server, seeded: dict, shot) -> None:
     page.wait_for_selector("#eval-table tbody tr[data-row='paper']")
     assert page.text_content("#eval-version") == "v1"
     check_table(read_eval_table(page), loro["median"])
+    # why this model: the served choice and every candidate's errors, as stored
+    served = metrics["axes"]["x"]["served"]
+    assert served["reason"] in page.text_content("#why-choice")
+    shown = page.eval_on_selector_all(
+        "#why-table tbody tr",
+        "trs => trs.map(tr => [tr.dataset.candidate, tr.querySelector('td').textContent])",
+    )
+    assert [name for name, _ in shown] == list(served["candidates"])
+    for name, mean in shown:
+        assert mean == f"{served['candidates'][name]['mean_error_mg']:.3f}"
     page.get_by_label("Evaluation table").select_option("fold:1")
     page.wait_for_function(
         "() => document.querySelector('#eval-caption').textContent.includes('validation on')"
@@ -287,7 +297,8 @@ def test_page_files_are_open_and_helpers_answer(server: Server) -> None:
     assert me["name"] == "admin-token" and "admin" in me["scopes"]
     curves = server.get(f"/v1/devices/{SERIAL}/models/1/sigma-curve").json()
     x = curves["axes"]["x"]
-    assert x["searched"] and len(x["sigma"]) == len(x["mse"]) > 3
+    assert x["choice"] == "paper" and x["features"] == ["t"]
+    assert x["searched"] and len(x["sigma"]) == len(x["rms_mg"]) > 3
     params = server.get(f"/v1/devices/{SERIAL}/models/1").json()["params"]
     assert x["sigma_chosen"] == pytest.approx(params["sigma_per_axis"]["x"])
     assert server.get(f"/v1/devices/{SERIAL}/models/99/sigma-curve").status_code == 404

@@ -261,14 +261,15 @@ def test_one_standard_error_rule_between_candidates():
 
 
 def test_quality_gate():
-    def entry(auto_rms, raw_rms):
-        rows = [{"name": "wp_denoised", "rms": raw_rms}, {"name": "auto", "rms": auto_rms}]
+    def entry(model_rms, raw_rms):
+        rows = [{"name": "wp_denoised", "rms": raw_rms}, {"name": "paper", "rms": model_rms}]
         return {"loro": {"median": rows}}
 
-    assert ev.quality_gate(entry(1.0, 2.0))["passed"]
-    held = ev.quality_gate(entry(2.5, 2.0))
+    assert ev.quality_gate(entry(1.0, 2.0), "paper")["passed"]
+    held = ev.quality_gate(entry(2.5, 2.0), "paper")
     assert not held["passed"] and "worse than raw" in held["reason"]
-    assert ev.quality_gate({"loro": None})["passed"]
+    assert ev.quality_gate(entry(2.5, 2.0), "identity")["passed"]  # identity is raw
+    assert ev.quality_gate({"loro": None}, "paper")["passed"]
 
 
 # --------------------------------------------------------------------------- service entry

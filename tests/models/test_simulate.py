@@ -143,3 +143,35 @@ def test_irregular_times_and_no_temperature():
     assert run.axes["y"].shape == (500,)
     with pytest.raises(ValueError):
         simulate_run({"y": DeviceSpec()}, t[::-1])
+
+
+def test_thermal_cycle_with_lag_and_hysteresis():
+    # A device whose drift follows a lagging element temperature, with a hysteresis loop:
+    # the same measured temperature comes with different drift warming and cooling.
+    spec = DeviceSpec(
+        temp_cycle_c=9.0,
+        temp_cycle_s=3600.0,
+        temp_lag_s=120.0,
+        temp_coeff_mg_per_c=0.3,
+        temp_quad_mg_per_c2=0.01,
+        temp_hysteresis_mg=1.5,
+        temp_hysteresis_rate_c_per_s=2e-3,
+        warmup_mg=0.0,
+        sigma_b0_mg=0.0,
+    )
+    runs, truths = simulate_runs(n_runs=2, seed=4, spec=spec, n_samples=7200, return_truth=True)
+    temp, drift = runs[0].temperature_c, truths[0].drift_mg["x"]
+    assert np.ptp(temp) > 16.0  # the cycle is measured
+    assert not np.array_equal(runs[0].temperature_c, runs[1].temperature_c)  # phase per run
+    rate = np.gradient(temp, runs[0].t_s)
+    middle = np.abs(temp - 26.0) < 1.0  # around T₀ + ΔT, on both slopes
+    warming = drift[middle & (rate > 0.005)].mean()
+    cooling = drift[middle & (rate < -0.005)].mean()
+    assert abs(cooling - warming) > 1.0  # lag and hysteresis open the loop
+    # without them, a function of temperature alone
+    plain = dataclasses.replace(spec, temp_lag_s=0.0, temp_hysteresis_mg=0.0, temp_noise_c=0.0)
+    (run,), (truth,) = simulate_runs(
+        n_runs=1, seed=4, spec=plain, n_samples=7200, return_truth=True
+    )
+    d = run.temperature_c - plain.temp0_c
+    np.testing.assert_allclose(truth.drift_mg["x"], plain.b0_mg + 0.3 * d + 0.01 * d * d)

@@ -1,0 +1,197 @@
+"""The automatic choice against the baselines, case by case (ALGORITHM.md §7, §9).
+
+Per case and axis: every candidate's leave-one-run-out median and worst-fold RMS, the
+"auto" row (the choice made inside each fold on its training runs alone), the baseline
+(offset-only anchoring with an anchor window, raw without) and the oracle (the single
+candidate best in hindsight, one for all folds). The cases:
+
+- the shared MPU6050 recordings (../shared/data/mpu6050-static, 100 Hz, one to eleven
+  minutes per power-on), set 1 and set 2, with and without an anchor window;
+- simulated devices (models.simulate) whose turn-on offset does not repeat
+  (σ_b0 = 3 mg against 0.15 mg for the paper's), whose bias wanders (random walk
+  0.1 mg/√s), and whose drift is thermal with a lagging element and a hysteresis loop over
+  a 5–24 °C day, trained on four power-ons and on a single one.
+
+    python -m bench.bench_selection [--quick] [--markdown FILE]
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from models.drift import DriftModel
+from models.evaluation import fit_and_evaluate, row
+from models.selection import CANDIDATES
+from models.simulate import DeviceSpec, simulate_runs
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "mpu6050-static"
+AXES = ("x", "y", "z")
+
+
+def mpu_runs(pattern: str):
+    from service.cli_evaluate import read_csv_run
+
+    return [read_csv_run(p)[0] for p in sorted(DATA.glob(pattern))]
+
+
+def simulated(case: str, quick: bool):
+    """(runs, anchor_s, how it was built) of a simulated case."""
+    n_runs = 6
+    if case == "offset":
+        spec = DeviceSpec(sigma_b0_mg=3.0, rw_mg_per_sqrt_s=0.005)
+        n, rate, how = 3000, 1.0, "warm-up repeats (A = 6 mg, τ = 250 s), offset σ_b0 = 3 mg"
+    elif case == "random-walk":
+        spec = DeviceSpec(rw_mg_per_sqrt_s=0.1)
+        n, rate, how = 3000, 1.0, "paper-like warm-up plus a random-walk bias of 0.1 mg/√s"
+    else:
+        spec = DeviceSpec(
+            warmup_mg=0.5,
+            sigma_b0_mg=1.0,
+            temp_rise_c=0.0,
+            temp_cycle_c=9.5,
+            temp_cycle_s=86400.0,
+            temp0_c=14.5,
+            temp_coeff_mg_per_c=0.3,
+            temp_quad_mg_per_c2=0.01,
+            temp_lag_s=900.0,
+            temp_hysteresis_mg=1.0,
+            white_mg=1.0,
+            spike_rate=0.0,
+        )
+        n_runs = 4
+        n, rate = 8640, 0.1
+        how = (
+            "a day per power-on at 0.1 Hz, 5–24 °C (phase per run), 0.3 mg/°C + 0.01 mg/°C², "
+            "element lag 15 min, hysteresis ±1 mg, offset σ_b0 = 1 mg"
+        )
+    if quick:
+        n = n // 4
+    runs = simulate_runs(n_runs, seed=21, spec=spec, n_samples=n, sample_rate_hz=rate)
+    return runs, how
+
+
+def cases(quick: bool):
+    """(name, how, runs, params) of every case."""
+    out = []
+    if DATA.exists():
+        for pattern, label in (("set1-*.csv", "set 1, 3 power-ons"), ("set2-*.csv", "set 2, 4")):
+            runs = mpu_runs(pattern)
+            how = f"MPU6050 {label} (real recordings, 100 Hz)"
+            out.append((f"MPU6050 {pattern[:4]}", how, runs, {}))
+            out.append((f"MPU6050 {pattern[:4]}, anchored 5 s", how, runs, {"anchor_s": 5.0}))
+    for case in ("offset", "random-walk"):
+        runs, how = simulated(case, quick)
+        out.append((f"simulated: {case}", how, runs, {"anchor_s": 60.0}))
+    runs, how = simulated("thermal", quick)
+    out.append(("simulated: thermal", how, runs, {"anchor_s": 600.0}))
+    out.append(("simulated: thermal, one power-on", how + "; trained on one", runs[:1], {}))
+    return out
+
+
+def axis_summary(entry: dict) -> dict:
+    """Per candidate the LORO median and worst RMS; auto, baseline and oracle."""
+    loro = entry["loro"]
+    eligible = entry["eligible"]
+
+    def figures(name: str) -> tuple[float, float] | None:
+        r = row(loro, "wp_denoised" if name == "identity" else name)
+        return None if r is None else (r["rms"], r["rms_worst"])
+
+    table = {name: figures(name) for name in entry["candidates"]}
+    auto = figures("auto")
+    baseline = eligible[0]
+    oracle = min((n for n in eligible if table.get(n)), key=lambda n: table[n][0])
+    return {
+        "table": table,
+        "auto": auto,
+        "served": entry["served"]["choice"],
+        "fold_choices": [c["choice"] for c in loro["choices"]],
+        "baseline": baseline,
+        "oracle": oracle,
+        "eligible": eligible,
+    }
+
+
+def evaluate_case(runs, params: dict) -> dict[str, dict]:
+    axes = [a for a in AXES if all(a in r.axes for r in runs)]
+    model = DriftModel(**params, axes=axes)
+    metrics = fit_and_evaluate(model, runs)
+    return {axis: axis_summary(entry) for axis, entry in metrics["axes"].items()}
+
+
+def markdown(results: list[tuple[str, str, dict]]) -> str:
+    lines = []
+    for name, how, axes in results:
+        lines += [f"### {name}", "", how + ".", ""]
+        for axis, s in axes.items():
+            lines.append(
+                f"Axis {axis}: serves **{s['served']}**; inside the folds auto chose "
+                + ", ".join(s["fold_choices"])
+                + f". Baseline {s['baseline']}, oracle {s['oracle']}."
+            )
+            lines += [
+                "",
+                "| candidate | median RMS (mg) | worst fold RMS (mg) | |",
+                "|---|---|---|---|",
+            ]
+            for cand, fig in s["table"].items():
+                if fig is None:
+                    continue
+                marks = [
+                    m
+                    for m, on in (
+                        ("served", cand == s["served"]),
+                        ("baseline", cand == s["baseline"]),
+                        ("oracle", cand == s["oracle"]),
+                        ("not eligible", cand not in s["eligible"]),
+                    )
+                    if on
+                ]
+                lines.append(f"| {cand} | {fig[0]:.4f} | {fig[1]:.4f} | {', '.join(marks)} |")
+            lines.append(
+                f"| **auto (nested)** | **{s['auto'][0]:.4f}** | **{s['auto'][1]:.4f}** | |"
+            )
+            lines.append("")
+    return "\n".join(lines)
+
+
+def rows(quick: bool = False, results: list | None = None) -> list[dict]:
+    results = results if results is not None else run_cases(quick)
+    out = []
+    for name, _how, axes in results:
+        for axis, s in axes.items():
+            base = s["table"][s["baseline"]]
+            oracle = s["table"][s["oracle"]]
+            auto = s["auto"]
+            out.append(
+                {
+                    "benchmark": f"auto vs baseline, {name}, axis {axis}",
+                    "measured": auto[0] / base[0],
+                    "unit": "× baseline median",
+                    "reference": f"auto median {auto[0]:.3f} / worst {auto[1]:.3f} mg; "
+                    f"{s['baseline']} {base[0]:.3f} / {base[1]:.3f}; oracle {s['oracle']} "
+                    f"{oracle[0]:.3f} (auto × {auto[0] / oracle[0]:.3f}); serves {s['served']}",
+                    "target": "≤ 1 (median)",
+                    "ok": bool(auto[0] <= base[0] * (1 + 1e-9)),
+                }
+            )
+    return out
+
+
+def run_cases(quick: bool) -> list[tuple[str, str, dict]]:
+    results = []
+    for name, how, runs, params in cases(quick):
+        print(f"[selection] {name}", file=sys.stderr, flush=True)
+        results.append((name, how, evaluate_case(runs, params)))
+    return results
+
+
+if __name__ == "__main__":
+    from bench.run import format_rows
+
+    quick = "--quick" in sys.argv
+    results = run_cases(quick)
+    print(format_rows(rows(quick, results)))
+    if "--markdown" in sys.argv:
+        Path(sys.argv[sys.argv.index("--markdown") + 1]).write_text(markdown(results) + "\n")
