@@ -22,7 +22,6 @@ from pathlib import Path
 
 from models.drift import DriftModel
 from models.evaluation import fit_and_evaluate, row
-from models.selection import CANDIDATES
 from models.simulate import DeviceSpec, simulate_runs
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "mpu6050-static"
