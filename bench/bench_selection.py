@@ -47,6 +47,7 @@ def simulated(case: str, quick: bool):
         spec = DeviceSpec(
             warmup_mg=0.5,
             sigma_b0_mg=1.0,
+            rw_mg_per_sqrt_s=0.002,
             temp_rise_c=0.0,
             temp_cycle_c=9.5,
             temp_cycle_s=86400.0,
@@ -62,7 +63,7 @@ def simulated(case: str, quick: bool):
         n, rate = 8640, 0.1
         how = (
             "a day per power-on at 0.1 Hz, 5–24 °C (phase per run), 0.3 mg/°C + 0.01 mg/°C², "
-            "element lag 15 min, hysteresis ±1 mg, offset σ_b0 = 1 mg"
+            "element lag 15 min, hysteresis ±1 mg, offset σ_b0 = 1 mg, random walk 0.002 mg/√s"
         )
     if quick:
         n = n // 4

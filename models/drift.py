@@ -217,7 +217,8 @@ class DriftModel:
         self.axis_features_[axis] = list(candidate.features)
         self.selection_[axis] = choice.evidence
         self.sigma_[axis] = choice.sigma
-        self.anchor_offset_mg_[axis] = engine.mean_offset(None) if candidate.anchored else 0.0
+        anchored = candidate.anchored
+        self.anchor_offset_mg_[axis] = engine.mean_offset(candidate.name, None) if anchored else 0.0
         self.reference_mg_[axis] = float(
             np.mean([float(r.reference_mg.get(axis, 0.0)) for r in runs])
         )
@@ -232,7 +233,7 @@ class DriftModel:
             self.grnn_[axis] = grnn.fit(X, y)
             self.cv_curve_[axis] = engine.sigma_curve(candidate.name, None)
         elif candidate.shape == "cubic":
-            cubic = engine.cubic(candidate.anchored, units)
+            cubic, _ = engine.cubic(candidate.anchored, units)
             if cubic is None:
                 raise ValueError(f"axis {axis}: the runs span too little temperature for a cubic")
             self.cubic_[axis] = cubic
@@ -386,7 +387,7 @@ class DriftModel:
         With `anchor_s`, the body's first `anchor_s` seconds (t − t[0] < anchor_s) are
         declared static at the training input: on an anchored axis they are compensated
         with the training runs' mean offset, and every later sample with the device's own
-        offset measured there, mean(x − reference) over the window. An axis that is
+        offset measured there (`device_offset`). An axis that is
         not anchored has no offset to take from it. A stream gives the same numbers (with
         the default `exact=False`; see `drift_shape`).
         """
@@ -402,22 +403,27 @@ class DriftModel:
         for axis, values in axes.items():
             x = _check_values(axis, values, len(t))
             shape = self.drift_shape(axis, t, temperature, exact=exact)
-            offsets = self.offsets(axis, x, window)
+            offsets = self.offsets(axis, x, shape, window)
             signal = self.denoise_window(axis, x) if denoise == "batch" else x
             out[axis] = signal - shape - offsets
         return out
 
-    def offsets(self, axis, x, window) -> np.ndarray | float:
+    def offsets(self, axis, x, shape, window) -> np.ndarray | float:
         """The offset subtracted from each sample besides the shape (see `compensate`)."""
         if window is None or not window.any() or not self.anchored_[axis]:
             return self.anchor_offset_mg_[axis]
-        own = self.device_offset(axis, x[window])
+        own = self.device_offset(axis, x[window], shape[window])
         return np.where(window, self.anchor_offset_mg_[axis], own)
 
-    def device_offset(self, axis: str, x_window: np.ndarray) -> float:
-        """A device's own turn-on offset from its static anchor window: the mean drift
-        there, as each training run's offset was taken (the shape is relative to it)."""
-        return float(np.mean(x_window - self.reference_mg_[axis]))
+    def device_offset(self, axis: str, x_window: np.ndarray, shape_window: np.ndarray) -> float:
+        """A device's own turn-on offset from its static anchor window, taken as each
+        training run's was (`models.selection.Candidate.offset_after_shape`): the mean drift
+        there for a shape of time (learnt relative to it), the mean drift the shape leaves
+        there for a shape of temperature."""
+        drift = x_window - self.reference_mg_[axis]
+        if CANDIDATES[self.choice_[axis]].offset_after_shape:
+            drift = drift - shape_window
+        return float(np.mean(drift))
 
     def denoise_window(self, axis: str, x: np.ndarray) -> np.ndarray:
         """BM wavelet-packet denoise `x` with the threshold frozen at training (§8).

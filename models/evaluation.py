@@ -165,13 +165,13 @@ def _description(name: str) -> str:
 def _series(engine: AxisEngine, name: str, unit: int, level: int | None) -> np.ndarray:
     """The unit's output as a stream would be compensated by candidate `name` trained at
     `level`: denoised drift minus the shape, minus, for anchored candidates, the training
-    units' mean offset in the first W s and the unit's own offset (its mean drift there)
-    after."""
+    units' mean offset in the first W s and the unit's own offset taken there after."""
     u = engine.units[unit]
     pred = engine.predict(name, unit, level)
     if not CANDIDATES[name].anchored:
         return u.dn - pred
-    return u.dn - pred - np.where(u.window, engine.mean_offset(level), u.offset)
+    own = engine.own_offset(name, unit, pred)
+    return u.dn - pred - np.where(u.window, engine.mean_offset(name, level), own)
 
 
 def _table(engine: AxisEngine, unit: int, level: int | None, auto: str) -> dict:

@@ -25,10 +25,9 @@ unit's own offset for anchored candidates); a GRNN candidate's σ is chosen by i
 one-standard-error search (`models.grnn.choose_sigma`) on the same training units.
 
 The rule (`choose`): the candidates are listed simplest first, the baseline leading (offset-
-only anchoring with an anchor window, else identity); the first whose mean error is within
-one standard error of the best's is chosen. The standard error is that of the per-fold
-differences to the best: folds share their difficulty (one power-on wanders more than
-another), so the differences, not the errors, say whether a gain is real.
+only anchoring with an anchor window, else identity); the first whose mean fold error is
+within one standard error (over folds) of the best's is chosen, as σ is chosen within a
+GRNN (`models.grnn.choose_sigma`). With fewer than three folds the baseline is served.
 
 Nesting: `AxisEngine(nested=True)` repeats the whole choice inside every outer fold, on that
 fold's training units only, so the reported "auto" figure never saw its held-out run. All
@@ -84,6 +83,15 @@ class Candidate:
     def uses_temperature(self) -> bool:
         return "temperature" in self.features
 
+    @property
+    def offset_after_shape(self) -> bool:
+        """How an anchored candidate takes a run's own offset from its first W s: a shape
+        of time is learnt relative to that offset (the window's mean drift); a shape of
+        temperature is fitted with one offset per run, and the window's offset is what the
+        shape leaves there (the window's temperature differs from one power-on to the
+        next)."""
+        return self.anchored and self.uses_temperature
+
 
 CANDIDATES: dict[str, Candidate] = {
     c.name: c
@@ -108,16 +116,9 @@ CANDIDATES: dict[str, Candidate] = {
             "cubic",
             ("temperature",),
             True,
-            "cubic in temperature, relative to the offset",
+            "ArduPilot-style: cubic in temperature without constant, plus the own offset",
         ),
         Candidate("temperature_only", "grnn", ("temperature",), False, "GRNN on temperature"),
-        Candidate(
-            "anchored_temperature_only",
-            "grnn",
-            ("temperature",),
-            True,
-            "GRNN on temperature, relative to the offset",
-        ),
         Candidate(
             "temperature",
             "grnn",
@@ -125,23 +126,16 @@ CANDIDATES: dict[str, Candidate] = {
             False,
             "GRNN on (t, temperature), one σ per feature",
         ),
-        Candidate(
-            "anchored_temperature",
-            "grnn",
-            ("t", "temperature"),
-            True,
-            "GRNN on (t, temperature), relative to the offset",
-        ),
     )
 }
 
-#: Simplicity order within the anchored and within the absolute candidates.
+#: Simplicity order, anchored before absolute within a shape.
 _SHAPES = (
     ("offset_only_anchor", "identity"),
     ("anchored", "paper"),
     ("anchored_cubic_temperature", "cubic_temperature"),
-    ("anchored_temperature_only", "temperature_only"),
-    ("anchored_temperature", "temperature"),
+    ("temperature_only",),
+    ("temperature",),
 )
 
 
@@ -158,14 +152,14 @@ def method_candidate(method: str, features: Sequence[str], anchored: bool) -> st
     if method != "paper":
         raise ValueError(f"unknown method {method!r}")
     feats = tuple(f for f in ("t", "temperature") if f in features)
-    name = {
-        ("t",): "paper",
-        ("temperature",): "temperature_only",
-        ("t", "temperature"): "temperature",
-    }[feats]
-    if not anchored:
-        return name
-    return {"paper": "anchored"}.get(name, f"anchored_{name}")
+    if feats == ("t",):
+        return "anchored" if anchored else "paper"
+    if anchored:
+        raise ValueError(
+            "anchoring applies to a GRNN on time alone and to the cubic; a GRNN on "
+            "temperature predicts the drift itself"
+        )
+    return {("temperature",): "temperature_only", ("t", "temperature"): "temperature"}[feats]
 
 
 @dataclass(frozen=True)
@@ -199,38 +193,45 @@ def _rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(x))))
 
 
+#: A choice beyond the baseline needs at least this many folds: a standard error from
+#: two numbers is not one.
+MIN_FOLDS = 3
+
+
 def choose(order: Sequence[str], errors: dict[str, np.ndarray]) -> tuple[str, dict]:
-    """The one-standard-error choice among candidates `order` (simplest first) from their
-    per-fold errors (each an array over the same folds); returns (name, evidence)."""
+    """The one-standard-error choice among candidates `order` (simplest first, the baseline
+    leading) from their per-fold errors (each an array over the same folds): the first
+    whose mean error is within one standard error (over folds) of the best one's mean;
+    the baseline with fewer than `MIN_FOLDS` folds. Returns (name, evidence)."""
     names = [n for n in order if n in errors]
     means = {n: float(np.mean(errors[n])) for n in names}
     best = min(names, key=lambda n: means[n])
+    folds = errors[best].size
+    se = float(np.std(errors[best], ddof=1) / math.sqrt(folds)) if folds > 1 else 0.0
+    reach = means[best] + se
     rows = {}
-    chosen = None
     for n in names:
-        diff = errors[n] - errors[best]
-        se = float(np.std(diff, ddof=1) / math.sqrt(diff.size)) if diff.size > 1 else 0.0
-        within = float(np.mean(diff)) <= se
         rows[n] = {
             "fold_errors_mg": [float(e) for e in errors[n]],
             "mean_error_mg": means[n],
-            "excess_over_best_mg": float(np.mean(diff)),
-            "excess_se_mg": se,
-            "within_one_se": within,
+            "excess_over_best_mg": means[n] - means[best],
+            "within_one_se": means[n] <= reach,
         }
-        if chosen is None and within:
-            chosen = n
-    reason = (
-        f"{chosen}: the simplest candidate within one standard error of the best ({best})"
-        if chosen != best
-        else f"{chosen}: the best, and no simpler candidate is within one standard error of it"
-    )
-    if chosen == names[0]:
+    chosen = next(n for n in names if rows[n]["within_one_se"])
+    if folds < MIN_FOLDS:
+        chosen = names[0]
+        reason = f"{chosen}: the baseline; {folds} folds are too few to choose another"
+    elif chosen == names[0]:
         reason = f"{chosen}: the baseline; no candidate beats it by more than one standard error"
+    elif chosen == best:
+        reason = f"{chosen}: the best, and no simpler candidate is within one standard error of it"
+    else:
+        reason = f"{chosen}: the simplest candidate within one standard error of the best ({best})"
     return chosen, {
         "chosen": chosen,
         "best": best,
         "baseline": names[0],
+        "standard_error_mg": se,
         "reason": reason,
         "candidates": rows,
     }
@@ -405,17 +406,28 @@ class AxisEngine:
     # ------------------------------------------------------------- cubic
 
     def _fit_cubics(self) -> None:
-        self._cubic_sums: dict[bool, CubicSums] = {}
-        for name in self.rows:
-            c = CANDIDATES[name]
-            if c.shape == "cubic" and c.anchored not in self._cubic_sums:
-                self._cubic_sums[c.anchored] = CubicSums(
-                    [u.temp for u in self.units],
-                    [self.target(i, c.anchored) for i in range(len(self.units))],
-                )
+        self._cubic_sums = None
+        if any(CANDIDATES[name].shape == "cubic" for name in self.rows):
+            self._cubic_sums = CubicSums([u.temp for u in self.units], [u.dn for u in self.units])
 
-    def cubic(self, anchored: bool, units: Sequence[int]) -> CubicInTemperature | None:
-        return self._cubic_sums[anchored].fit(units)
+    def cubic(
+        self, anchored: bool, units: Sequence[int]
+    ) -> tuple[CubicInTemperature | None, dict[int, float]]:
+        """The cubic of the units' denoised drift: PX4's (absolute), or ArduPilot's
+        without constant and with one offset per unit (anchored); (None, {}) when they span
+        too little temperature."""
+        if not anchored:
+            return self._cubic_sums.fit(units), {}
+        fit = self._cubic_sums.fit_with_offsets(units)
+        return (None, {}) if fit is None else fit
+
+    def own_offset(self, name: str, unit: int, shape: np.ndarray) -> float:
+        """A unit's own offset from its first W s for anchored candidate `name` (see
+        `Candidate.offset_after_shape`), given the candidate's shape at its samples."""
+        u = self.units[unit]
+        if CANDIDATES[name].offset_after_shape:
+            return float(np.mean(u.raw[u.window] - shape[u.window]))
+        return u.offset
 
     # -------------------------------------------------------------- GRNN
 
@@ -508,14 +520,13 @@ class AxisEngine:
             return self._curves[c.features][(c.anchored, level)][i, train]
         out = []
         for u in train:
-            target = self.target(u, c.anchored)
             if c.shape == "none":
-                out.append(_rms(target))
-            else:
-                others = [g for g in train if g != u]
-                cubic = self.cubic(c.anchored, others)
-                pred = 0.0 if cubic is None else cubic.predict(self.units[u].temp)
-                out.append(_rms(target - pred))
+                out.append(_rms(self.target(u, c.anchored)))
+                continue
+            cubic, _ = self.cubic(c.anchored, [g for g in train if g != u])
+            shape = 0.0 if cubic is None else cubic.predict(self.units[u].temp)
+            offset = self.own_offset(name, u, shape) if c.anchored else 0.0
+            out.append(_rms(self.units[u].dn - shape - offset))
         return np.array(out)
 
     def choose(self, level: int | None) -> Choice:
@@ -547,7 +558,7 @@ class AxisEngine:
         if c.shape == "none":
             return np.zeros(n)
         if c.shape == "cubic":
-            cubic = self.cubic(c.anchored, self.train_units(level))
+            cubic, _ = self.cubic(c.anchored, self.train_units(level))
             return np.zeros(n) if cubic is None else cubic.predict(self.units[unit].temp)
         excluded = [g for g in self._excluded(level) if g != unit]
         return self._cv[c.features].predict_group(
@@ -572,10 +583,16 @@ class AxisEngine:
         excluded = [g for g in self._excluded(level) if g != unit]
         return self._cv_raw.predict_group(self.sigma("paper", level), unit, excluded)
 
-    def mean_offset(self, level: int | None) -> float:
-        """The training units' mean turn-on offset (what an anchored candidate subtracts
-        inside a stream's window, before the device's own is known)."""
-        return float(np.mean([self.units[u].offset for u in self.train_units(level)]))
+    def mean_offset(self, name: str, level: int | None) -> float:
+        """The training units' mean turn-on offset for anchored candidate `name` (what it
+        subtracts inside a stream's window, before the device's own is known): their
+        window means, or for a shape of temperature their fitted offsets."""
+        train = self.train_units(level)
+        if CANDIDATES[name].offset_after_shape:
+            _, offsets = self.cubic(True, train)
+            if offsets:
+                return float(np.mean(list(offsets.values())))
+        return float(np.mean([self.units[u].offset for u in train]))
 
 
 def _sigma_out(sigma) -> float | list[float] | None:

@@ -310,7 +310,9 @@ class StreamCompensator:
         """The device's own offset of each anchored axis, from its anchor window."""
         model = self.model
         return {
-            axis: model.device_offset(axis, window.x[axis])
+            axis: model.device_offset(
+                axis, window.x[axis], model.drift_shape(axis, window.t, window.temp)
+            )
             for axis in self.axes
             if model.anchored_[axis]
         }

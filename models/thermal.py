@@ -81,12 +81,43 @@ class CubicSums:
         groups = list(groups)
         gram = sum(self.gram[g] for g in groups)
         rhs = sum(self.rhs[g] for g in groups)
+        if np.linalg.cond(gram) > 1e12:
+            return None
+        return self._in_delta(groups, np.linalg.solve(gram, rhs))
+
+    def fit_with_offsets(
+        self, groups: Sequence[int]
+    ) -> tuple[CubicInTemperature, dict[int, float]] | None:
+        """ArduPilot's form: one offset per group and a common cubic without constant,
+        by least squares over every sample (the offsets profiled out: each group's moments
+        taken about its own means). Returns (the cubic, coef[0] = 0; {group: offset}), or
+        None when the groups span too little temperature."""
+        groups = list(groups)
+        gram = np.zeros((DEGREE, DEGREE))
+        rhs = np.zeros(DEGREE)
+        for g in groups:
+            n, first = self.gram[g][0, 0], self.gram[g][1:, 0]  # count, Σ u^p (p = 1 … 3)
+            gram += self.gram[g][1:, 1:] - np.outer(first, first) / n
+            rhs += self.rhs[g][1:] - first * (self.rhs[g][0] / n)
+        if np.linalg.cond(gram) > 1e12:
+            return None
+        c_u = np.concatenate([[0.0], np.linalg.solve(gram, rhs)])
+        cubic = self._in_delta(groups, c_u)
+        k0 = cubic.coef[0]  # the constant of the re-expansion goes to the offsets
+        offsets = {
+            g: float(self.rhs[g][0] / self.gram[g][0, 0])  # the group's mean drift …
+            - float(np.dot(c_u[1:], self.gram[g][1:, 0]) / self.gram[g][0, 0])  # … − shape
+            + k0
+            for g in groups
+        }
+        shape = CubicInTemperature((0.0, *cubic.coef[1:]), cubic.t_ref, cubic.t_min, cubic.t_max)
+        return shape, offsets
+
+    def _in_delta(self, groups: list[int], c_u: np.ndarray) -> CubicInTemperature:
+        """Coefficients in u = (T − centre)/scale re-expanded about t_ref, the groups'
+        mid-range, in °C (Δ = T − t_ref), with their range as the clip."""
         t_min = float(min(self.t_min[g] for g in groups))
         t_max = float(max(self.t_max[g] for g in groups))
-        if not t_max > t_min or np.linalg.cond(gram) > 1e12:
-            return None
-        c_u = np.linalg.solve(gram, rhs)  # coefficients in u = (T − centre)/scale
-        # re-expand about t_ref = the subset's mid-range, in °C: Δ = T − t_ref
         t_ref = 0.5 * (t_min + t_max)
         poly = np.polynomial.Polynomial(c_u)
         u_of_delta = np.polynomial.Polynomial(

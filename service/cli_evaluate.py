@@ -213,12 +213,14 @@ def format_choice(axis: str, entry: dict) -> str:
         )
     rows = served.get("candidates") or {}
     if rows:
-        lines.append(f"{'candidate':<28}{'mean err /mg':>13}{'excess /mg':>12}{'± SE':>8}  σ")
+        lines.append(f"one standard error of the best: {served['standard_error_mg']:.4f} mg")
+        lines.append(f"{'candidate':<28}{'mean err /mg':>13}{'excess /mg':>12}  within  σ")
         for name, r in rows.items():
             mark = "*" if name == served["choice"] else " "
             lines.append(
                 f"{mark}{name:<27}{r['mean_error_mg']:>13.4f}{r['excess_over_best_mg']:>12.4f}"
-                f"{r['excess_se_mg']:>8.4f}  {r['sigma'] if r['sigma'] is not None else '—'}"
+                f"  {'yes' if r['within_one_se'] else 'no ':>6}  "
+                f"{r['sigma'] if r['sigma'] is not None else '—'}"
             )
     lines.extend(f"note: {n}" for n in entry.get("notes", []))
     return "\n".join(lines)

@@ -67,6 +67,11 @@ class TrainingParams(BaseModel):
     def _coherent(self) -> TrainingParams:
         if self.method == "offset" and self.anchor_s is None:
             raise ValueError("method 'offset' needs anchor_s")
+        if self.method == "paper" and "temperature" in self.features and self.anchor_s:
+            raise ValueError(
+                "anchor_s applies to a GRNN on time alone and to the cubic: a GRNN on "
+                "temperature predicts the drift itself"
+            )
         if self.method != "paper" and self.features != ["t"]:
             raise ValueError(
                 f"features name the inputs of method 'paper'; method {self.method!r} does not "

@@ -654,9 +654,8 @@
     raw: "raw", wp_denoised: "WP denoised only", grnn_only: "GRNN only", least_squares: "least squares (deg. 3)",
     paper: "paper (BM-WP + GRNN)", paper_no_output_denoise: "paper, no output denoise",
     identity: "identity (none)", offset_only_anchor: "offset-only anchor", anchored: "anchored GRNN on t",
-    cubic_temperature: "cubic in T (PX4)", anchored_cubic_temperature: "anchored cubic in T",
-    temperature_only: "GRNN on T", anchored_temperature_only: "anchored GRNN on T",
-    temperature: "GRNN on (t, T)", anchored_temperature: "anchored GRNN on (t, T)", auto: "auto (nested choice)",
+    cubic_temperature: "cubic in T (PX4)", anchored_cubic_temperature: "cubic in T + own offset (ArduPilot)",
+    temperature_only: "GRNN on T", temperature: "GRNN on (t, T)", auto: "auto (nested choice)",
   };
   const METRIC_COLS = [
     ["max_abs", 3], ["mean", 3], ["std", 3], ["rms", 3], ["std_reduction_pct", 1], ["rms_reduction_pct", 1],
@@ -700,15 +699,16 @@
     const rows = s.candidates || {};
     if (Object.keys(rows).length) {
       const table = h("table", { id: "why-table", class: "eval" },
-        h("caption", {}, `Candidates on axis ${axis}, simplest first: leave-one-run-out error on the training runs (mg)`),
+        h("caption", {}, `Candidates on axis ${axis}, simplest first: leave-one-run-out error on the training runs (mg); ` +
+          `one standard error of the best: ${fmt(s.standard_error_mg, 3)} mg`),
         h("thead", {}, h("tr", {},
           h("th", { scope: "col" }, "Candidate"), h("th", { scope: "col", class: "num" }, "mean error"),
-          h("th", { scope: "col", class: "num" }, "excess over best"), h("th", { scope: "col", class: "num" }, "± SE"),
+          h("th", { scope: "col", class: "num" }, "excess over best"),
           h("th", { scope: "col" }, "within 1 SE"), h("th", { scope: "col" }, "σ"))),
         h("tbody", {}, ...Object.entries(rows).map(([name, r]) => h("tr", { dataset: { candidate: name }, class: name === s.choice ? "row-paper" : "" },
           h("th", { scope: "row", title: name }, LABELS[name] || name),
           h("td", { class: "num" }, fmt(r.mean_error_mg, 3)), h("td", { class: "num" }, fmt(r.excess_over_best_mg, 3)),
-          h("td", { class: "num" }, fmt(r.excess_se_mg, 3)), h("td", {}, r.within_one_se ? "yes" : "no"),
+          h("td", {}, r.within_one_se ? "yes" : "no"),
           h("td", {}, r.sigma == null ? "—" : fmtSig(r.sigma))))));
       box.append(h("div", { class: "table-wrap" }, table));
     }

@@ -217,3 +217,28 @@ def test_single_run_with_auto_sigma_uses_blocked_folds_in_time():
     assert auto.selection_["x"]["scheme"] == "blocked-5"
     assert not auto.anchored_["x"]  # one power-on says nothing of the offset's repeatability
     assert any("single run" in note for note in auto.notes_)
+
+
+def test_anchored_cubic_takes_the_offset_the_shape_leaves_in_the_window():
+    # ArduPilot's form: a cubic without constant, one offset per run; a new power-on's own
+    # offset is the mean of what the cubic leaves in its first W s.
+    runs = simulate_runs(
+        n_runs=4, seed=6, n_samples=2000, sigma_b0_mg=3.0, temp_rise_c=12.0, tau_t_s=400.0
+    )
+    model = DriftModel(method="cubic", anchor_s=60.0).fit(runs[:3])
+    assert model.choice_["x"] == "anchored_cubic_temperature" and model.anchored_["x"]
+    cubic = model.cubic_["x"]
+    assert cubic.coef[0] == 0.0
+    run = runs[3]
+    out = model.compensate(run.t_s, run.axes, run.temperature_c, anchor_s=60.0)["x"]
+    shape = cubic.predict(run.temperature_c)
+    win = (run.t_s - run.t_s[0]) < 60.0
+    x = run.axes["x"]
+    own = np.mean(x[win] - model.reference_mg_["x"] - shape[win])
+    np.testing.assert_allclose(out[~win], x[~win] - shape[~win] - own, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out[win], x[win] - shape[win] - model.anchor_offset_mg_["x"])
+    # the PX4 form instead predicts the drift itself, offset included
+    px4 = DriftModel(method="cubic").fit(runs[:3])
+    assert px4.choice_["x"] == "cubic_temperature" and not px4.anchored_["x"]
+    with pytest.raises(ValueError, match="GRNN on temperature"):
+        DriftModel(method="paper", features=["temperature"], anchor_s=60.0).fit(runs[:3])

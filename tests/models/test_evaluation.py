@@ -244,20 +244,25 @@ def _numbers(tree, texts: bool = False) -> list:
 def test_one_standard_error_rule_between_candidates():
     order = ["offset_only_anchor", "identity", "anchored", "paper"]
     errors = {
-        "offset_only_anchor": np.array([1.00, 1.50, 0.80, 1.20]),
+        "offset_only_anchor": np.array([1.60, 2.10, 1.40, 1.90]),
         "identity": np.array([2.0, 2.5, 1.9, 2.4]),
-        # a consistent gain of about 0.1 mg: more than its standard error, so chosen
-        "anchored": np.array([0.90, 1.38, 0.71, 1.12]),
+        "anchored": np.array([0.90, 1.30, 0.70, 1.10]),  # best: mean 1.0, SE 0.129
         "paper": np.array([0.80, 1.90, 0.60, 1.50]),
     }
     name, evidence = choose(order, errors)
-    assert name == "anchored" and evidence["best"] == "anchored"
-    # a gain that comes and goes (the paired differences scatter): the baseline stays
-    errors["anchored"] = np.array([0.60, 1.70, 0.55, 1.30])
+    assert evidence["best"] == "anchored" and name == "anchored"
+    assert evidence["standard_error_mg"] == pytest.approx(np.std(errors["anchored"], ddof=1) / 2)
+    # within one standard error of the best, the simpler candidate is served
+    errors["offset_only_anchor"] = np.array([1.00, 1.45, 0.80, 1.20])  # mean 1.1125 < 1.129
     name, evidence = choose(order, errors)
-    assert evidence["best"] == "anchored" and name == "offset_only_anchor"
+    assert name == "offset_only_anchor" and evidence["best"] == "anchored"
     assert evidence["candidates"]["offset_only_anchor"]["within_one_se"]
     assert "baseline" in evidence["reason"]
+    # two folds are too few to leave the baseline
+    two = {n: e[:2] for n, e in errors.items()}
+    two["offset_only_anchor"] = np.array([5.0, 6.0])
+    name, evidence = choose(order, two)
+    assert name == "offset_only_anchor" and "too few" in evidence["reason"]
 
 
 def test_quality_gate():

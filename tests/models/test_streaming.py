@@ -55,13 +55,7 @@ CANDIDATE_PARAMS = {
     "cubic_temperature": {"method": "cubic"},
     "anchored_cubic_temperature": {"method": "cubic", "anchor_s": 45.0},
     "temperature_only": {"method": "paper", "features": ["temperature"]},
-    "anchored_temperature_only": {"method": "paper", "features": ["temperature"], "anchor_s": 45.0},
     "temperature": {"method": "paper", "features": ["t", "temperature"]},
-    "anchored_temperature": {
-        "method": "paper",
-        "features": ["t", "temperature"],
-        "anchor_s": 45.0,
-    },
 }
 
 

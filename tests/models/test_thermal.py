@@ -44,3 +44,23 @@ def test_prediction_clips_to_the_training_range():
 def test_too_little_temperature_gives_no_cubic():
     sums = CubicSums([np.full(50, 25.0)], [np.zeros(50)])
     assert sums.fit([0]) is None
+
+
+def test_fit_with_offsets_is_least_squares_with_one_offset_per_run():
+    # ArduPilot's form: per-run offsets and one cubic without constant, fitted jointly
+    temps, drifts = _runs(1)
+    drifts = [d + off for d, off in zip(drifts, (-3.0, 0.5, 2.0, 7.0), strict=True)]
+    sums = CubicSums(temps, drifts)
+    groups = [0, 2, 3]
+    shape, offsets = sums.fit_with_offsets(groups)
+    assert shape.coef[0] == 0.0 and set(offsets) == set(groups)
+    t = np.concatenate([temps[g] for g in groups])
+    y = np.concatenate([drifts[g] for g in groups])
+    d = t - shape.t_ref
+    dummies = np.concatenate(
+        [np.outer(np.ones(temps[g].size), np.eye(len(groups))[i]) for i, g in enumerate(groups)]
+    )
+    design = np.column_stack([dummies, d, d**2, d**3])
+    solution = np.linalg.lstsq(design, y, rcond=None)[0]
+    np.testing.assert_allclose(shape.coef[1:], solution[3:], rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose([offsets[g] for g in groups], solution[:3], rtol=1e-8, atol=1e-9)
