@@ -29,7 +29,7 @@ format: $(BIN)/.installed
 	$(BIN)/ruff check --fix .
 
 bench: $(BIN)/.installed
-	$(BIN)/python -m bench.run
+	$(BIN)/python -m bench.run --docs docs
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache drift.db test-output

@@ -156,8 +156,23 @@ def markdown(results: list[tuple[str, str, dict]]) -> str:
     return "\n".join(lines)
 
 
+_LAST: list = []
+
+
+def pages() -> dict[str, str]:
+    """docs/evaluation-cases.md from the last rows()."""
+    text = (
+        "# The automatic choice, case by case\n\n"
+        + (__doc__.split("\n\n", 1)[1].rsplit("\n\n", 1)[0])
+        + "\n\n"
+        + markdown(_LAST)
+    )
+    return {"evaluation-cases.md": text + "\n"}
+
+
 def rows(quick: bool = False, results: list | None = None) -> list[dict]:
     results = results if results is not None else run_cases(quick)
+    _LAST[:] = results
     out = []
     for name, _how, axes in results:
         for axis, s in axes.items():

@@ -1,11 +1,14 @@
-"""Run every benchmark and print one table.
+"""Run every benchmark and print one table (and, with --docs, write it into the docs).
 
-    python -m bench.run            # full sizes (a few minutes on 2 cores)
-    python -m bench.run --quick    # small sizes, a smoke test
+    python -m bench.run                # full sizes (tens of minutes on 2 cores)
+    python -m bench.run --quick        # small sizes, a smoke test
     python -m bench.run --only engine,grnn --json
+    python -m bench.run --docs docs    # what `make bench` runs: also writes docs/benchmarks.md
 
 Each row: what was measured, the figure, the reference measured in the same run, the target,
-and whether it was met. Benchmarks live in bench/bench_*.py and expose rows(quick) -> list[dict].
+and whether it was met. Benchmarks live in bench/bench_*.py and expose rows(quick) ->
+list[dict]; a suite may also expose pages() -> {file name: Markdown} (from its last rows()),
+written beside benchmarks.md.
 """
 
 from __future__ import annotations
@@ -15,10 +18,13 @@ import importlib
 import json
 import os
 import platform
+import subprocess
 import sys
 import time
+from datetime import UTC, datetime
+from pathlib import Path
 
-SUITES = ("wavelet", "grnn", "engine", "handler", "service", "load")
+SUITES = ("wavelet", "grnn", "engine", "handler", "service", "training", "selection", "load")
 
 
 def _machine() -> str:
@@ -40,13 +46,41 @@ def format_rows(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def _commit() -> str:
+    try:
+        out = subprocess.run(
+            ["git", "describe", "--always", "--dirty"], capture_output=True, text=True, check=True
+        )
+        return out.stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def write_docs(directory: Path, rows: list[dict], pages: dict[str, str], started: str) -> None:
+    """docs/benchmarks.md (machine, date, commit, the table) and the suites' pages."""
+    directory.mkdir(parents=True, exist_ok=True)
+    head = (
+        f"Measured by `make bench` on {_machine()}, {started} – "
+        f"{datetime.now(UTC):%H:%M} UTC, commit `{_commit()}`. Every figure beside a reference "
+        "measured in the same run; compare rows within one run, not across runs (this "
+        "machine's speed drifts). How each suite measures: the docstrings of `bench/*.py`.\n"
+    )
+    body = f"# Benchmarks\n\n{head}\n{format_rows(rows)}\n"
+    (directory / "benchmarks.md").write_text(body)
+    for name, text in pages.items():
+        (directory / name).write_text(f"<!-- written by make bench -->\n{head}\n{text}")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="small sizes (smoke test)")
     parser.add_argument("--only", default=",".join(SUITES), help="comma-separated suites")
     parser.add_argument("--json", action="store_true", help="print JSON rows instead")
+    parser.add_argument("--docs", type=Path, help="also write the tables into this directory")
     args = parser.parse_args(argv)
     rows: list[dict] = []
+    pages: dict[str, str] = {}
+    started = f"{datetime.now(UTC):%Y-%m-%d %H:%M}"
     for name in args.only.split(","):
         name = name.strip()
         if name not in SUITES:
@@ -62,7 +96,11 @@ def main(argv: list[str] | None = None) -> int:
         for row in suite_rows:
             row.setdefault("suite", name)
         rows.extend(suite_rows)
+        if hasattr(module, "pages"):
+            pages.update(module.pages())
         print(f"[bench] {name} done in {time.perf_counter() - started:.1f} s", file=sys.stderr)
+    if args.docs is not None:
+        write_docs(args.docs, rows, pages, started)
     if args.json:
         print(json.dumps({"machine": _machine(), "rows": rows}, indent=2, default=float))
     else:

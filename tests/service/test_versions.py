@@ -155,7 +155,8 @@ def test_a_device_without_runs_is_422(client, db_engine):
 
 def test_validation_run_is_held_out(client):
     ids = seed_device(client, "DEV-10")
-    mv = train(client, "DEV-10", {"validation_run_id": ids[0], "params": {"sigma": 20.0}}).json()
+    params = {"method": "paper", "sigma": 20.0}
+    mv = train(client, "DEV-10", {"validation_run_id": ids[0], "params": params}).json()
     assert mv["validation_run_id"] == ids[0]
     assert sorted(t["id"] for t in mv["training_runs"]) == sorted(ids[1:])
     assert mv["params"]["sigma"] == 20.0 and mv["params"]["sigma_per_axis"]["x"] == 20.0
