@@ -133,19 +133,23 @@ def nw_1d(
         ss = s[pos:end, None]
         with np.errstate(over="ignore"):
             e = delta * (delta + 2.0 * ss) * -inv
-        e[~valid] = -np.inf
-        np.exp(e, out=e)
-        wa = e * a[idx]
-        wb = e * b[idx]
-        num = wa.sum(axis=1)
-        den = wb.sum(axis=1)
+        # Each query's own window only, summed on its own (reduceat over the flattened
+        # valid entries): a query's bits must not depend on the other queries of the call
+        # (a stream's frame against the whole batch), as a padded row's sum would.
+        w = np.exp(e[valid])
+        rows = idx[valid]
+        starts = np.concatenate([[0], np.cumsum(counts[pos : end - 1])])
+        wa = w * a[rows]
+        wb = w * b[rows]
+        num = np.add.reduceat(wa, starts)
+        den = np.add.reduceat(wb, starts)
         yy = num / den
         y[pos:end] = yy
         if deriv:
             # ŷ' = (Σ A(c−q)w / Σ Bw − ŷ Σ B(c−q)w / Σ Bw) / σ²
-            diff = delta + ss
-            dn = (wa * diff).sum(axis=1)
-            dd = (wb * diff).sum(axis=1)
+            diff = (delta + ss)[valid]
+            dn = np.add.reduceat(wa * diff, starts)
+            dd = np.add.reduceat(wb * diff, starts)
             dy[pos:end] = (dn / den - yy * dd / den) / (sigma * sigma)
         pos = end
     return (y, dy) if deriv else y

@@ -208,28 +208,22 @@ def cmd_keys_revoke(args: argparse.Namespace) -> int:
     return 0
 
 
-def _progress(done: int, total: int, start: float, width: int = 30) -> None:
-    filled = int(width * done / max(total, 1))
-    rate = done / max(time.monotonic() - start, 1e-9)
-    sys.stderr.write(
-        f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total} runs {rate:.1f} runs/s"
-    )
-    sys.stderr.flush()
-
-
 def cmd_simulate(args: argparse.Namespace) -> int:
     """Upload simulated runs of N devices to a server over HTTP (optionally train them)."""
     import httpx
+    from tqdm import tqdm
 
     from models.simulate import simulate_runs
 
     headers = {"Authorization": f"Bearer {args.token}"} if args.token else {}
     axes = tuple(a for a in args.axes.split(",") if a)
     total = args.devices * args.runs
-    failures = 0
+    failures = []
     start = time.monotonic()
-    done = 0
-    with httpx.Client(base_url=args.url.rstrip("/"), headers=headers, timeout=60) as http:
+    with (
+        httpx.Client(base_url=args.url.rstrip("/"), headers=headers, timeout=60) as http,
+        tqdm(total=total, unit="run", desc="uploading", disable=args.quiet) as bar,
+    ):
         for d in range(args.devices):
             serial = f"{args.serial_prefix}{d + 1:04d}"
             runs = simulate_runs(args.runs, seed=args.seed + d, n_samples=args.samples, axes=axes)
@@ -245,20 +239,18 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                     body["temperature_c"] = run.temperature_c.tolist()
                 r = http.post(f"/v1/devices/{serial}/runs", json=body)
                 if r.status_code not in (200, 201):
-                    failures += 1
-                    sys.stderr.write(f"\n{serial}: HTTP {r.status_code} {r.text[:200]}\n")
-                done += 1
-                _progress(done, total, start)
+                    failures.append(f"{serial}: HTTP {r.status_code} {r.text[:200]}")
+                bar.update()
             if args.train:
                 r = http.post(f"/v1/devices/{serial}/models", json={})
                 if r.status_code in (201, 202):
-                    job = r.json().get("job", {})
-                    sys.stderr.write(f"\n{serial}: training job {job.get('id', '?')}\n")
+                    logger.info("%s: training job %s", serial, r.json().get("job", {}).get("id"))
                 else:
-                    failures += 1
-                    sys.stderr.write(f"\n{serial}: training HTTP {r.status_code} {r.text[:200]}\n")
+                    failures.append(f"{serial}: training HTTP {r.status_code} {r.text[:200]}")
+    for failure in failures:
+        print(failure, file=sys.stderr)
     elapsed = time.monotonic() - start
-    sys.stderr.write(f"\nuploaded {done - failures}/{total} runs in {elapsed:.1f} s\n")
+    print(f"uploaded {total - len(failures)}/{total} runs in {elapsed:.1f} s", file=sys.stderr)
     return 1 if failures else 0
 
 
@@ -269,9 +261,27 @@ def _positive_int(text: str) -> int:
     return value
 
 
+#: Commands that are the service: they log at DRIFT_LOG_LEVEL. The others are tools for a
+#: person, quiet unless -v.
+SERVICE_COMMANDS = ("serve", "worker", "migrate")
+
+
+class _Subcommands(argparse._SubParsersAction):
+    """Every subcommand takes -v/--verbose (logs) and -q/--quiet (no progress bar)."""
+
+    def add_parser(self, name, **kwargs):
+        parser = super().add_parser(name, **kwargs)
+        parser.add_argument(
+            "-v", "--verbose", action="store_true", help="log what the command does (stderr)"
+        )
+        parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+        return parser
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The `drift` argument parser (also used by tests to check Docker commands)."""
     parser = argparse.ArgumentParser(prog="drift", description="MEMS zero-drift service")
+    parser.register("action", "parsers", _Subcommands)
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("serve", help="apply migrations and serve the API")
@@ -291,9 +301,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("worker", help="run a training worker")
     p.set_defaults(func=cmd_worker)
 
-    keys = sub.add_parser("keys", help="manage API keys").add_subparsers(
-        dest="keys_command", required=True
-    )
+    keys_parser = sub.add_parser("keys", help="manage API keys")
+    keys_parser.register("action", "parsers", _Subcommands)
+    keys = keys_parser.add_subparsers(dest="keys_command", required=True)
     p = keys.add_parser("create", help="create a key and print its token once")
     p.add_argument("--name", required=True)
     p.add_argument("--scopes", required=True, help="comma separated, e.g. runs:write,read")
@@ -329,7 +339,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     settings = get_settings()
-    setup_logging(settings.log_level)
+    if args.command in SERVICE_COMMANDS or getattr(args, "verbose", False):
+        setup_logging(settings.log_level)
+    else:  # a person's tool: warnings only (no migration or HTTP chatter)
+        setup_logging("WARNING")
     func = getattr(args, "func", None)
     if func is None:
         parser.print_help()

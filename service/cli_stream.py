@@ -1,11 +1,12 @@
 """`drift stream`: replay a CSV over the compensation WebSocket and print what it did.
 
-    drift stream --url ws://127.0.0.1:8000 --serial S --token T --csv run.csv \
+    drift stream --url ws://127.0.0.1:8000 --serial S --token T --csv run.csv [--axes x,y] \
         [--unit g] [--frame 256] [--format json|binary] [--denoise off|causal|lag] [--rate HZ]
 
 The CSV has a header `t_s,<axes>[,temp_c]` (axes x, y, z; the MPU6050 names ax_g, ay_g,
-az_g are read as x, y, z in g). `--url` is the server's base URL (ws://, wss://, http:// or
-https://) or the full stream URL.
+az_g are read as x, y, z in g); `--axes` streams some of them (default: all). The CSV's
+temperature is sent when the model uses it. `--url` is the server's base URL (ws://,
+wss://, http:// or https://) or the full stream URL.
 """
 
 from __future__ import annotations
@@ -123,6 +124,9 @@ def replay(
             raise RuntimeError(f"server refused the stream: {ready}")
         result.versions.append(ready["model_version"])
         result.lag_samples = int(ready.get("lag_samples", 0))
+        temperature = data.temperature if ready.get("temperature") else None
+        if ready.get("temperature") and temperature is None:
+            raise RuntimeError("the model uses temperature, and the CSV has no temp_c column")
         began = time.perf_counter()
         n = len(data.t_s)
         for seq, lo in enumerate(range(0, n, frame)):
@@ -132,15 +136,15 @@ def replay(
             sent = time.perf_counter()
             if fmt == "binary":
                 cols = [data.t_s[sl]] + [data.axes[a][sl] for a in axes]
-                if data.temperature is not None:
-                    cols.append(data.temperature[sl])
+                if temperature is not None:
+                    cols.append(temperature[sl])
                 rows = np.column_stack(cols).astype("<f8")
                 ws.send(np.uint64(seq).astype("<u8").tobytes() + rows.tobytes())
             else:
                 doc = {"type": "samples", "seq": seq, "t_s": data.t_s[sl].tolist()}
                 doc.update({a: data.axes[a][sl].tolist() for a in axes})
-                if data.temperature is not None:
-                    doc["temperature_c"] = data.temperature[sl].tolist()
+                if temperature is not None:
+                    doc["temperature_c"] = temperature[sl].tolist()
                 ws.send(json.dumps(doc))
             _receive_answer(ws, fmt, axes, result)
             result.rtt_s.append(time.perf_counter() - sent)
@@ -204,6 +208,14 @@ def run(args: argparse.Namespace) -> int:
     """Entry point of `drift stream`."""
     try:
         data = read_csv(Path(args.csv))
+        if args.axes:
+            wanted = [a.strip() for a in args.axes.split(",") if a.strip()]
+            missing = [a for a in wanted if a not in data.axes]
+            if missing:
+                raise ValueError(f"the CSV has no axis {missing[0]!r}; it has {list(data.axes)}")
+            data = Replay(
+                data.t_s, {a: data.axes[a] for a in wanted}, data.temperature, data.unit_hint
+            )
     except (OSError, ValueError) as exc:
         print(f"drift stream: {exc}", file=sys.stderr)
         return 2
@@ -240,6 +252,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--serial", required=True)
     p.add_argument("--token", required=True, help="an API key with the 'stream' scope")
     p.add_argument("--csv", required=True, help="t_s,<axes>[,temp_c] (or ax_g,ay_g,az_g)")
+    p.add_argument("--axes", default=None, help="comma-separated axes to stream (default: all)")
     p.add_argument(
         "--unit",
         choices=["g", "mg", "m/s2"],

@@ -250,6 +250,8 @@ class _Stream:
                 "axes": list(start.axes),
                 "unit": start.unit,
                 "lag_samples": int(self.sc.lag_samples),
+                # whether frames carry temperature (a binary row's last column)
+                "temperature": bool(loaded.uses_temperature),
             }
         )
         log.info(

@@ -482,3 +482,51 @@ def test_predict_validates_and_never_nan():
 @parametrize_with_checks([GRNN(sigma=1.0)])
 def test_sklearn_compatible(estimator, check):
     check(estimator)
+
+
+@pytest.fixture(scope="module")
+def long_runs():
+    """Five 1 Hz power-ons of 10,000 s: a real-sized device (10,000 centres)."""
+    x, y, g = _runs(5, 10_000, seed=24, shapes=True)
+    return x, y
+
+
+@pytest.mark.parametrize("sigma", [8.0, 300.0, 3e4, 1e6])
+def test_fast_predictor_of_a_long_model_is_within_its_bound(long_runs, sigma):
+    # the table (FFT-built nodes, tails beyond the runs, the horizon) against the exact sum
+    x, y = long_runs
+    model = GRNN(sigma=sigma).fit(x, y)
+    fast = model.make_fast_predictor()
+    rng = np.random.default_rng(25)
+    year = FastPredictor.HORIZON
+    q = np.concatenate(
+        [
+            rng.uniform(0.0, 9999.0, 20000),  # in the data
+            rng.uniform(-2e4, 3e4, 5000),  # just beyond
+            9999.0 + np.logspace(0.0, np.log10(2 * year), 400),  # hours, days, past a year
+            -np.logspace(0.0, np.log10(2 * year), 400),
+        ]
+    )
+    np.testing.assert_allclose(fast(q), fast.exact(q), rtol=0, atol=1e-6)
+    # the same bits in frames of any size (a stream) as in one call (/compensate)
+    whole = fast(np.sort(q))
+    for k in (1, 10, 256):
+        qs = np.sort(q)
+        pieces = np.concatenate(
+            [fast(qs[i : i + k], increasing=True) for i in range(0, qs.size, k)]
+        )
+        np.testing.assert_array_equal(pieces, whole)
+    # rebuilt from the stored arrays alone: the identical predictor
+    again = FastPredictor(model.centres_, model.A_, model.B_, model.sigma_, model.scales_)
+    np.testing.assert_array_equal(again(q), fast(q))
+
+
+def test_fast_predictor_horizon_leaves_far_inputs_to_the_exact_sum():
+    x, y, _ = _runs(3, 1024, seed=26)
+    model = GRNN(sigma=1e5).fit(x, y)  # flat: its tail converges over ~1e10 s
+    fast = FastPredictor(
+        model.centres_, model.A_, model.B_, model.sigma_, model.scales_, horizon=1e5
+    )
+    beyond = np.array([1023.0 + 2e5, 1023.0 + 1e9])
+    assert fast.predict_list(beyond.tolist()) is None  # past the tables: the array path
+    np.testing.assert_array_equal(fast(beyond), fast.exact(beyond))

@@ -92,6 +92,7 @@ def test_json_frames_equal_compensate(trained, anchor_s):
             "axes": ["x", "y"],
             "unit": "mg",
             "lag_samples": 0,
+            "temperature": False,
         }
         for seq, lo in enumerate(range(0, len(t), 64)):
             sl = slice(lo, lo + 64)
@@ -423,3 +424,57 @@ def test_a_client_that_disconnects_leaves_nothing_behind(trained):
     assert "drift_stream_frames_total 3.0" in metrics
     assert "drift_stream_samples_total 150.0" in metrics
     assert "drift_compensation_seconds_count" in metrics
+
+
+METHODS = {
+    "identity": {"method": "identity"},
+    "offset_only_anchor": {"method": "offset", "anchor_s": 20.0},
+    "paper": {"method": "paper"},
+    "anchored": {"method": "paper", "anchor_s": 20.0},
+    "cubic_temperature": {"method": "cubic"},
+    "anchored_cubic_temperature": {"method": "cubic", "anchor_s": 20.0},
+    "temperature_only": {"method": "paper", "features": ["temperature"]},
+    "temperature": {"method": "paper", "features": ["t", "temperature"]},
+}
+
+
+@pytest.mark.parametrize("name", list(METHODS))
+def test_every_candidate_streams_the_bits_of_compensate(client, name):
+    # each model a version can serve: binary frames of mixed sizes, anchored or not, give
+    # exactly /compensate's numbers
+    serial = f"CAND-{name.replace('_', '-')}"
+    store_runs(client.app, serial, sim_runs(3, axes=("x", "y"), temperature=True), temperature=True)
+    r = train(client, serial, {"params": METHODS[name]})
+    assert r.status_code == 201, r.text
+    assert r.json()["params"]["choice_per_axis"] == {"x": name, "y": name}
+    run = sim_runs(1, n_samples=200, axes=("x", "y"), seed=12, temperature=True)[0]
+    t, temp = 3.0 + run.t_s, run.temperature_c
+    axes = {a: np.asarray(v) for a, v in run.axes.items()}
+    for anchor_s in (None, 20.0):
+        body = {"t_s": t.tolist(), "axes": {a: v.tolist() for a, v in axes.items()}}
+        body.update(temperature_c=temp.tolist(), anchor_s=anchor_s)
+        comp = client.post(f"/v1/devices/{serial}/compensate", json=body, headers=ADMIN)
+        assert comp.status_code == 200, comp.text
+        expected = comp.json()["axes"]
+        with client.websocket_connect(f"/v1/devices/{serial}/stream", headers=ADMIN) as ws:
+            ready = start(ws, format="binary", anchor_s=anchor_s)
+            uses_temperature = ready["temperature"]
+            assert uses_temperature == ("temperature" in name)
+            rows, lo = [], 0
+            for seq, size in enumerate(itertools.cycle([10, 1, SMALL_FRAME + 1, 64])):
+                if lo >= len(t):
+                    break
+                sl = slice(lo, lo + size)
+                cols = [t[sl], axes["x"][sl], axes["y"][sl]] + (
+                    [temp[sl]] if uses_temperature else []
+                )
+                frame = np.column_stack(cols).astype("<f8")
+                ws.send_bytes(np.uint64(seq).astype("<u8").tobytes() + frame.tobytes())
+                rows.append(parse_binary(ws.receive_bytes())[1])
+                lo = sl.stop
+            ws.send_json({"type": "stop"})
+            expect_close(ws, 1000)
+        rows = np.concatenate(rows)
+        assert np.array_equal(rows[:, 1], expected["x"]) and np.array_equal(
+            rows[:, 2], expected["y"]
+        )
