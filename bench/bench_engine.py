@@ -1,4 +1,4 @@
-"""Engine benchmarks: streaming per mode, drift-model training (ALGORITHM.md §8, issue 2).
+"""Engine benchmarks: streaming per mode, drift-model training (ALGORITHM.md §8).
 
 python -m bench.bench_engine [--quick]
 """

@@ -1,4 +1,4 @@
-"""The stream handler's own CPU per frame (issue 5), in process: `_Stream` on a fake
+"""The stream handler's own CPU per frame, in process: `_Stream` on a fake
 socket, so neither uvicorn nor the network is in the figure. The 1,000-stream load pays
 this on top of uvicorn's per-message cost (the echo ceiling's).
 

@@ -1,4 +1,4 @@
-"""Load benchmarks (issue 5): one `drift serve` process on this machine (and two, for the
+"""Load benchmarks: one `drift serve` process on this machine (and two, for the
 1,000-stream and `lag` loads), the load generator (bench/loadgen.py) on the same cores.
 
 - streams: 64 binary streams of 256-sample frames (and the echo ceiling, same frames and

@@ -1,4 +1,4 @@
-"""Service benchmarks against a real `drift serve` process (issue 3):
+"""Service benchmarks against a real `drift serve` process:
 
 - upload of a 1 M-sample three-axis run, JSON and CSV, end to end; stored bytes per sample;
 - training through the API on the paper-sized device (9 × 1024) to a ready version;
@@ -157,7 +157,7 @@ def _train_row(client: httpx.Client, serial: str, with_temperature: bool) -> dic
     elapsed = time.perf_counter() - started
     ok = r.status_code == 201
     if with_temperature:
-        what = "with temperature (adds the temperature rows to the evaluation)"
+        what = "with temperature (1 °C of swing: too little for the temperature candidates)"
         target, met = "(reported)", None
     else:
         what = "constant temperature, as in the paper"
@@ -166,7 +166,8 @@ def _train_row(client: httpx.Client, serial: str, with_temperature: bool) -> dic
         "benchmark": f"training through the API, 9 × 1024, {what}, to a ready version",
         "measured": elapsed,
         "unit": "s",
-        "reference": f"HTTP {r.status_code}; includes the leave-one-run-out evaluation",
+        "reference": f"HTTP {r.status_code}; includes the choice and the nested "
+        "leave-one-run-out evaluation",
         "target": target,
         "ok": met,
     }

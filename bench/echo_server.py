@@ -1,4 +1,4 @@
-"""The ceiling of the stream benchmark: a bare Starlette WebSocket echo (issue 5).
+"""The ceiling of the stream benchmark: a bare Starlette WebSocket echo.
 
 It speaks just enough of the stream protocol for the load generator: the text `start`
 message is answered with a text `ready`, then every binary or text frame is answered with

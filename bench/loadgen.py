@@ -1,4 +1,4 @@
-"""Load generator for `WS /v1/devices/{serial}/stream` (issue 5).
+"""Load generator for `WS /v1/devices/{serial}/stream`.
 
 K client processes (multiprocessing), each an asyncio loop with its share of N device
 streams (bench/wsclient.py: a lean RFC 6455 client driven by callbacks). Every stream

@@ -1,4 +1,4 @@
-"""Profile the server under a load (issue 5): py-spy on the `drift serve` pid.
+"""Profile the server under a load: py-spy on the `drift serve` pid.
 
     python -m bench.profile_load stream [--format json] [--uvicorn "..."] --out prof.txt
     python -m bench.profile_load upload --out prof.txt

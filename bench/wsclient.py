@@ -1,4 +1,4 @@
-"""A minimal asyncio WebSocket client (RFC 6455) for the load generator (issue 5).
+"""A minimal asyncio WebSocket client (RFC 6455) for the load generator.
 
 The `websockets` asyncio client spent about 90 µs of CPU per frame round trip in the load
 generator (two tasks woken per frame, a queue, its own framing in Python); with the

@@ -12,9 +12,10 @@ from fastapi.middleware.cors import CORSMiddleware
 from service import background
 from service.api import compensate, dashboard, devices, jobs, ops, runs, stream, versions
 from service.db import make_engine, make_session_factory
-from service.errors import install_handlers, install_problem_openapi
+from service.errors import install_handlers
 from service.metrics import make_metrics
 from service.middleware import BodyLimitMiddleware, RequestLogMiddleware
+from service.openapi import install_openapi
 from service.ratelimit import RateLimiter
 from service.settings import Settings, get_settings
 
@@ -74,6 +75,5 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         )
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(RequestLogMiddleware, metrics=app.state.metrics)
-    runs.install_openapi(app)
-    install_problem_openapi(app)
+    install_openapi(app, components=runs.BODY_COMPONENTS)
     return app

@@ -17,10 +17,10 @@ from sqlalchemy.orm import Session
 
 from service.db import SessionDep
 from service.errors import ProblemError
+from service.schemas.common import SERIAL_PATTERN
 
 SCOPES = ("runs:write", "models:write", "stream", "read", "admin")
-SERIAL_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
-SERIAL_PATTERN = SERIAL_RE.pattern
+SERIAL_RE = re.compile(SERIAL_PATTERN)
 # Serial patterns of keys: fnmatch-style globs over the serial alphabet, `*` and `?` only.
 SERIAL_GLOB_RE = re.compile(r"^[A-Za-z0-9._*?-]{1,64}$")
 TOKEN_PREFIX = "drk_"
@@ -53,18 +53,6 @@ class Principal:
     def allows_serial(self, serial: str) -> bool:
         """True when the key may touch device `serial`."""
         return self.serial_pattern is None or fnmatch.fnmatchcase(serial, self.serial_pattern)
-
-
-def validate_serial(serial: str) -> str:
-    """`serial` if it is a valid serial number, else a 422 problem."""
-    if not SERIAL_RE.fullmatch(serial):
-        raise ProblemError(
-            422,
-            "Validation failed",
-            f"invalid serial number; expected {SERIAL_PATTERN}",
-            errors=[{"loc": ["path", "serial"], "msg": f"must match {SERIAL_PATTERN}"}],
-        )
-    return serial
 
 
 def validate_serial_pattern(pattern: str | None) -> str | None:
@@ -189,4 +177,6 @@ def require_scope(scope: str) -> Callable[..., Principal]:
 
 ReadKey = Annotated[Principal, Depends(require_scope("read"))]
 RunsWriteKey = Annotated[Principal, Depends(require_scope("runs:write"))]
+ModelsWriteKey = Annotated[Principal, Depends(require_scope("models:write"))]
+StreamKey = Annotated[Principal, Depends(require_scope("stream"))]
 AdminKey = Annotated[Principal, Depends(require_scope("admin"))]

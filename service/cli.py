@@ -21,7 +21,7 @@ logger = logging.getLogger("service.cli")
 
 #: uvicorn options of `drift serve` (bench/echo_server.py runs its ceiling with the same).
 #: permessage-deflate off: compressing float64 frames (noise, barely compressible) cost
-#: half the stream throughput (bench/bench_load.py, issue 5).
+#: half the stream throughput (bench/bench_load.py).
 UVICORN_OPTIONS: dict = {"ws_per_message_deflate": False}
 
 

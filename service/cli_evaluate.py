@@ -23,13 +23,18 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from models import evaluation
-from models.drift import AXES, Run
 from models.units import to_mg
 from service.recordings import read_recording
+
+if TYPE_CHECKING:
+    from models.drift import Run
+
+# The engine (scikit-learn, SciPy, allantools: seconds to import) is imported by the
+# functions that use it, so that building the `drift` parser stays fast for every command.
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -79,6 +84,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def read_csv_run(path: str | Path, unit: str | None = None, lsb_per_g: float | None = None):
     """One run from a CSV file. Returns (Run, info) with the nominal reference per axis."""
+    from models.drift import Run
+
     rec = read_recording(path, unit)
     axes = {axis: to_mg(v, rec.units[axis], lsb_per_g) for axis, v in rec.axes.items()}
     # The nominal input of a level rig: the mean rounded to the nearest whole g.
@@ -133,6 +140,8 @@ def _pick(runs: list[Run], which: str | None) -> int:
 
 def run(args: argparse.Namespace) -> int:
     """Handler of `drift evaluate`; returns the exit status."""
+    from models import evaluation
+    from models.drift import AXES
 
     def progress(msg: str) -> None:
         print(msg, file=sys.stderr, flush=True)

@@ -11,6 +11,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 
 logger = logging.getLogger("service.errors")
 
@@ -117,10 +118,31 @@ async def _problem_error(_request: Request, exc: Exception) -> JSONResponse:
     )
 
 
-async def _http_error(_request: Request, exc: Exception) -> JSONResponse:
+_METHODS = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS")
+
+
+def allowed_methods(request: Request) -> str:
+    """Every method some route of the request's path answers (a 405's `Allow`: Starlette
+    names only the first route of the path that matched, and a path may have several).
+    Asked of the router itself, so included routers and mounts answer as they route."""
+    allowed = [
+        method
+        for method in _METHODS
+        if any(
+            route.matches({**request.scope, "method": method})[0] is Match.FULL
+            for route in request.app.router.routes
+        )
+    ]
+    return ", ".join(allowed)
+
+
+async def _http_error(request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, StarletteHTTPException)
     detail = exc.detail if isinstance(exc.detail, str) else _title(exc.status_code)
-    return problem_response(exc.status_code, None, detail, headers=exc.headers)
+    headers = dict(exc.headers or {})
+    if exc.status_code == 405:
+        headers["Allow"] = allowed_methods(request)
+    return problem_response(exc.status_code, None, detail, headers=headers or None)
 
 
 async def _request_validation_error(_request: Request, exc: Exception) -> JSONResponse:
@@ -240,20 +262,6 @@ def document_problems(schema: dict[str, Any]) -> dict[str, Any]:
                 {"description": "An error (problem+json)", "content": dict(_PROBLEM_CONTENT)},
             )
     return schema
-
-
-def install_problem_openapi(app: FastAPI) -> None:
-    """Wrap `app.openapi` so its document carries the problem+json error responses."""
-    inner = app.openapi
-
-    def openapi() -> dict[str, Any]:
-        cached = app.openapi_schema
-        if cached is not None and "Problem" in cached.get("components", {}).get("schemas", {}):
-            return cached
-        app.openapi_schema = document_problems(inner())
-        return app.openapi_schema
-
-    app.openapi = openapi
 
 
 def install_handlers(app: FastAPI) -> None:

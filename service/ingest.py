@@ -18,7 +18,13 @@ from pydantic import ValidationError
 from models.drift import Run
 from models.units import to_mg
 from service.errors import ProblemError, validation_problem
-from service.schemas.runs import RunUpload
+from service.schemas.runs import (
+    MAX_READING,
+    MAX_SECONDS,
+    MAX_TEMPERATURE_C,
+    MIN_TEMPERATURE_C,
+    RunUpload,
+)
 from service.settings import Settings
 
 ENCODING = "npz-deflate-v1"
@@ -65,16 +71,19 @@ def _bad(loc: list[Any], msg: str) -> ProblemError:
     return validation_problem([{"loc": loc, "msg": msg}])
 
 
-def _finite_array(values: Any, loc: list[Any]) -> np.ndarray:
+def _bounded_array(values: Any, loc: list[Any], low: float, high: float) -> np.ndarray:
+    """`values` as float64, each within [low, high] (so finite): the schema's item bounds,
+    checked here too because CSV bodies skip per-number validation."""
     try:
         arr = np.asarray(values, dtype=np.float64)
     except (TypeError, ValueError) as exc:
         raise _bad(loc, "must be numbers") from exc
     if arr.ndim != 1:
         raise _bad(loc, "must be a flat list of numbers")
-    if not np.isfinite(arr).all():
-        bad = int(np.flatnonzero(~np.isfinite(arr))[0])
-        raise _bad([*loc, bad], "must be a finite number (no NaN or infinity)")
+    inside = (arr >= low) & (arr <= high)  # NaN is outside
+    if not inside.all():
+        bad = int(np.flatnonzero(~inside)[0])
+        raise _bad([*loc, bad], f"must be a finite number in [{low:g}, {high:g}]")
     return arr
 
 
@@ -127,7 +136,7 @@ def canonicalize(upload: RunUpload, settings: Settings) -> CanonicalRun:
         if t0_s not in (None, 0.0):
             raise _bad(["body", "t0_s"], "only with sample_rate_hz (t_s gives the times)")
         t0_s = None
-        t_s = _finite_array(upload.t_s, ["body", "t_s"])
+        t_s = _bounded_array(upload.t_s, ["body", "t_s"], -MAX_SECONDS, MAX_SECONDS)
         if t_s.shape[0] != n:
             raise _bad(["body", "t_s"], f"has {t_s.shape[0]} timestamps for {n} samples")
         if n > 1 and not (np.diff(t_s) > 0).all():
@@ -139,7 +148,10 @@ def canonicalize(upload: RunUpload, settings: Settings) -> CanonicalRun:
         if n > 1 and not (np.diff(t_s) > 0).all():
             raise _bad(["body", "sample_rate_hz"], "too high for t0_s: times do not increase")
 
-    values = {a: _finite_array(upload.axes[a], ["body", "axes", a]) for a in axes}
+    values = {
+        a: _bounded_array(upload.axes[a], ["body", "axes", a], -MAX_READING, MAX_READING)
+        for a in axes
+    }
     reference = {a: 0.0 for a in axes}
     for a, v in (upload.reference or {}).items():
         if a not in values:
@@ -148,7 +160,9 @@ def canonicalize(upload: RunUpload, settings: Settings) -> CanonicalRun:
 
     temperature = None
     if isinstance(upload.temperature_c, list | np.ndarray):
-        temperature = _finite_array(upload.temperature_c, ["body", "temperature_c"])
+        temperature = _bounded_array(
+            upload.temperature_c, ["body", "temperature_c"], MIN_TEMPERATURE_C, MAX_TEMPERATURE_C
+        )
         if temperature.shape[0] != n:
             raise _bad(
                 ["body", "temperature_c"], f"has {temperature.shape[0]} values for {n} samples"
@@ -308,7 +322,7 @@ def _upload_from_arrays(fields: dict[str, Any]) -> RunUpload:
 
 #: Bytes of an array deflated to decide whether deflating it pays. 64 KiB decides like
 #: 1 MiB did on measured data (sample-size ratios agree within 0.03; the bar is 0.9) for a
-#: sixteenth of the cost: the trial was a fifth of the upload's CPU (issue 5 profile).
+#: sixteenth of the cost: the trial was a fifth of the upload's CPU (profiled).
 DEFLATE_SAMPLE_BYTES = 1 << 16
 
 

@@ -1,8 +1,9 @@
 """Training of a model version: load runs → selection and evaluation → fit → persist.
 
-`check_request` validates a training request against the device's runs at POST time (422
-problem, nothing written). `train_job` does the work of one claimed job: it reads the runs in
-a short session, fits and evaluates with no session open (reporting its progress on the job),
+`check_request` checks a training request against the device's runs at POST time (404 for a
+run it does not have, 409 when its runs cannot satisfy the request; nothing written).
+`train_job` does the work of one claimed job: it reads the runs in a short session, fits and
+evaluates with no session open (reporting its progress on the job),
 then allocates the version number, inserts the immutable ModelVersion, activates it unless
 the quality gate holds it back, and marks the job succeeded in ONE transaction.
 """
@@ -82,16 +83,23 @@ def _device_runs(session: Session, device_id: int) -> dict[str, _RunInfo]:
     return {r.id: _RunInfo(r.id, list(r.axes), bool(r.has_temperature), r.n_samples) for r in rows}
 
 
-def _invalid(detail: str, loc: list, msg: str | None = None) -> ProblemError:
+def _not_found(detail: str, loc: list) -> ProblemError:
+    """404: the request names a run the device does not have."""
+    return ProblemError(404, "Not Found", detail, errors=[{"loc": loc, "msg": detail}])
+
+
+def _conflict(detail: str, loc: list) -> ProblemError:
+    """409: the request is well formed, but the device's runs cannot satisfy it (too few,
+    too short, without the axes or the temperature it asks for)."""
     return ProblemError(
-        422, "Invalid training request", detail, errors=[{"loc": loc, "msg": msg or detail}]
+        409, "Runs do not fit the request", detail, errors=[{"loc": loc, "msg": detail}]
     )
 
 
 def resolve_plan(
     session: Session, device: Device, request: TrainingRequest
 ) -> tuple[list[str], str | None, list[str]]:
-    """(training run ids, validation run id, axes) of a request, or a 422 ProblemError.
+    """(training run ids, validation run id, axes) of a request, or a 404/409 ProblemError.
 
     Checks that the runs exist on this device, that the validation run is one of its runs
     (and is left out of training), that the axes are shared by every run used, that
@@ -102,7 +110,7 @@ def resolve_plan(
         unknown = [(i, rid) for i, rid in enumerate(request.run_ids) if rid not in runs]
         if unknown:
             i, rid = unknown[0]
-            raise _invalid(
+            raise _not_found(
                 f"run {rid!r} is not a run of device {device.serial!r}", ["body", "run_ids", i]
             )
         train_ids = list(request.run_ids)
@@ -111,13 +119,13 @@ def resolve_plan(
     validation = request.validation_run_id
     if validation is not None:
         if validation not in runs:
-            raise _invalid(
+            raise _not_found(
                 f"run {validation!r} is not a run of device {device.serial!r}",
                 ["body", "validation_run_id"],
             )
         train_ids = [rid for rid in train_ids if rid != validation]
     if not train_ids:
-        raise _invalid(f"device {device.serial!r} has no runs to train on", ["body", "run_ids"])
+        raise _conflict(f"device {device.serial!r} has no runs to train on", ["body", "run_ids"])
     used = [runs[rid] for rid in train_ids] + ([runs[validation]] if validation else [])
     common = set(used[0].axes)
     for info in used[1:]:
@@ -125,12 +133,12 @@ def resolve_plan(
     if request.axes is None:
         axes = [a for a in ("x", "y", "z") if a in common]
         if not axes:
-            raise _invalid("the runs share no axis", ["body", "axes"])
+            raise _conflict("the runs share no axis", ["body", "axes"])
     else:
         axes = list(request.axes)
         missing = [a for a in axes if a not in common]
         if missing:
-            raise _invalid(
+            raise _conflict(
                 f"axis {missing[0]!r} is missing from at least one of the runs used",
                 ["body", "axes"],
             )
@@ -141,7 +149,7 @@ def resolve_plan(
     if needs_temperature:
         lacking = [info.id for info in used if not info.has_temperature]
         if lacking:
-            raise _invalid(
+            raise _conflict(
                 f"method {params.method!r} with temperature needs runs that carry it; run "
                 f"{lacking[0]!r} has none",
                 ["body", "params", "method" if params.method == "cubic" else "features"],
@@ -149,7 +157,7 @@ def resolve_plan(
     min_len = pywt.Wavelet(request.params.wavelet).dec_len
     short = [info.id for info in used if info.n_samples < min_len]
     if short:
-        raise _invalid(
+        raise _conflict(
             f"run {short[0]!r} is shorter than one filter of {request.params.wavelet} "
             f"({min_len} samples)",
             ["body", "run_ids"],
@@ -158,7 +166,7 @@ def resolve_plan(
 
 
 def check_request(session: Session, device: Device, request: TrainingRequest) -> None:
-    """Validate `request` against the device's runs; raises a 422 ProblemError."""
+    """Check `request` against the device's runs; raises a 404/409 ProblemError."""
     resolve_plan(session, device, request)
 
 

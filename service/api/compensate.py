@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import logging
 import time
-from typing import Annotated
 
-from fastapi import APIRouter, Depends, Request
+from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse
 from sqlalchemy.orm import Session
 
 from models.units import from_mg
-from service.auth import Principal, require_scope, validate_serial
+from service.api.params import Serial
+from service.auth import StreamKey
 from service.cache import LoadedModel, ModelCache
 from service.db import SessionDep
 from service.errors import ProblemError
@@ -21,8 +21,6 @@ from service.schemas.compensate import CompensateOut, CompensateRequest
 
 log = logging.getLogger(__name__)
 router = APIRouter(tags=["compensation"])
-
-StreamKey = Annotated[Principal, Depends(require_scope("stream"))]
 
 #: Status of "the device has no active model version" (API.md is silent): 409 Conflict,
 #: the device exists but is not in a state to compensate; 404 stays for unknown things.
@@ -53,19 +51,20 @@ def resolve_model(
 
 
 def check_compatible(loaded: LoadedModel, axes: list[str], has_temperature: bool) -> None:
-    """422 problem when the samples do not fit the model (axes, temperature)."""
+    """409 problem when the samples do not fit the model version (its axes, temperature):
+    the same body may suit another version, so the conflict is with the device's state."""
     missing = [a for a in axes if a not in loaded.axes]
     if missing:
         raise ProblemError(
-            422,
-            "Validation failed",
+            409,
+            "Samples do not fit the model",
             f"model version {loaded.version} has no axis {missing[0]!r}; it has {loaded.axes}",
             errors=[{"loc": ["body", "axes", missing[0]], "msg": "axis not in the model"}],
         )
     if loaded.uses_temperature and not has_temperature:
         raise ProblemError(
-            422,
-            "Validation failed",
+            409,
+            "Samples do not fit the model",
             f"model version {loaded.version} uses temperature: give temperature_c",
             errors=[{"loc": ["body", "temperature_c"], "msg": "required by the model"}],
         )
@@ -73,16 +72,20 @@ def check_compatible(loaded: LoadedModel, axes: list[str], has_temperature: bool
 
 @router.post(
     "/v1/devices/{serial}/compensate",
+    operation_id="compensate",
     response_model=CompensateOut,
     summary="Compensate samples with a model version (nothing is stored)",
     responses={
         404: {"description": "unknown device or version"},
-        409: {"description": "the device has no active model version"},
-        422: {"description": "invalid samples, axes not in the model, temperature missing"},
+        409: {
+            "description": "no active model version, or the samples do not fit it (an axis "
+            "it lacks, temperature it needs)"
+        },
+        422: {"description": "invalid samples"},
     },
 )
 def compensate(
-    serial: str,
+    serial: Serial,
     body: CompensateRequest,
     request: Request,
     session: SessionDep,
@@ -93,7 +96,6 @@ def compensate(
     With `anchor_s` the body's first seconds are static and give the device's own turn-on
     offset, exactly as a stream does; `denoise: batch` denoises the whole body.
     """
-    validate_serial(serial)
     settings = request.app.state.settings
     loaded, _active = resolve_model(session, request.app.state.model_cache, serial, body.version)
     canon = canonicalize(body, settings)

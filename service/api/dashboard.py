@@ -14,21 +14,19 @@ endpoints the page needs that the rest of the API does not offer.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
 
 from fastapi import APIRouter, Request
-from fastapi import Path as PathParam
 from fastapi.responses import FileResponse
 from pydantic import BaseModel, Field
 
-from service.auth import SCOPES, SERIAL_PATTERN, CurrentKey, ReadKey
+from service.api.params import Serial, Version
+from service.auth import SCOPES, CurrentKey, ReadKey
 from service.db import SessionDep
 from service.errors import ProblemError
 from service.queries import versions as version_queries
 
 router = APIRouter()
 STATIC_DIR = (Path(__file__).resolve().parent.parent / "static").resolve()
-Serial = Annotated[str, PathParam(pattern=SERIAL_PATTERN, description="device serial number")]
 
 #: The page talks to this origin only (HTTP and its WebSocket); no inline script, no CDN.
 _PAGE_HEADERS = {
@@ -91,6 +89,7 @@ class WhoAmI(BaseModel):
 
 @router.get(
     "/v1/whoami",
+    operation_id="whoami",
     response_model=WhoAmI,
     tags=["keys"],
     summary="The calling key: name, scopes, serial pattern (for the dashboard)",
@@ -131,12 +130,13 @@ class SigmaCurves(BaseModel):
 
 @router.get(
     "/v1/devices/{serial}/models/{version}/sigma-curve",
+    operation_id="getSigmaCurve",
     response_model=SigmaCurves,
     tags=["models"],
     summary="The GRNN σ search curve per axis of a model version (for plots)",
 )
 def sigma_curve(
-    serial: Serial, version: int, request: Request, session: SessionDep, key: ReadKey
+    serial: Serial, version: Version, request: Request, session: SessionDep, key: ReadKey
 ) -> SigmaCurves:
     """CV error against σ per axis, as searched at training (from the stored artifact)."""
     device = version_queries.device_by_serial(session, serial)

@@ -4,47 +4,63 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Path, Query
+from fastapi import APIRouter, Query
 
-from service.auth import SERIAL_PATTERN, ReadKey
+from service.api.links import to_device
+from service.api.params import Serial
+from service.auth import ReadKey
 from service.db import SessionDep
 from service.errors import ProblemError
 from service.queries import devices as q
-from service.schemas.common import DEFAULT_LIMIT, Cursor, Limit, Page, decode_cursor, encode_cursor
+from service.schemas.common import DEFAULT_LIMIT, SERIAL_PATTERN, DeviceCursor, Limit, Page
 from service.schemas.devices import DeviceOut
 
 router = APIRouter(tags=["devices"])
-Serial = Annotated[str, Path(pattern=SERIAL_PATTERN, description="device serial number")]
 
 
-@router.get("/v1/devices", response_model=Page[DeviceOut], summary="List devices")
+@router.get(
+    "/v1/devices",
+    operation_id="listDevices",
+    response_model=Page[DeviceOut],
+    summary="List devices",
+    responses={
+        200: {
+            "description": "a page of devices",
+            "links": to_device("$response.body#/items/0/serial"),
+        }
+    },
+)
 def list_devices(
     session: SessionDep,
     key: ReadKey,
     limit: Limit = DEFAULT_LIMIT,
-    cursor: Cursor = None,
+    cursor: DeviceCursor = None,
     q_: Annotated[
         str | None,
-        Query(alias="q", max_length=64, description="only serials starting with this prefix"),
+        Query(
+            alias="q",
+            pattern=SERIAL_PATTERN,  # a prefix of a serial is one too
+            description="only serials starting with this prefix",
+        ),
     ] = None,
 ) -> Page[DeviceOut]:
     """Devices ordered by serial (a key bound to a serial pattern sees only its devices)."""
-    after = decode_cursor(cursor, 1)
     items, last = q.list_devices(
         session,
         limit=limit,
-        after_serial=str(after[0]) if after else None,
+        after_serial=cursor,
         prefix=q_,
         serial_pattern=key.serial_pattern,
     )
     return Page[DeviceOut](
         items=[DeviceOut.model_validate(d, from_attributes=True) for d in items],
-        next_cursor=encode_cursor([last]) if last is not None else None,
+        next_cursor=last,
     )
 
 
 @router.get(
     "/v1/devices/{serial}",
+    operation_id="getDevice",
     response_model=DeviceOut,
     summary="One device: counts of runs and models, active version, last upload",
 )

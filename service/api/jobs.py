@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from fastapi import APIRouter
 
-from fastapi import APIRouter, Depends
-
-from service.auth import Principal, check_serial, require_scope
+from service.api.links import to_version
+from service.api.params import JobId
+from service.auth import ReadKey, check_serial
 from service.db import SessionDep
 from service.errors import ProblemError
 from service.queries import jobs as queries
@@ -15,11 +15,20 @@ from service.schemas.jobs import JobOut
 
 router = APIRouter(tags=["models"])
 
-ReadKey = Annotated[Principal, Depends(require_scope("read"))]
 
-
-@router.get("/v1/jobs/{job_id}", response_model=JobOut, summary="A training job's state")
-def get_job(job_id: str, session: SessionDep, key: ReadKey) -> JobOut:
+@router.get(
+    "/v1/jobs/{job_id}",
+    operation_id="getJob",
+    response_model=JobOut,
+    summary="A training job's state",
+    responses={
+        200: {
+            "description": "the job",
+            "links": to_version("$response.body#/serial", "$response.body#/model_version"),
+        }
+    },
+)
+def get_job(job_id: JobId, session: SessionDep, key: ReadKey) -> JobOut:
     """Status (queued, running, succeeded, failed), model_version or error, timestamps."""
     found = queries.get_job(session, job_id)
     if found is None:

@@ -19,7 +19,7 @@ def _head() -> str | None:
     return db.head_revision()
 
 
-@router.get("/healthz", summary="Liveness: the process is up")
+@router.get("/healthz", operation_id="healthz", summary="Liveness: the process is up")
 def healthz() -> dict[str, str]:
     """Always 200 while the process serves requests."""
     return {"status": "ok"}
@@ -27,6 +27,7 @@ def healthz() -> dict[str, str]:
 
 @router.get(
     "/readyz",
+    operation_id="readyz",
     summary="Readiness: database reachable and migrations current",
     responses={503: {"description": "not ready (problem+json)"}},
 )
@@ -47,7 +48,18 @@ def readyz(request: Request) -> dict[str, str | None]:
     return {"status": "ready", "database": "ok", "revision": current}
 
 
-@router.get("/metrics", summary="Prometheus metrics (text exposition)")
+@router.get(
+    "/metrics",
+    operation_id="metrics",
+    summary="Prometheus metrics (text exposition)",
+    response_class=Response,
+    responses={
+        200: {
+            "description": "Prometheus text format",
+            "content": {CONTENT_TYPE_LATEST.split(";")[0]: {"schema": {"type": "string"}}},
+        }
+    },
+)
 def metrics(request: Request) -> Response:
     """The Prometheus text format of this process's metrics."""
     return Response(request.app.state.metrics.render(), media_type=CONTENT_TYPE_LATEST)

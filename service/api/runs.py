@@ -2,26 +2,47 @@
 
 from __future__ import annotations
 
-from datetime import datetime
 from typing import Annotated
 
 import numpy as np
-from fastapi import APIRouter, FastAPI, Path, Query, Request, Response
+from fastapi import APIRouter, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 
 from models.units import to_mg
 from service import ingest
-from service.auth import SERIAL_PATTERN, AdminKey, ReadKey, RunsWriteKey
+from service.api.links import SERIAL, link, to_device
+from service.api.params import RunId, Serial
+from service.auth import AdminKey, ReadKey, RunsWriteKey
 from service.db import SessionDep
 from service.errors import ProblemError
 from service.queries import runs as q
-from service.schemas.common import DEFAULT_LIMIT, Cursor, Limit, Page, decode_cursor, encode_cursor
-from service.schemas.runs import RunOut, RunUpload, SamplesOut, Unit
+from service.schemas.common import (
+    DEFAULT_LIMIT,
+    Limit,
+    Page,
+    RunCursor,
+    parse_run_cursor,
+    run_cursor,
+)
+from service.schemas.runs import LSB_PER_G, Reading, RunOut, RunUpload, SamplesOut, Unit
 
 router = APIRouter(tags=["runs"])
-Serial = Annotated[str, Path(pattern=SERIAL_PATTERN, description="device serial number")]
-RunId = Annotated[str, Path(max_length=32, description="run id")]
 UPLOAD_TYPES = ("application/json", "text/csv")
+#: Schemas of bodies this router parses by hand, for the OpenAPI document's components.
+BODY_COMPONENTS = {"RunUpload": RunUpload}
+#: The hand-parsed upload body, documented: JSON (`RunUpload`) or CSV.
+UPLOAD_BODY = {
+    "requestBody": {
+        "required": True,
+        "content": {
+            "application/json": {"schema": {"$ref": "#/components/schemas/RunUpload"}},
+            "text/csv": {
+                "schema": {"type": "string"},
+                "example": "t_s,x,y,temp_c\n0.0,0.1,-0.2,24.5\n1.0,0.3,0.0,24.5\n",
+            },
+        },
+    }
+}
 
 
 def run_out(record, serial: str) -> RunOut:
@@ -52,11 +73,29 @@ def _not_found(serial: str, run_id: str) -> ProblemError:
 
 @router.post(
     "/v1/devices/{serial}/runs",
+    operation_id="uploadRun",
+    openapi_extra=UPLOAD_BODY,
     status_code=201,
     response_model=RunOut,
     summary="Upload a run (JSON or CSV)",
     responses={
         200: {"model": RunOut, "description": "the same content was already stored"},
+        201: {
+            "description": "the run, stored",
+            "links": {
+                "GetRun": link("getRun", "the run", serial=SERIAL, run_id="$response.body#/id"),
+                "GetRunSamples": link(
+                    "getRunSamples", "its samples", serial=SERIAL, run_id="$response.body#/id"
+                ),
+                "TrainOnRun": link(
+                    "trainModel",
+                    "train a version on this run",
+                    request_body={"run_ids": ["$response.body#/id"]},
+                    serial=SERIAL,
+                ),
+                **to_device(),
+            },
+        },
         413: {"description": "body or sample count over the limit"},
         415: {"description": "neither application/json nor text/csv"},
     },
@@ -68,10 +107,15 @@ async def upload_run(
     session: SessionDep,
     key: RunsWriteKey,
     unit: Annotated[Unit, Query(description="CSV only: unit of the values")] = "mg",
-    lsb_per_g: Annotated[float | None, Query(gt=0, description="CSV only, unit lsb")] = None,
-    reference_x: Annotated[float | None, Query(description="CSV only: true input x")] = None,
-    reference_y: Annotated[float | None, Query(description="CSV only: true input y")] = None,
-    reference_z: Annotated[float | None, Query(description="CSV only: true input z")] = None,
+    lsb_per_g: Annotated[
+        float | None,
+        Query(
+            ge=LSB_PER_G[0], le=LSB_PER_G[1], description="CSV only: with unit lsb and only then"
+        ),
+    ] = None,
+    reference_x: Annotated[Reading | None, Query(description="CSV only: true input x")] = None,
+    reference_y: Annotated[Reading | None, Query(description="CSV only: true input y")] = None,
+    reference_z: Annotated[Reading | None, Query(description="CSV only: true input z")] = None,
     label: Annotated[str | None, Query(max_length=200, description="CSV only")] = None,
 ) -> RunOut:
     """Store a run; the device is created on first use.
@@ -118,33 +162,36 @@ async def upload_run(
     return run_out(record, serial)
 
 
-@router.get("/v1/devices/{serial}/runs", response_model=Page[RunOut], summary="List runs")
+@router.get(
+    "/v1/devices/{serial}/runs",
+    operation_id="listRuns",
+    response_model=Page[RunOut],
+    summary="List runs",
+)
 def list_runs(
     serial: Serial,
     session: SessionDep,
     key: ReadKey,
     limit: Limit = DEFAULT_LIMIT,
-    cursor: Cursor = None,
+    cursor: RunCursor = None,
 ) -> Page[RunOut]:
     """Runs of a device, oldest first (metadata only)."""
-    after = decode_cursor(cursor, 2)
     device = q.device_or_none(session, serial)
     if device is None:
         raise ProblemError(404, "Not Found", f"no device {serial!r}")
-    key_after = None
-    if after is not None:
-        try:
-            key_after = (datetime.fromisoformat(str(after[0])), str(after[1]))
-        except ValueError:
-            decode_cursor("!", 2)  # raises the 422 problem for a bad cursor
-    items, last = q.list_runs(session, device, limit=limit, after=key_after)
+    items, last = q.list_runs(session, device, limit=limit, after=parse_run_cursor(cursor))
     return Page[RunOut](
         items=[run_out(r, serial) for r in items],
-        next_cursor=encode_cursor([last[0].isoformat(), last[1]]) if last else None,
+        next_cursor=run_cursor(*last) if last else None,
     )
 
 
-@router.get("/v1/devices/{serial}/runs/{run_id}", response_model=RunOut, summary="One run")
+@router.get(
+    "/v1/devices/{serial}/runs/{run_id}",
+    operation_id="getRun",
+    response_model=RunOut,
+    summary="One run",
+)
 def get_run(serial: Serial, run_id: RunId, session: SessionDep, key: ReadKey) -> RunOut:
     """The run's metadata and stats."""
     record = q.get_run(session, serial, run_id)
@@ -176,6 +223,7 @@ def envelope(t_s: np.ndarray, values: np.ndarray, max_points: int) -> dict:
 
 @router.get(
     "/v1/devices/{serial}/runs/{run_id}/samples",
+    operation_id="getRunSamples",
     response_model=SamplesOut,
     summary="Samples of one axis (mg), downsampled to a min/max envelope for plots",
 )
@@ -194,10 +242,7 @@ def get_samples(
     axis = axis or record.axes[0]
     if axis not in record.axes:
         raise ProblemError(
-            422,
-            "Validation failed",
-            f"run has no axis {axis!r} (axes: {', '.join(record.axes)})",
-            errors=[{"loc": ["query", "axis"], "msg": f"must be one of {record.axes}"}],
+            404, "Not Found", f"run has no axis {axis!r} (axes: {', '.join(record.axes)})"
         )
     data = q.get_run_data(session, run_id)
     t_s, values, _temperature = ingest.decode_run_data(data.data)
@@ -212,7 +257,10 @@ def get_samples(
 
 
 @router.delete(
-    "/v1/devices/{serial}/runs/{run_id}", status_code=204, summary="Delete a run (admin)"
+    "/v1/devices/{serial}/runs/{run_id}",
+    operation_id="deleteRun",
+    status_code=204,
+    summary="Delete a run (admin)",
 )
 def delete_run(serial: Serial, run_id: RunId, session: SessionDep, key: AdminKey) -> Response:
     """Delete a run and its samples (model versions keep its id and sha256 as lineage)."""
@@ -221,31 +269,3 @@ def delete_run(serial: Serial, run_id: RunId, session: SessionDep, key: AdminKey
         raise _not_found(serial, run_id)
     q.delete_run(session, record)
     return Response(status_code=204)
-
-
-def install_openapi(app: FastAPI) -> None:
-    """Document the hand-parsed upload body (JSON `RunUpload` or CSV) in the OpenAPI schema."""
-
-    def openapi() -> dict:
-        if app.openapi_schema:
-            return app.openapi_schema
-        schema = FastAPI.openapi(app)
-        components = schema.setdefault("components", {}).setdefault("schemas", {})
-        upload = RunUpload.model_json_schema(ref_template="#/components/schemas/{model}")
-        components.update(upload.pop("$defs", {}))
-        components["RunUpload"] = upload
-        op = schema["paths"]["/v1/devices/{serial}/runs"]["post"]
-        op["requestBody"] = {
-            "required": True,
-            "content": {
-                "application/json": {"schema": {"$ref": "#/components/schemas/RunUpload"}},
-                "text/csv": {
-                    "schema": {"type": "string"},
-                    "example": "t_s,x,y,temp_c\n0.0,0.1,-0.2,24.5\n1.0,0.3,0.0,24.5\n",
-                },
-            },
-        }
-        app.openapi_schema = schema
-        return schema
-
-    app.openapi = openapi

@@ -7,10 +7,9 @@ order: JSON `samples` → `compensated`, or binary (uint64 seq, float64 rows
 When another version is activated (and the start did not pin one) the stream switches at the
 next frame and first sends `{"type": "model", "model_version": N}`.
 
-Faults: `{"type": "error", "status", "detail"}`, then close 1008 (auth, unknown device, no
-model, axes not in the model), 1003 (wrong frame kind, unknown message type), 1007 (invalid
-data: bad JSON, non-finite, time not increasing, wrong shape), 1009 (frame larger than
-settings.max_ws_frame_bytes), 1013 (settings.max_streams / max_streams_per_key reached).
+Faults: `{"type": "error", "status", "detail"}`, then a close code
+(service.schemas.stream.CLOSE_MEANINGS). The messages, the frame layout and the codes are
+published as an AsyncAPI document (service.asyncapi, `/asyncapi.json`).
 
 No database session is held for the life of a connection: the key, device and model are
 resolved at start in one short session (in a thread); models then come from the process's
@@ -33,19 +32,26 @@ from typing import Any
 
 import anyio
 import numpy as np
-from fastapi import APIRouter, WebSocket
+from fastapi import APIRouter, Request, WebSocket
 from pydantic import ValidationError
 from starlette.websockets import WebSocketDisconnect, WebSocketState
 
 from models.streaming import SMALL_FRAME, StreamCompensator, StreamOutput
 from models.units import from_mg, to_mg
 from service.api.compensate import resolve_model
+from service.asyncapi import asyncapi_document
 from service.auth import SERIAL_RE, authenticate, bearer_token
 from service.cache import LoadedModel
 from service.db import session_scope
 from service.errors import ProblemError, is_outage
 from service.metrics import FrameTally
-from service.schemas.stream import StartMessage
+from service.schemas.stream import (
+    CloseCode,
+    ErrorMessage,
+    ModelMessage,
+    ReadyMessage,
+    StartMessage,
+)
 
 try:  # a fast JSON codec for the data frames; the standard library otherwise
     import orjson
@@ -65,11 +71,8 @@ RETRY_SWITCH_S = 2.0  # after a failed switch caused by a database outage
 METRICS_EVERY_S = 1.0
 #: Denoised frames (causal, lag) up to this many samples too: their window is at most
 #: 2 G + 1024 samples, well under a millisecond of work, and the hop to a thread (plus the
-#: GIL handover) cost more than the denoising itself (bench/bench_load.py, issue 5).
+#: GIL handover) cost more than the denoising itself (bench/bench_load.py).
 INLINE_DENOISED_SAMPLES = 1024
-
-CLOSE_NORMAL, CLOSE_UNSUPPORTED, CLOSE_INVALID = 1000, 1003, 1007
-CLOSE_POLICY, CLOSE_TOO_BIG, CLOSE_OVERLOADED = 1008, 1009, 1013
 
 
 class StreamRegistry:
@@ -105,7 +108,7 @@ class _Close(Exception):
 
 
 def _invalid(detail: str) -> _Close:
-    return _Close(CLOSE_INVALID, 422, detail)
+    return _Close(CloseCode.INVALID, 422, detail)
 
 
 class _Stream:
@@ -173,11 +176,11 @@ class _Stream:
                     await self._on_flush(message)
                 elif kind == "stop":
                     await self._on_stop(message)
-                    await self._close(CLOSE_NORMAL)
+                    await self._close(CloseCode.NORMAL)
                     return
                 else:
                     raise _Close(
-                        CLOSE_UNSUPPORTED, 400, f"unexpected message type {kind!r} in a stream"
+                        CloseCode.UNSUPPORTED, 400, f"unexpected message type {kind!r} in a stream"
                     )
         except _Close as close:
             if close.status is not None:
@@ -189,7 +192,9 @@ class _Stream:
                     close.detail,
                 )
                 await self._send_json(
-                    {"type": "error", "status": close.status, "detail": close.detail}
+                    ErrorMessage(
+                        type="error", status=close.status, detail=close.detail
+                    ).model_dump()
                 )
             await self._close(close.code)
         except WebSocketDisconnect:
@@ -208,10 +213,12 @@ class _Stream:
     async def _open(self) -> None:
         kind, data = await self._receive(timeout=START_TIMEOUT_S)
         if kind != "text":
-            raise _Close(CLOSE_UNSUPPORTED, 400, "the first message must be a text start message")
+            raise _Close(
+                CloseCode.UNSUPPORTED, 400, "the first message must be a text start message"
+            )
         raw = self._parse_json(data)
         if raw.get("type") != "start":
-            raise _Close(CLOSE_UNSUPPORTED, 400, "the first message must be {'type': 'start'}")
+            raise _Close(CloseCode.UNSUPPORTED, 400, "the first message must be {'type': 'start'}")
         try:
             start = StartMessage.model_validate(raw)
         except ValidationError as exc:
@@ -226,12 +233,12 @@ class _Stream:
                 raise
             log.warning("stream refused: serial=%s: database unavailable: %s", self.serial, exc)
             raise _Close(
-                CLOSE_OVERLOADED, 503, "the database is unreachable; try again later"
+                CloseCode.OVERLOADED, 503, "the database is unreachable; try again later"
             ) from exc
         if not self.registry.try_open(
             key_name, self.settings.max_streams, self.settings.max_streams_per_key
         ):
-            raise _Close(CLOSE_OVERLOADED, 503, "too many open streams; try again later")
+            raise _Close(CloseCode.OVERLOADED, 503, "too many open streams; try again later")
         self.key_name = key_name
         if key_name.startswith("id:"):  # a stored key (not the admin token): watch for revocation
             self.key_id = int(key_name[3:])
@@ -243,17 +250,15 @@ class _Stream:
             self.cache.watch(self.serial, active)
             self.watching = True
         self._configure(start, loaded)
-        await self._send_json(
-            {
-                "type": "ready",
-                "model_version": loaded.version,
-                "axes": list(start.axes),
-                "unit": start.unit,
-                "lag_samples": int(self.sc.lag_samples),
-                # whether frames carry temperature (a binary row's last column)
-                "temperature": bool(loaded.uses_temperature),
-            }
+        ready = ReadyMessage(
+            type="ready",
+            model_version=loaded.version,
+            axes=start.axes,
+            unit=start.unit,
+            lag_samples=int(self.sc.lag_samples),
+            temperature=bool(loaded.uses_temperature),
         )
+        await self._send_json(ready.model_dump())
         log.info(
             "stream started: serial=%s model_version=%d axes=%s denoise=%s format=%s",
             self.serial,
@@ -289,28 +294,30 @@ class _Stream:
     def _resolve(self, token: str | None, start: StartMessage) -> tuple[LoadedModel, Any, str]:
         """Key, device and model in one short session (runs in a thread)."""
         if not token:
-            raise _Close(CLOSE_POLICY, 401, "missing token (Authorization header or start.token)")
+            raise _Close(
+                CloseCode.POLICY, 401, "missing token (Authorization header or start.token)"
+            )
         if not SERIAL_RE.fullmatch(self.serial):
-            raise _Close(CLOSE_POLICY, 404, "invalid serial number")
+            raise _Close(CloseCode.POLICY, 404, "invalid serial number")
         admin = self.settings.admin_token
         with session_scope(self.app.state.session_factory) as session:
             principal = authenticate(
                 session, token, admin.get_secret_value() if admin is not None else None
             )
             if principal is None:
-                raise _Close(CLOSE_POLICY, 401, "unknown or revoked token")
+                raise _Close(CloseCode.POLICY, 401, "unknown or revoked token")
             if not principal.has_scope("stream"):
-                raise _Close(CLOSE_POLICY, 403, "this key lacks the scope 'stream'")
+                raise _Close(CloseCode.POLICY, 403, "this key lacks the scope 'stream'")
             if not principal.allows_serial(self.serial):
-                raise _Close(CLOSE_POLICY, 403, "this key may not access this device")
+                raise _Close(CloseCode.POLICY, 403, "this key may not access this device")
             try:
                 loaded, active = resolve_model(session, self.cache, self.serial, start.version)
             except ProblemError as exc:
-                raise _Close(CLOSE_POLICY, exc.status, exc.detail or exc.title) from exc
+                raise _Close(CloseCode.POLICY, exc.status, exc.detail or exc.title) from exc
         missing = [a for a in start.axes if a not in loaded.axes]
         if missing:
             raise _Close(
-                CLOSE_POLICY,
+                CloseCode.POLICY,
                 422,
                 f"model version {loaded.version} has no axis {missing[0]!r}; it has {loaded.axes}",
             )
@@ -338,7 +345,7 @@ class _Stream:
         try:
             message = await asyncio.wait_for(self.ws.receive(), timeout)
         except TimeoutError as exc:
-            raise _Close(CLOSE_POLICY, 408, "no start message in time") from exc
+            raise _Close(CloseCode.POLICY, 408, "no start message in time") from exc
         return self._unpack(message)
 
     def _unpack(self, message: dict) -> tuple[str, Any]:
@@ -350,11 +357,11 @@ class _Stream:
             if len(text) > self.max_frame or (
                 4 * len(text) > self.max_frame and len(text.encode()) > self.max_frame
             ):
-                raise _Close(CLOSE_TOO_BIG, 413, f"frame larger than {self.max_frame} bytes")
+                raise _Close(CloseCode.TOO_BIG, 413, f"frame larger than {self.max_frame} bytes")
             return "text", text
         data = message.get("bytes") or b""
         if len(data) > self.max_frame:
-            raise _Close(CLOSE_TOO_BIG, 413, f"frame larger than {self.max_frame} bytes")
+            raise _Close(CloseCode.TOO_BIG, 413, f"frame larger than {self.max_frame} bytes")
         return "bytes", data
 
     def _parse_json(self, text: str) -> dict:
@@ -391,7 +398,7 @@ class _Stream:
         if not self._switch_due():
             return
         if self.key_id is not None and self.cache.is_revoked(self.key_id):
-            raise _Close(CLOSE_POLICY, 401, "the key of this stream was revoked")
+            raise _Close(CloseCode.POLICY, 401, "the key of this stream was revoked")
         if time.monotonic() < self.retry_switch_at:
             return
         active = self.cache.active_version(self.serial)
@@ -431,7 +438,7 @@ class _Stream:
             active,
         )
         self.loaded = new
-        await self._send_json({"type": "model", "model_version": active})
+        await self._send_json(ModelMessage(type="model", model_version=active).model_dump())
 
     async def _compensate(self, t, values_mg, temperature) -> StreamOutput:
         n = len(t)
@@ -466,7 +473,7 @@ class _Stream:
 
     async def _on_samples(self, message: dict) -> None:
         if self.start.format != "json":
-            raise _Close(CLOSE_UNSUPPORTED, 400, "this stream's data frames are binary")
+            raise _Close(CloseCode.UNSUPPORTED, 400, "this stream's data frames are binary")
         seq = self._seq(message)
         try:
             t = np.asarray(message.get("t_s"), dtype=np.float64)
@@ -491,7 +498,7 @@ class _Stream:
 
     async def _on_binary(self, data: bytes) -> None:
         if self.start.format != "binary":
-            raise _Close(CLOSE_UNSUPPORTED, 400, "this stream's data frames are JSON text")
+            raise _Close(CloseCode.UNSUPPORTED, 400, "this stream's data frames are JSON text")
         if len(data) < 8 or (len(data) - 8) % self.row_bytes:
             raise _invalid(
                 f"a binary frame is a uint64 seq then rows of {self.n_cols_in} float64 "
@@ -591,7 +598,9 @@ class _Stream:
             values = self._from_mg(values)
             finite = finite and math.isfinite(np.add.reduce(values, axis=None))
             message[axis] = values.tolist()
-        if orjson is None or not finite:  # orjson writes null for inf/NaN, json Infinity
+        if not finite:  # inputs near the float64 limit: JSON has no number for the result
+            raise _invalid("the compensated values overflow: inputs out of range")
+        if orjson is None:
             await self._send_json(message)
             return
         if self.ws.application_state != WebSocketState.CONNECTED:
@@ -637,5 +646,12 @@ def _loads(text: str) -> Any:
 
 @router.websocket("/v1/devices/{serial}/stream")
 async def stream(websocket: WebSocket, serial: str) -> None:
-    """Compensate a device's samples frame by frame (protocol in this module's docstring)."""
+    """Compensate a device's samples frame by frame (protocol: `/asyncapi.json`)."""
     await _Stream(websocket, serial).run()
+
+
+@router.get("/asyncapi.json", include_in_schema=False)
+def asyncapi(request: Request) -> dict:
+    """The stream's AsyncAPI 3 document (open, like `/openapi.json`), with this host as its
+    server."""
+    return asyncapi_document(request.headers.get("host"), secure=request.url.scheme == "https")

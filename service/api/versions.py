@@ -6,16 +6,18 @@ import logging
 import time
 from typing import Annotated
 
-from fastapi import APIRouter, Body, Depends, Query, Request, Response
+from fastapi import APIRouter, Body, Query, Request, Response
 from fastapi.responses import JSONResponse
 
-from service.auth import Principal, require_scope, validate_serial
+from service.api.links import SERIAL, link, to_version
+from service.api.params import Serial, Version
+from service.auth import ModelsWriteKey, ReadKey
 from service.db import SessionDep, session_scope
 from service.errors import ProblemError
 from service.jobs import count_job, enqueue_training
 from service.queries import jobs as job_queries
 from service.queries import versions as queries
-from service.schemas.common import Cursor, Limit, decode_cursor, encode_cursor
+from service.schemas.common import MAX_VERSION, Limit, VersionCursor
 from service.schemas.jobs import JobAccepted, JobRef
 from service.schemas.versions import ModelVersionOut, ModelVersionPage, TrainingRequest
 from service.tables import Device, Job, ModelVersion
@@ -24,8 +26,6 @@ from service.training import check_request
 log = logging.getLogger(__name__)
 router = APIRouter(tags=["models"])
 
-ReadKey = Annotated[Principal, Depends(require_scope("read"))]
-ModelsWriteKey = Annotated[Principal, Depends(require_scope("models:write"))]
 #: ?wait=true never waits longer than this, whatever the settings say (API.md: up to 60 s).
 MAX_WAIT_S = 60.0
 
@@ -57,7 +57,6 @@ def version_out(mv: ModelVersion, serial: str, active_version: int | None) -> Mo
 
 def get_device(session, serial: str) -> Device:
     """The device `serial`, or a 404 problem."""
-    validate_serial(serial)
     device = queries.device_by_serial(session, serial)
     if device is None:
         raise ProblemError(404, "Not Found", f"device {serial!r} does not exist")
@@ -85,13 +84,29 @@ def _wait_for(request: Request, job_id: str, timeout_s: float) -> Job:
 
 @router.post(
     "/v1/devices/{serial}/models",
+    operation_id="trainModel",
     status_code=202,
     response_model=JobAccepted,
-    responses={201: {"model": ModelVersionOut, "description": "?wait=true and training done"}},
+    responses={
+        201: {
+            "model": ModelVersionOut,
+            "description": "?wait=true and training done",
+            "links": to_version(SERIAL, "$response.body#/version"),
+        },
+        202: {
+            "description": "the job, queued or running",
+            "links": {"GetJob": link("getJob", "the job", job_id="$response.body#/job/id")},
+        },
+        404: {"description": "unknown device, or a run it does not have"},
+        409: {
+            "description": "the device's runs cannot satisfy the request (none, too short, "
+            "without the axes or the temperature it asks for)"
+        },
+    },
     summary="Train a new model version (a job)",
 )
 def train(
-    serial: str,
+    serial: Serial,
     request: Request,
     session: SessionDep,
     _key: ModelsWriteKey,
@@ -137,31 +152,45 @@ def train(
 
 @router.get(
     "/v1/devices/{serial}/models",
+    operation_id="listModels",
     response_model=ModelVersionPage,
     summary="List the device's model versions, newest first",
 )
 def list_models(
-    serial: str, session: SessionDep, _key: ReadKey, limit: Limit = 50, cursor: Cursor = None
+    serial: Serial,
+    session: SessionDep,
+    _key: ReadKey,
+    limit: Limit = 50,
+    cursor: VersionCursor = None,
 ) -> ModelVersionPage:
     """Versions of a device (the artifact is never loaded for a list)."""
     device = get_device(session, serial)
-    key = decode_cursor(cursor, 1)
-    before = int(key[0]) if key is not None else None
+    # (a cursor past the largest version a database holds names the start of the list)
+    before = int(cursor) if cursor is not None and int(cursor) <= MAX_VERSION else None
     rows = queries.list_versions(session, device.id, limit=limit + 1, before=before)
     more = len(rows) > limit
     rows = rows[:limit]
     return ModelVersionPage(
         items=[version_out(mv, serial, device.active_version) for mv in rows],
-        next_cursor=encode_cursor([rows[-1].version]) if more else None,
+        next_cursor=str(rows[-1].version) if more else None,
     )
 
 
 @router.get(
     "/v1/devices/{serial}/models/{version}",
+    operation_id="getModel",
     response_model=ModelVersionOut,
     summary="One model version",
+    responses={
+        200: {
+            "description": "the version",
+            "links": to_version(SERIAL, "$request.path.version"),
+        }
+    },
 )
-def get_model(serial: str, version: int, session: SessionDep, _key: ReadKey) -> ModelVersionOut:
+def get_model(
+    serial: Serial, version: Version, session: SessionDep, _key: ReadKey
+) -> ModelVersionOut:
     """A model version with its params, lineage and evaluation."""
     device = get_device(session, serial)
     mv = queries.get_version(session, device.id, version)
@@ -172,12 +201,13 @@ def get_model(serial: str, version: int, session: SessionDep, _key: ReadKey) -> 
 
 @router.post(
     "/v1/devices/{serial}/models/{version}/activate",
+    operation_id="activateModel",
     response_model=ModelVersionOut,
     summary="Make a version the one compensation uses",
 )
 def activate(
-    serial: str,
-    version: int,
+    serial: Serial,
+    version: Version,
     request: Request,
     response: Response,
     session: SessionDep,
@@ -188,7 +218,6 @@ def activate(
 ) -> ModelVersionOut:
     """Activate `version`; open streams switch to it at their next frame. A version the
     quality gate held back (worse than raw on its own leave-one-run-out) needs `force`."""
-    validate_serial(serial)
     device = queries.device_by_serial(session, serial, for_update=True)
     if device is None:
         raise ProblemError(404, "Not Found", f"device {serial!r} does not exist")

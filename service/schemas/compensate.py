@@ -6,17 +6,18 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, Field
 
-from service.schemas.runs import RunUpload
+from service.schemas.common import ModelVersion
+from service.schemas.runs import MAX_SECONDS, RunUpload
 
 
 class CompensateRequest(RunUpload):
     """A run body (nothing is stored) plus the model version and options to use."""
 
-    version: Annotated[int, Field(ge=1)] | None = Field(
+    version: ModelVersion | None = Field(
         None, description="Model version to use (default: the device's active version)."
     )
     denoise: Literal["off", "batch"] = "off"
-    anchor_s: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = Field(
+    anchor_s: Annotated[float, Field(gt=0, le=MAX_SECONDS)] | None = Field(
         None,
         description="The body's first anchor_s seconds are static: they give the device's "
         "turn-on offset (ALGORITHM.md §7).",

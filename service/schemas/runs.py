@@ -3,12 +3,59 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
 Axis = Literal["x", "y", "z"]
 Unit = Literal["g", "mg", "m/s2", "lsb"]
+#: Bounds that keep every derived number finite (mg, drift statistics, timestamps) and hold
+#: any real sensor with room to spare. Stated in the schema; checked again on CSV bodies.
+MAX_READING = 1e9  # in the run's unit: a 24-bit count, 10⁶ g or m/s² alike
+MAX_SECONDS = 1e9  # 31 years since power-on; a 10 µs step still shows at the top
+MIN_TEMPERATURE_C, MAX_TEMPERATURE_C = -273.15, 1000.0
+LSB_PER_G = (1e-3, 1e9)
+SAMPLE_RATE_HZ = (1e-3, 1e5)
+
+Reading = Annotated[float, Field(ge=-MAX_READING, le=MAX_READING)]
+Seconds = Annotated[float, Field(ge=-MAX_SECONDS, le=MAX_SECONDS)]
+Celsius = Annotated[float, Field(ge=MIN_TEMPERATURE_C, le=MAX_TEMPERATURE_C)]
+Samples = Annotated[list[Reading], Field(min_length=1)]
+
+#: What the schema states beyond each field (API.md "Runs"): one time base, `sample_rate_hz`
+#: (with `t0_s`) or `t_s`; `lsb_per_g` with unit lsb and only then. (That every axis, `t_s`
+#: and `temperature_c` have one value per sample, that `t_s` increases and that `reference`
+#: names axes of `axes`, JSON Schema cannot state: 422.)
+RUN_RULES: dict = {
+    "allOf": [
+        {
+            "oneOf": [
+                {
+                    "required": ["sample_rate_hz"],
+                    "properties": {"sample_rate_hz": {"type": "number"}},
+                },
+                {
+                    "required": ["t_s"],
+                    "properties": {"t_s": {"type": "array"}, "t0_s": {"enum": [0, None]}},
+                },
+            ]
+        },
+        {
+            "anyOf": [
+                {
+                    "required": ["unit", "lsb_per_g"],
+                    "properties": {"unit": {"const": "lsb"}, "lsb_per_g": {"type": "number"}},
+                },
+                {
+                    "properties": {
+                        "unit": {"not": {"const": "lsb"}},
+                        "lsb_per_g": {"type": "null"},
+                    }
+                },
+            ]
+        },
+    ]
+}
 
 
 class RunUpload(BaseModel):
@@ -18,25 +65,29 @@ class RunUpload(BaseModel):
     timestamp per sample, seconds since power-on).
     """
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", json_schema_extra=RUN_RULES)
 
-    sample_rate_hz: float | None = Field(default=None, gt=0, description="samples per second")
-    t0_s: float | None = Field(
+    sample_rate_hz: float | None = Field(
+        default=None, ge=SAMPLE_RATE_HZ[0], le=SAMPLE_RATE_HZ[1], description="samples per second"
+    )
+    t0_s: Seconds | None = Field(
         default=None,
         description="seconds since power-on of the first sample (with sample_rate_hz; default 0)",
     )
-    t_s: list[float] | None = Field(
+    t_s: Annotated[list[Seconds], Field(min_length=1)] | None = Field(
         default=None, description="one timestamp per sample (s since power-on), increasing"
     )
     unit: Unit = Field(default="mg", description="unit of `axes` and `reference`")
-    lsb_per_g: float | None = Field(default=None, gt=0, description="required when unit is lsb")
-    axes: dict[Axis, list[float]] = Field(
+    lsb_per_g: float | None = Field(
+        default=None, ge=LSB_PER_G[0], le=LSB_PER_G[1], description="only and always with unit lsb"
+    )
+    axes: dict[Axis, Samples] = Field(
         min_length=1, max_length=3, description="1-3 axes (x, y, z) of equal length"
     )
-    reference: dict[Axis, float] | None = Field(
+    reference: dict[Axis, Reading] | None = Field(
         default=None, description="true input per axis in `unit` (default 0)"
     )
-    temperature_c: float | list[float] | None = Field(
+    temperature_c: Celsius | Annotated[list[Celsius], Field(min_length=1)] | None = Field(
         default=None, description="°C: one value for the run or one per sample"
     )
     label: str | None = Field(default=None, max_length=200)

@@ -1,33 +1,184 @@
-"""Control messages of `WS /v1/devices/{serial}/stream` (API.md "Compensation").
+"""Messages of `WS /v1/devices/{serial}/stream` (API.md "Compensation"): the models the
+AsyncAPI document (`/asyncapi.json`) is generated from, the binary frame layout and the
+close codes.
 
-Data frames (`samples`, binary) are parsed by hand in service.api.stream for speed; the start
-message is validated here.
+The start message is validated with its model; data frames (`samples`, binary) are parsed by
+hand in service.api.stream for speed, and the answers to them built there as plain dicts; a
+test holds real traffic, both ways, to these schemas.
 """
 
 from __future__ import annotations
 
+from enum import IntEnum
 from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from service.schemas.common import ModelVersion
+from service.schemas.runs import LSB_PER_G, MAX_SECONDS
+
+Axis = Literal["x", "y", "z"]
+Unit = Literal["g", "mg", "m/s2", "lsb"]
+Seq = Annotated[int, Field(ge=0, lt=2**64, description="the frame's sequence number, echoed")]
+Values = Annotated[list[float], Field(description="one value per timestamp, in the unit")]
+
+
+class CloseCode(IntEnum):
+    """How the server ends a stream (RFC 6455 close codes)."""
+
+    NORMAL = 1000
+    UNSUPPORTED = 1003
+    INVALID = 1007
+    POLICY = 1008
+    TOO_BIG = 1009
+    RESTART = 1012
+    OVERLOADED = 1013
+
+
+#: What each close code means here (the AsyncAPI document lists them).
+CLOSE_MEANINGS = {
+    CloseCode.NORMAL: "after `stop`: everything held back was sent",
+    CloseCode.UNSUPPORTED: "wrong frame kind (binary in a JSON stream, text data in a binary "
+    "one, a first message that is not a start text) or an unknown message type",
+    CloseCode.INVALID: "invalid data: not JSON, an invalid start, non-finite values, time "
+    "not increasing across frames, wrong shape",
+    CloseCode.POLICY: "authentication or authorisation failed, unknown device, no model, "
+    "axes or time base the model cannot serve, no start message within 30 s",
+    CloseCode.TOO_BIG: "a frame larger than the server's limit",
+    CloseCode.RESTART: "the server is shutting down (uvicorn, on SIGTERM): reconnect",
+    CloseCode.OVERLOADED: "too many open streams, or the database unreachable at start; "
+    "retry later",
+}
+
+
+# ------------------------------------------------------------------------------ client
+
 
 class StartMessage(BaseModel):
-    """The first client message of a stream."""
+    """The first client message of a stream: what the frames carry and how to answer."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", title="start")
 
     type: Literal["start"]
-    axes: list[Literal["x", "y", "z"]] = Field(min_length=1, max_length=3)
-    unit: Literal["g", "mg", "m/s2", "lsb"] = "mg"
-    lsb_per_g: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None
-    version: Annotated[int, Field(ge=1)] | None = None
+    axes: list[Axis] = Field(
+        min_length=1, max_length=3, description="the axes each frame carries, in this order"
+    )
+    unit: Unit = Field("mg", description="unit of the values, both ways")
+    lsb_per_g: Annotated[float, Field(ge=LSB_PER_G[0], le=LSB_PER_G[1])] | None = Field(
+        None, description="required with unit lsb"
+    )
+    version: ModelVersion | None = Field(
+        None, description="pin a model version (default: the active one, followed)"
+    )
     denoise: Literal["off", "causal", "lag"] = "off"
-    anchor_s: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None
-    format: Literal["json", "binary"] = "json"
-    token: str | None = None
+    anchor_s: Annotated[float, Field(gt=0, le=MAX_SECONDS)] | None = Field(
+        None, description="the first anchor_s seconds are static: the turn-on offset"
+    )
+    format: Literal["json", "binary"] = Field("json", description="how data frames travel")
+    token: str | None = Field(
+        None, description="the API key, for clients that cannot set the Authorization header"
+    )
 
     @model_validator(mode="after")
     def _lsb_needs_scale(self) -> StartMessage:
         if self.unit == "lsb" and self.lsb_per_g is None:
             raise ValueError("unit 'lsb' needs lsb_per_g")
         return self
+
+
+class SamplesMessage(BaseModel):
+    """A JSON data frame: timestamps and one list per axis of the start message."""
+
+    model_config = ConfigDict(title="samples")
+
+    type: Literal["samples"]
+    seq: Seq
+    t_s: list[float] = Field(description="seconds since power-on, increasing across frames")
+    x: Values | None = None
+    y: Values | None = None
+    z: Values | None = None
+    temperature_c: list[float] | None = Field(
+        None, description="°C per sample: required exactly when `ready.temperature` is true"
+    )
+
+
+class FlushMessage(BaseModel):
+    """Ask for every sample still held back (lag mode: denoised with what has arrived)."""
+
+    model_config = ConfigDict(title="flush")
+
+    type: Literal["flush"]
+    seq: Seq | None = Field(None, description="echoed in the answer (default: the last seq)")
+
+
+class StopMessage(BaseModel):
+    """End the stream: what is held back is sent, then the server closes 1000."""
+
+    model_config = ConfigDict(title="stop")
+
+    type: Literal["stop"]
+    seq: Seq | None = Field(None, description="echoed in the last answer (default: last seq)")
+
+
+# ------------------------------------------------------------------------------ server
+# (exactly these fields: extra="forbid" makes the schemas say so)
+
+
+class ReadyMessage(BaseModel):
+    """The answer to `start`: the stream is open."""
+
+    model_config = ConfigDict(title="ready", extra="forbid")
+
+    type: Literal["ready"]
+    model_version: ModelVersion
+    axes: list[Axis]
+    unit: Unit
+    lag_samples: int = Field(ge=0, description="samples an answer trails its frame by (lag)")
+    temperature: bool = Field(
+        description="whether frames carry temperature (binary: a row's last column)"
+    )
+
+
+class CompensatedMessage(BaseModel):
+    """The answer to a JSON data frame (or a flush): the compensated samples, in order."""
+
+    model_config = ConfigDict(title="compensated", extra="forbid")
+
+    type: Literal["compensated"]
+    seq: Seq
+    model_version: ModelVersion
+    t_s: list[float]
+    x: Values | None = None
+    y: Values | None = None
+    z: Values | None = None
+
+
+class ModelMessage(BaseModel):
+    """Sent before the first answer computed with a newly activated version."""
+
+    model_config = ConfigDict(title="model", extra="forbid")
+
+    type: Literal["model"]
+    model_version: ModelVersion
+
+
+class ErrorMessage(BaseModel):
+    """Why the stream is about to close (when the server can say)."""
+
+    model_config = ConfigDict(title="error", extra="forbid")
+
+    type: Literal["error"]
+    status: int = Field(ge=400, le=599, description="the HTTP status the fault would have")
+    detail: str
+
+
+#: Binary data frames: a little-endian uint64 `seq`, then rows of little-endian float64.
+BINARY_HEADER = "<Q"
+BINARY_ROW_ITEM = "<d"
+#: Columns of a row, client → server and server → client.
+BINARY_CLIENT_COLUMNS = [
+    "t_s",
+    "<each axis of start.axes, in order>",
+    "temp_c (when ready.temperature)",
+]
+BINARY_SERVER_COLUMNS = ["t_s", "<each compensated axis of start.axes, in order>"]

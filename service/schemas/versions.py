@@ -9,11 +9,16 @@ from typing import Annotated, Any, Literal
 import pywt
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from service.schemas.common import Page
+from service.schemas.common import ID_PATTERN, Page
+from service.schemas.runs import MAX_SECONDS
 
 Axis = Literal["x", "y", "z"]
 Feature = Literal["t", "temperature"]
 Method = Literal["auto", "paper", "identity", "offset", "cubic"]
+#: The wavelets `wavelet` may name (the schema lists them).
+WAVELETS = pywt.wavelist(kind="discrete")
+#: A run id (uuid4 hex).
+RunIdStr = Annotated[str, Field(pattern=ID_PATTERN)]
 
 #: What a training request uses for every parameter it leaves out: the automatic choice
 #: per axis, with the paper's denoiser and σ search.
@@ -31,10 +36,36 @@ DEFAULT_PARAMS: dict[str, Any] = {
 }
 
 
+#: What the schema states across the params (checked again by `TrainingParams._coherent`).
+PARAMS_RULES: dict = {
+    "allOf": [
+        {  # offset-only anchoring needs its window
+            "anyOf": [
+                {"properties": {"method": {"not": {"const": "offset"}}}},
+                {"required": ["anchor_s"], "properties": {"anchor_s": {"type": "number"}}},
+            ]
+        },
+        {  # features are the inputs of the paper's method alone
+            "anyOf": [
+                {"required": ["method"], "properties": {"method": {"const": "paper"}}},
+                {"properties": {"features": {"const": ["t"]}}},
+            ]
+        },
+        {  # anchoring applies to a GRNN on time, not on temperature
+            "anyOf": [
+                {"properties": {"method": {"not": {"const": "paper"}}}},
+                {"properties": {"features": {"not": {"contains": {"const": "temperature"}}}}},
+                {"properties": {"anchor_s": {"type": "null"}}},
+            ]
+        },
+    ]
+}
+
+
 class TrainingParams(BaseModel):
     """Parameters of the method; the denoiser and σ search default to the paper's."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", json_schema_extra=PARAMS_RULES)
 
     method: Method = Field(
         "auto",
@@ -45,7 +76,11 @@ class TrainingParams(BaseModel):
             "With anchor_s the named model is anchored."
         ),
     )
-    wavelet: str = Field("sym6", description="A discrete PyWavelets wavelet name.")
+    wavelet: str = Field(
+        "sym6",
+        description="A discrete PyWavelets wavelet name.",
+        json_schema_extra={"enum": WAVELETS},
+    )
     level: int = Field(6, ge=1, le=12, description="Wavelet-packet decomposition depth.")
     alpha: float = Field(2.0, gt=1, le=100, description="Birgé–Massart sparsity parameter.")
     mode: Literal["soft", "hard"] = "soft"
@@ -57,9 +92,13 @@ class TrainingParams(BaseModel):
         "auto", description="GRNN spread, or 'auto' (leave-one-run-out selection)."
     )
     features: list[Feature] = Field(
-        ["t"], min_length=1, max_length=2, description="Inputs of method 'paper'."
+        ["t"],
+        min_length=1,
+        max_length=2,
+        description="Inputs of method 'paper'.",
+        json_schema_extra={"uniqueItems": True},
     )
-    anchor_s: Annotated[float, Field(gt=0)] | None = Field(
+    anchor_s: Annotated[float, Field(gt=0, le=MAX_SECONDS)] | None = Field(
         None, description="Turn-on anchoring window W in seconds (ALGORITHM.md §7)."
     )
 
@@ -82,7 +121,7 @@ class TrainingParams(BaseModel):
     @field_validator("wavelet")
     @classmethod
     def _known_wavelet(cls, value: str) -> str:
-        if value not in pywt.wavelist(kind="discrete"):
+        if value not in WAVELETS:
             raise ValueError(f"unknown discrete wavelet {value!r}")
         return value
 
@@ -106,14 +145,20 @@ class TrainingRequest(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    run_ids: list[str] | None = Field(
-        None, min_length=1, description="Training runs (default: every run of the device)."
+    run_ids: list[RunIdStr] | None = Field(
+        None,
+        min_length=1,
+        description="Training runs (default: every run of the device).",
+        json_schema_extra={"uniqueItems": True},
     )
-    validation_run_id: str | None = Field(
+    validation_run_id: RunIdStr | None = Field(
         None, description="A run of the device held out of training and evaluated on."
     )
     axes: list[Axis] | None = Field(
-        None, min_length=1, description="Axes to model (default: every axis the runs share)."
+        None,
+        min_length=1,
+        description="Axes to model (default: every axis the runs share).",
+        json_schema_extra={"uniqueItems": True},
     )
     activate: bool = Field(
         True,

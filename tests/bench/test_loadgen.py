@@ -1,4 +1,4 @@
-"""The load generator's bookkeeping (issue 5), on a small load: no figures are asserted,
+"""The load generator's bookkeeping, on a small load: no figures are asserted,
 only that every frame is answered once, in order, with the numbers of /compensate, and
 that the checks catch a lost, reordered or altered answer."""
 

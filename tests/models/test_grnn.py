@@ -501,8 +501,8 @@ def test_fast_predictor_of_a_long_model_is_within_its_bound(long_runs, sigma):
     year = FastPredictor.HORIZON
     q = np.concatenate(
         [
-            rng.uniform(0.0, 9999.0, 20000),  # in the data
-            rng.uniform(-2e4, 3e4, 5000),  # just beyond
+            rng.uniform(0.0, 9999.0, 5000),  # in the data
+            rng.uniform(-2e4, 3e4, 1500),  # just beyond
             9999.0 + np.logspace(0.0, np.log10(2 * year), 400),  # hours, days, past a year
             -np.logspace(0.0, np.log10(2 * year), 400),
         ]

@@ -12,12 +12,11 @@ from service.auth import (
     generate_token,
     hash_token,
     validate_scopes,
-    validate_serial,
     validate_serial_pattern,
 )
-from service.errors import ProblemError
 
 RUN = {"sample_rate_hz": 1, "axes": {"x": [1.0, 2.0]}}
+ADMIN = {"Authorization": "Bearer test-admin-token"}
 
 
 def bearer(token: str) -> dict[str, str]:
@@ -38,12 +37,14 @@ def test_principal_serial_patterns():
     assert Principal(1, "k", frozenset({"admin"})).has_scope("runs:write")
 
 
+def test_serials_are_validated_by_the_path_parameter(client):
+    assert client.get("/v1/devices/A-1.b_2", headers=ADMIN).status_code == 404  # well formed
+    for bad in ("-a", "a" * 65, "a b", "a%3Db"):
+        r = client.get(f"/v1/devices/{bad}", headers=ADMIN)
+        assert r.status_code == 422 and r.json()["errors"][0]["loc"] == ["path", "serial"], bad
+
+
 def test_validation_helpers():
-    assert validate_serial("A-1.b_2") == "A-1.b_2"
-    for bad in ("", "-a", "a" * 65, "a b", "a/b"):
-        with pytest.raises(ProblemError) as e:
-            validate_serial(bad)
-        assert e.value.status == 422
     with pytest.raises(ValueError):
         validate_scopes(["read", "root"])
     with pytest.raises(ValueError):

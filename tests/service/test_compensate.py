@@ -97,7 +97,7 @@ def test_errors(client, trained, make_key, row_counts):
         json={"sample_rate_hz": 1.0, "axes": {"z": [1.0]}},
         headers=ADMIN,
     )
-    assert r.status_code == 422 and "axis 'z'" in r.json()["detail"]
+    assert r.status_code == 409 and "axis 'z'" in r.json()["detail"]  # not in the model
     bad = {"t_s": [0, 1, 1], "axes": {"x": [1.0, 2.0, 3.0]}}
     assert client.post("/v1/devices/C-1/compensate", json=bad, headers=ADMIN).status_code == 422
     assert (
@@ -134,7 +134,7 @@ def test_temperature_models_need_temperature(client):
     )
     body = {"sample_rate_hz": 1.0, "axes": {"x": [1.0, 2.0, 3.0]}}
     r = client.post("/v1/devices/C-3/compensate", json=body, headers=ADMIN)
-    assert r.status_code == 422 and "temperature" in r.json()["detail"]
+    assert r.status_code == 409 and "temperature" in r.json()["detail"]
     r = client.post(
         "/v1/devices/C-3/compensate", json={**body, "temperature_c": 25.0}, headers=ADMIN
     )

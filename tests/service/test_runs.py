@@ -134,6 +134,16 @@ BAD_JSON = [
     ("string value", {"sample_rate_hz": 1, "axes": {"x": [1, "a"]}}),
     ("extra field", {"sample_rate_hz": 1, "axes": {"x": [1]}, "colour": "red"}),
     ("bad recorded_at", {"sample_rate_hz": 1, "axes": {"x": [1]}, "recorded_at": "yesterday"}),
+    # the bounds the schema states, which keep every derived number finite
+    ("reading out of range", {"sample_rate_hz": 1, "axes": {"x": [1, 2e9]}}),
+    ("reference out of range", {"sample_rate_hz": 1, "axes": {"x": [1]}, "reference": {"x": 1e10}}),
+    ("time out of range", {"t_s": [0, 2e9], "axes": {"x": [1, 2]}}),
+    ("below absolute zero", {"sample_rate_hz": 1, "axes": {"x": [1]}, "temperature_c": -300}),
+    ("rate too high", {"sample_rate_hz": 1e6, "axes": {"x": [1, 2]}}),
+    (
+        "lsb_per_g too small",
+        {"sample_rate_hz": 1, "unit": "lsb", "lsb_per_g": 1e-300, "axes": {"x": [1]}},
+    ),
 ]
 
 
@@ -193,6 +203,9 @@ BAD_CSV = [
     ("header has spaces only", "t_s,  \n0,1\n"),
     ("comment-like", "t_s,x\n0,1\n#1,2\n"),
     ("empty", ""),
+    ("reading out of range", "t_s,x\n0,1\n1,-3e9\n"),
+    ("time out of range", "t_s,x\n0,1\n1e12,1\n"),
+    ("temperature out of range", "t_s,x,temp_c\n0,1,20\n1,1,5000\n"),
 ]
 
 
@@ -341,13 +354,19 @@ def test_list_and_get(client, upload_run, admin_headers):
 def test_list_errors(client, upload_run, admin_headers):
     upload_run(client, "DEV-1", BODY)
     assert client.get("/v1/devices/NOPE/runs", headers=admin_headers).status_code == 404
-    for query in ("limit=0", "limit=501", "limit=x", "cursor=%%%", "cursor=bm9wZQ"):
+    for query in ("limit=0", "limit=501", "limit=x", "cursor=%%%", "cursor=bm9wZQ", "cursor=1.xyz"):
         r = client.get(f"/v1/devices/DEV-1/runs?{query}", headers=admin_headers)
         assert r.status_code == 422, query
         assert r.json()["errors"]
     assert client.get("/v1/devices/DEV-1/runs?limit=500", headers=admin_headers).status_code == 200
-    r = client.get("/v1/devices/DEV-1/runs/0123", headers=admin_headers)
+    r = client.get(f"/v1/devices/DEV-1/runs/{'0' * 32}", headers=admin_headers)
     assert r.status_code == 404 and r.json()["status"] == 404
+    assert client.get("/v1/devices/DEV-1/runs/0123", headers=admin_headers).status_code == 422
+    # any cursor of the stated format names a place in the list: a page, maybe empty
+    far = client.get(
+        f"/v1/devices/DEV-1/runs?cursor=9999999999999999.{'f' * 32}", headers=admin_headers
+    )
+    assert far.status_code == 200 and far.json() == {"items": [], "next_cursor": None}
     assert client.get("/v1/devices/DEV-1/runs").status_code == 401
 
 
@@ -377,10 +396,10 @@ def test_samples_plain_and_envelope(client, upload_run, admin_headers):
     np.testing.assert_allclose(full["t_s"], 5.0 + np.arange(n) / 10.0)
     default = client.get(url, headers=admin_headers).json()
     assert default["axis"] == "x" and len(default["t_s"]) == 1000
-    assert client.get(url + "?axis=z", headers=admin_headers).status_code == 422
+    assert client.get(url + "?axis=z", headers=admin_headers).status_code == 404  # not in the run
     assert client.get(url + "?axis=q", headers=admin_headers).status_code == 422
     assert client.get(url + "?max_points=1", headers=admin_headers).status_code == 422
-    r = client.get("/v1/devices/DEV-1/runs/nope/samples", headers=admin_headers)
+    r = client.get(f"/v1/devices/DEV-1/runs/{'0' * 32}/samples", headers=admin_headers)
     assert r.status_code == 404
 
 

@@ -83,4 +83,4 @@ def test_runs_too_short_for_the_wavelet_are_refused(client):
     r = client.post(
         "/v1/devices/T-2/models", json={}, headers={"Authorization": "Bearer test-admin-token"}
     )
-    assert r.status_code == 422 and "shorter than one filter" in r.json()["detail"]
+    assert r.status_code == 409 and "shorter than one filter" in r.json()["detail"]

@@ -65,6 +65,11 @@ def test_versions_are_1_2_3_and_listed_newest_first(client):
     ).json()
     assert [v["version"] for v in rest["items"]] == [1] and rest["next_cursor"] is None
     assert client.get("/v1/devices/DEV-3/models?cursor=zz", headers=ADMIN).status_code == 422
+    # any cursor of the stated format names a place, even past the largest version
+    for cursor, expected in (("2", [1]), ("1", []), ("9999999999", [3, 2, 1])):
+        r = client.get(f"/v1/devices/DEV-3/models?cursor={cursor}", headers=ADMIN)
+        assert r.status_code == 200, r.text
+        assert [v["version"] for v in r.json()["items"]] == expected
 
 
 def test_version_numbers_are_never_reused(client, db_engine):
@@ -100,40 +105,48 @@ def test_unknown_device_and_version_are_404(client):
     assert client.get("/v1/devices/NOPE/models", headers=ADMIN).status_code == 404
     seed_device(client, "DEV-6", n_runs=1)
     assert client.get("/v1/devices/DEV-6/models/1", headers=ADMIN).status_code == 404
-    assert client.get("/v1/jobs/0123", headers=ADMIN).status_code == 404
+    assert client.get(f"/v1/jobs/{'0' * 32}", headers=ADMIN).status_code == 404
+    assert client.get("/v1/jobs/0123", headers=ADMIN).status_code == 422  # not a job id
+    for bad in ("0", "2147483648", "-1"):  # versions are 1 … 2³¹−1
+        assert client.get(f"/v1/devices/DEV-6/models/{bad}", headers=ADMIN).status_code == 422
 
 
 @pytest.mark.parametrize(
-    "body, loc",
+    "body, status, loc",
     [
-        ({"run_ids": ["nope"]}, ["body", "run_ids", 0]),
-        ({"validation_run_id": "nope"}, ["body", "validation_run_id"]),
-        ({"axes": ["y"]}, ["body", "axes"]),
+        # the device's runs cannot satisfy a well-formed request: 404 (a run it does not
+        # have) or 409 (its runs lack what the request needs)
+        ({"run_ids": ["0" * 32]}, 404, ["body", "run_ids", 0]),
+        ({"validation_run_id": "0" * 32}, 404, ["body", "validation_run_id"]),
+        ({"axes": ["y"]}, 409, ["body", "axes"]),
         (
             {"params": {"method": "paper", "features": ["temperature"]}},
+            409,
             ["body", "params", "features"],
         ),
-        ({"params": {"features": ["temperature"]}}, None),
-        ({"params": {"wavelet": "nope"}}, None),
-        ({"params": {"alpha": 0.5}}, None),
-        ({"params": {"level": 0}}, None),
-        ({"params": {"sigma": -1}}, None),
-        ({"params": {"features": []}}, None),
-        ({"params": {"mode": "medium"}}, None),
-        ({"params": {"unknown": 1}}, None),
-        ({"run_ids": []}, None),
-        ({"params": {"method": "offset"}}, None),
-        ({"params": {"method": "cubic"}}, ["body", "params", "method"]),
-        ({"params": {"method": "best"}}, None),
+        ({"params": {"method": "cubic"}}, 409, ["body", "params", "method"]),
+        # what the schema says is invalid: 422
+        ({"run_ids": ["nope"]}, 422, ["body", "run_ids", 0]),
+        ({"params": {"features": ["temperature"]}}, 422, None),
+        ({"params": {"wavelet": "nope"}}, 422, None),
+        ({"params": {"alpha": 0.5}}, 422, None),
+        ({"params": {"level": 0}}, 422, None),
+        ({"params": {"sigma": -1}}, 422, None),
+        ({"params": {"features": []}}, 422, None),
+        ({"params": {"mode": "medium"}}, 422, None),
+        ({"params": {"unknown": 1}}, 422, None),
+        ({"run_ids": []}, 422, None),
+        ({"params": {"method": "offset"}}, 422, None),
+        ({"params": {"method": "best"}}, 422, None),
     ],
 )
-def test_bad_training_requests_are_422_and_write_nothing(client, row_counts, body, loc):
+def test_bad_training_requests_write_nothing(client, row_counts, body, status, loc):
     seed_device(client, "DEV-7")
     before = row_counts()
     r = client.post("/v1/devices/DEV-7/models", json=body, headers=ADMIN)
-    assert r.status_code == 422, r.text
+    assert r.status_code == status, r.text
     problem = r.json()
-    assert problem["status"] == 422 and problem["errors"]
+    assert problem["status"] == status and problem["errors"]
     if loc is not None:
         assert problem["errors"][0]["loc"] == loc
     assert row_counts() == before
@@ -143,14 +156,14 @@ def test_a_run_of_another_device_is_rejected(client):
     seed_device(client, "DEV-8")
     other = seed_device(client, "DEV-9", n_runs=1)
     r = client.post("/v1/devices/DEV-8/models", json={"run_ids": other}, headers=ADMIN)
-    assert r.status_code == 422
+    assert r.status_code == 404
     r = client.post("/v1/devices/DEV-8/models", json={"validation_run_id": other[0]}, headers=ADMIN)
-    assert r.status_code == 422
+    assert r.status_code == 404
 
 
-def test_a_device_without_runs_is_422(client, db_engine):
+def test_a_device_without_runs_is_409(client, db_engine):
     store_runs(client.app, "EMPTY", [])
-    assert client.post("/v1/devices/EMPTY/models", json={}, headers=ADMIN).status_code == 422
+    assert client.post("/v1/devices/EMPTY/models", json={}, headers=ADMIN).status_code == 409
 
 
 def test_validation_run_is_held_out(client):

@@ -1,4 +1,4 @@
-"""Trust tests (issue 6): fixtures for real processes, throwaway databases, and a tally.
+"""Trust tests: fixtures for real processes, throwaway databases, and a tally.
 
 Every test counts what it tried and what happened through the `tally` fixture; the counts
 are printed at the end of the session ("trust tally") and, when DRIFT_TRUST_REPORT names a
@@ -18,6 +18,7 @@ import time
 import uuid
 from collections import defaultdict
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
@@ -90,19 +91,31 @@ class Proc:
         )
 
     @classmethod
-    def serve_sqlite(cls, workdir: Path, name: str) -> Proc:
-        """`drift serve` on a free port with its own SQLite file `workdir/<name>.db`."""
+    def serve(cls, workdir: Path, name: str, database_url: str | None = None) -> Proc:
+        """`drift serve` on a free port; on `database_url`, else its own SQLite file
+        `workdir/<name>.db`."""
         port = free_port()
         env = {
             **os.environ,
-            "DRIFT_DATABASE_URL": f"sqlite:///{workdir / f'{name}.db'}",
+            "DRIFT_DATABASE_URL": database_url or f"sqlite:///{workdir / f'{name}.db'}",
             "DRIFT_ADMIN_TOKEN": ADMIN_TOKEN,
             "PYTHONUNBUFFERED": "1",
         }
         args = ["serve", "--host", "127.0.0.1", "--port", str(port)]
-        proc = cls(args, env, workdir / "serve.log", f"http://127.0.0.1:{port}")
+        proc = cls(args, env, workdir / f"{name}-serve.log", f"http://127.0.0.1:{port}")
         proc.db_url = env["DRIFT_DATABASE_URL"]
         return proc
+
+    @classmethod
+    def worker(cls, workdir: Path, name: str, database_url: str) -> Proc:
+        """`drift worker` on `database_url` (PostgreSQL: the API runs no worker of its own)."""
+        env = {
+            **os.environ,
+            "DRIFT_DATABASE_URL": database_url,
+            "DRIFT_ADMIN_TOKEN": ADMIN_TOKEN,
+            "PYTHONUNBUFFERED": "1",
+        }
+        return cls(["worker"], env, workdir / f"{name}-worker.log", None)
 
     @property
     def pid(self) -> int:
@@ -186,9 +199,10 @@ def _pg_admin_engine():
     )
 
 
-@pytest.fixture
-def pg_url() -> Iterator[str]:
-    """A fresh, migrated database on the shared PostgreSQL, dropped afterwards."""
+@contextmanager
+def fresh_pg_database() -> Iterator[str]:
+    """A fresh, migrated database on the shared PostgreSQL, dropped afterwards (skipped if
+    PostgreSQL is unreachable, failed under CI)."""
     from service.db import upgrade
 
     base, admin = _pg_admin_engine()
@@ -209,6 +223,13 @@ def pg_url() -> Iterator[str]:
         with admin.connect() as connection:
             connection.execute(text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
         admin.dispose()
+
+
+@pytest.fixture
+def pg_url() -> Iterator[str]:
+    """A fresh, migrated database on the shared PostgreSQL, dropped afterwards."""
+    with fresh_pg_database() as url:
+        yield url
 
 
 @pytest.fixture
@@ -294,7 +315,7 @@ def trained_server(tmp_path_factory) -> Iterator[Proc]:
     `LINE3-001` and `OTHER-001`. Module-scoped; the log must hold no traceback."""
     from tests.trust.helpers import seed_runs, train
 
-    proc = Proc.serve_sqlite(tmp_path_factory.mktemp("served"), "served")
+    proc = Proc.serve(tmp_path_factory.mktemp("served"), "served")
     try:
         proc.wait_healthy()
         for serial in (OWN, OTHER):

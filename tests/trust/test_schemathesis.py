@@ -1,119 +1,112 @@
-"""Bad input, generated: schemathesis against the service's own /openapi.json.
+"""Bad input, generated: the Schemathesis CLI against the service's own `/openapi.json`.
 
-A real `drift serve` (SQLite) with a device, runs and a trained model; every operation of
-the schema, authorised with the admin token, positive and negative examples (bounded by
-DRIFT_TRUST_MAX_EXAMPLES, default 15 per operation). Checks: no 5xx, and every response
-conforms to the schema (status documented → body matches). Counts go to the trust tally.
+The command a user would run: every check, every phase (examples, coverage, fuzzing,
+stateful), 40 examples per operation, with three seeds, against a real `drift serve` on
+SQLite and another on PostgreSQL (with its `drift worker`), each holding a device with runs
+and a trained version. Where a check's premise does not hold by design, the exception and
+its reason are in `schemathesis.toml`, which the CLI reads from the repository root. The
+SQLite and PostgreSQL runs of a seed go side by side (two servers on two CPUs). Every
+response's status goes to the trust tally.
 """
 
 from __future__ import annotations
 
+import json
 import os
+import subprocess
+import sys
+from collections import Counter
+from pathlib import Path
 
 import pytest
-import schemathesis
-from hypothesis import HealthCheck, Phase, given, settings
-from hypothesis import strategies as st
-from schemathesis import GenerationMode
-from schemathesis.checks import not_a_server_error
-from schemathesis.specs.openapi.checks import response_schema_conformance
 
-from tests.trust.conftest import ADMIN, Proc
+from tests.conftest import ADMIN_TOKEN
+from tests.trust.conftest import Proc, fresh_pg_database
 from tests.trust.helpers import seed_runs, train
 
-MAX_EXAMPLES = int(os.environ.get("DRIFT_TRUST_MAX_EXAMPLES", "15"))
+ROOT = Path(__file__).parents[2]
+SEEDS = (1, 2, 3)
+EXAMPLES = int(os.environ.get("DRIFT_SCHEMATHESIS_EXAMPLES", "40"))
+CLI = Path(sys.executable).with_name("schemathesis")
+
+
+def _seed(proc: Proc) -> None:
+    proc.wait_healthy()
+    seed_runs(proc.url, "S-1")
+    assert train(proc.url, "S-1")["status"] == "succeeded"
 
 
 @pytest.fixture(scope="module")
-def fuzz_server(tmp_path_factory):
-    proc = Proc.serve_sqlite(tmp_path_factory.mktemp("fuzz"), "fuzz")
-    try:
-        proc.wait_healthy()
-        run_ids = seed_runs(proc.url, "S-1")
-        job = train(proc.url, "S-1")
-        assert job["status"] == "succeeded"
-        proc.known = {
-            "serial": "S-1",
-            "run_id": run_ids[0],
-            "version": 1,
-            "job_id": job.get("id", "x"),
+def servers(tmp_path_factory):
+    """{"sqlite": Proc, "postgresql": Proc}, each with a trained device; every process is
+    started before any is waited for (their imports take seconds)."""
+    workdir = tmp_path_factory.mktemp("fuzz")
+    with fresh_pg_database() as url:
+        procs = {
+            "sqlite": Proc.serve(workdir, "sqlite"),
+            "postgresql": Proc.serve(workdir, "postgresql", url),
         }
-        yield proc
-    finally:
-        proc.stop()
-        log = proc.log()
-        assert "Traceback" not in log, log[-4000:]
-
-
-def _operations() -> list[tuple[str, str]]:
-    """(METHOD, path) of every operation of the schema (built in-process at collection)."""
-    from service.app import create_app
-    from service.settings import Settings
-
-    spec = create_app(Settings(database_url="sqlite://")).openapi()
-    return [
-        (method.upper(), path)
-        for path, ops in spec["paths"].items()
-        for method in ops
-        if method in ("get", "post", "put", "patch", "delete")
-    ]
-
-
-@pytest.fixture(scope="module")
-def api_schema(fuzz_server):
-    return schemathesis.openapi.from_url(fuzz_server.url + "/openapi.json")
-
-
-# schemathesis' own pytest loader (`from_fixture` + `parametrize`) reads `Function._nodeid`,
-# which pytest 9 no longer has; so each operation is its own test that runs Hypothesis over
-# the operation's strategies (positive and negative examples).
-@pytest.mark.parametrize(("method", "path"), _operations(), ids=lambda v: v)
-def test_every_operation_no_5xx_and_conforms(api_schema, fuzz_server, tally, method, path):
-    operation = api_schema[path][method]
-    kind = f"schemathesis {method} {path}"
-    strategy = st.tuples(
-        st.one_of(
-            operation.as_strategy(GenerationMode.POSITIVE),
-            operation.as_strategy(GenerationMode.NEGATIVE),
-        ),
-        st.booleans(),
-    )
-    failures: list[str] = []
-
-    @given(case_and_real=strategy)
-    @settings(
-        max_examples=MAX_EXAMPLES,
-        deadline=None,
-        derandomize=True,
-        database=None,
-        suppress_health_check=list(HealthCheck),
-        phases=[Phase.explicit, Phase.generate],
-    )
-    def run(case_and_real):
-        case, real = case_and_real
-        if real and case.path_parameters:
-            # Half the examples name the seeded device and its objects, so the handlers
-            # behind the 404s are fuzzed too.
-            params = dict(case.path_parameters)
-            params.update({k: v for k, v in fuzz_server.known.items() if k in params})
-            if method == "DELETE":
-                params.pop("run_id", None)  # keep the seeded runs for the other operations
-                params["run_id"] = case.path_parameters.get("run_id", "x")
-            case.path_parameters = params
+        worker = Proc.worker(workdir, "postgresql", url)
         try:
-            response = case.call_and_validate(
-                base_url=fuzz_server.url,
-                headers=ADMIN,
-                checks=[not_a_server_error, response_schema_conformance],
-            )
-        except Exception as exc:
-            tally("schemathesis (all operations)", "check failed")
-            tally(kind, "check failed")
-            failures.append(f"{type(exc).__name__}: {str(exc)[:1500]}")
-            return
-        outcome = f"{response.status_code // 100}xx"
-        tally("schemathesis (all operations)", outcome)
-        tally(kind, outcome)
+            for proc in procs.values():
+                _seed(proc)
+            yield procs
+        finally:
+            for proc in (*procs.values(), worker):
+                proc.stop()
+            for proc in (*procs.values(), worker):
+                log = proc.log()
+                assert "Traceback" not in log, log[-4000:]
 
-    run()
-    assert not failures, f"{len(failures)} failing examples; first:\n{failures[0]}"
+
+def _start(url: str, seed: int, reports: Path) -> subprocess.Popen:
+    command = [
+        str(CLI), "run", f"{url}/openapi.json",
+        "-H", f"Authorization: Bearer {ADMIN_TOKEN}",
+        "-n", str(EXAMPLES), "-c", "all",
+        "--phases", "examples,coverage,fuzzing,stateful",
+        "--seed", str(seed), "--no-color",
+        "--report", "json,har", "--report-dir", str(reports),
+    ]  # fmt: skip
+    return subprocess.Popen(
+        command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
+
+
+def _report(reports: Path, kind: str) -> dict:
+    (path,) = reports.glob(f"{kind}-*.json")
+    return json.loads(path.read_text())
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_schemathesis_finds_nothing(servers, tmp_path, tally, seed):
+    if not CLI.exists():
+        pytest.fail(f"the schemathesis CLI is not installed next to {sys.executable}")
+    running = {db: _start(s.url, seed, tmp_path / db) for db, s in servers.items()}
+    problems = []
+    for db, cli in running.items():
+        output, _ = cli.communicate(timeout=900)
+        summary = _report(tmp_path / db, "json")
+        statuses = Counter(
+            f"{entry['response']['status'] // 100}xx"
+            for entry in _report(tmp_path / db, "har")["log"]["entries"]
+        )
+        cases = summary["test_cases"]
+        for outcome, n in statuses.items():
+            tally(f"schemathesis CLI, {db}", outcome, n)
+        tally(f"schemathesis CLI, {db}", "unique failures", cases["unique_failures"])
+        print(
+            f"\nschemathesis seed {seed} on {db}: {cases['generated']} cases, "
+            f"{cases['unique_failures']} unique failures, {len(summary['errors'])} errors, "
+            f"responses {dict(sorted(statuses.items()))}, {summary['running_time']:.0f} s"
+        )
+        phases = {name: phase["status"] for name, phase in summary["phases"].items()}
+        if (
+            cli.returncode != 0
+            or cases["unique_failures"]
+            or summary["errors"]
+            or set(phases.values()) != {"success"}
+            or summary["operations"]["tested"] != summary["operations"]["total"]
+        ):
+            problems.append(f"{db}, seed {seed} (exit {cli.returncode}, {phases}):\n{output}")
+    assert not problems, "\n\n".join(p[-12000:] for p in problems)

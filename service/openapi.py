@@ -1,0 +1,28 @@
+"""The OpenAPI document: FastAPI's own, plus what it cannot see from the routes — the
+problem+json errors and the schemas of bodies a route parses by hand."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from fastapi import FastAPI
+from pydantic import BaseModel
+
+from service.errors import document_problems
+
+
+def install_openapi(app: FastAPI, components: Mapping[str, type[BaseModel]]) -> None:
+    """Wrap `app.openapi` once: the document is built on first use and cached."""
+    inner = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            schema = inner()
+            schemas = schema.setdefault("components", {}).setdefault("schemas", {})
+            for name, model in components.items():
+                schemas[name] = model.model_json_schema(ref_template="#/components/schemas/{model}")
+            app.openapi_schema = document_problems(schema)
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
