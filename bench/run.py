@@ -4,6 +4,7 @@
     python -m bench.run --quick        # small sizes, a smoke test
     python -m bench.run --only engine,grnn --json
     python -m bench.run --docs docs    # what `make bench` runs: also writes docs/benchmarks.md
+    python -m bench.run --only load --docs docs   # re-measure one suite, keep the others
 
 Each row: what was measured, the figure, the reference measured in the same run, the target,
 and whether it was met. Benchmarks live in bench/bench_*.py and expose rows(quick) ->
@@ -56,17 +57,34 @@ def _commit() -> str:
         return "unknown"
 
 
-def write_docs(directory: Path, rows: list[dict], pages: dict[str, str], started: str) -> None:
-    """docs/benchmarks.md (machine, date, commit, the table) and the suites' pages."""
+def merge_runs(previous: dict, runs: dict) -> dict:
+    """Suites measured now replace the same suites of an earlier run; the rest are kept."""
+    merged = {**previous.get("suites", {}), **runs}
+    return {"suites": {name: merged[name] for name in SUITES if name in merged}}
+
+
+def write_docs(directory: Path, runs: dict, pages: dict[str, str]) -> None:
+    """docs/benchmarks.md (each suite's machine, date and commit, then the table), its JSON
+    twin (so `--only` re-measures some suites and keeps the others) and the suites' pages."""
     directory.mkdir(parents=True, exist_ok=True)
+    store = directory / "benchmarks.json"
+    previous = json.loads(store.read_text()) if store.exists() else {}
+    merged = merge_runs(previous, runs)
+    store.write_text(json.dumps(merged, indent=1, default=float) + "\n")
+    suites = merged["suites"]
+    provenance = ["| suite | measured | commit | took |", "|---|---|---|---|"] + [
+        f"| {name} | {run['when']} | `{run['commit']}` | {run['seconds']:.0f} s |"
+        for name, run in suites.items()
+    ]
+    rows = [row for run in suites.values() for row in run["rows"]]
     head = (
-        f"Measured by `make bench` on {_machine()}, {started} – "
-        f"{datetime.now(UTC):%H:%M} UTC, commit `{_commit()}`. Every figure beside a reference "
-        "measured in the same run; compare rows within one run, not across runs (this "
-        "machine's speed drifts). How each suite measures: the docstrings of `bench/*.py`.\n"
+        f"Measured by `make bench` on {_machine()}. Every figure sits beside a reference "
+        "measured in the same run of its suite; compare rows within one suite's run, not "
+        "across runs (this machine's speed drifts). How each suite measures: the docstrings "
+        "of `bench/*.py`.\n"
     )
-    body = f"# Benchmarks\n\n{head}\n{format_rows(rows)}\n"
-    (directory / "benchmarks.md").write_text(body)
+    body = f"# Benchmarks\n\n{head}\n{format_rows(rows)}\n\n" + "\n".join(provenance) + "\n"
+    (directory / "benchmarks.md").write_text("<!-- written by make bench -->\n" + body)
     for name, text in pages.items():
         (directory / name).write_text(f"<!-- written by make bench -->\n{head}\n{text}")
 
@@ -78,14 +96,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", action="store_true", help="print JSON rows instead")
     parser.add_argument("--docs", type=Path, help="also write the tables into this directory")
     args = parser.parse_args(argv)
+    if args.docs is not None and args.quick:
+        parser.error("--docs records full-size runs only; drop --quick")
     rows: list[dict] = []
+    runs: dict[str, dict] = {}
     pages: dict[str, str] = {}
-    started = f"{datetime.now(UTC):%Y-%m-%d %H:%M}"
     for name in args.only.split(","):
         name = name.strip()
         if name not in SUITES:
             parser.error(f"unknown suite {name!r}; suites are {', '.join(SUITES)}")
-        started = time.perf_counter()
+        when = f"{datetime.now(UTC):%Y-%m-%d %H:%M} UTC"
+        clock = time.perf_counter()
         print(f"[bench] {name} …", file=sys.stderr, flush=True)
         try:
             module = importlib.import_module(f"bench.bench_{name}")
@@ -98,9 +119,11 @@ def main(argv: list[str] | None = None) -> int:
         rows.extend(suite_rows)
         if hasattr(module, "pages"):
             pages.update(module.pages())
-        print(f"[bench] {name} done in {time.perf_counter() - started:.1f} s", file=sys.stderr)
+        seconds = time.perf_counter() - clock
+        runs[name] = {"when": when, "commit": _commit(), "seconds": seconds, "rows": suite_rows}
+        print(f"[bench] {name} done in {seconds:.1f} s", file=sys.stderr)
     if args.docs is not None:
-        write_docs(args.docs, rows, pages, started)
+        write_docs(args.docs, runs, pages)
     if args.json:
         print(json.dumps({"machine": _machine(), "rows": rows}, indent=2, default=float))
     else:
