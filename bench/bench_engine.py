@@ -31,22 +31,21 @@ def _stream_rate(model: DriftModel, run: Run, denoise: str, frame: int) -> tuple
 
 
 def _small_frame_rates(model: DriftModel, t: np.ndarray, x: np.ndarray, frame: int):
-    """Samples per second of frames of `frame` samples through push_list (Python floats,
-    as the service unpacks a binary frame) and through push (arrays), in the same run."""
-    lists = [
-        (t[a : a + frame].tolist(), {"x": x[a : a + frame].tolist()})
-        for a in range(0, len(t), frame)
-    ]
+    """Samples per second of frames of `frame` samples through push_rows (one array of
+    rows, as the service views a binary frame) and through push (named columns), in the
+    same run."""
+    rows = np.column_stack([t, x])
+    frames = [rows[a : a + frame] for a in range(0, len(t), frame)]
     sc = StreamCompensator(model)
     started = time.perf_counter()
-    for tt, values in lists:
-        sc.push_list(tt, values)
-    list_rate = len(t) / (time.perf_counter() - started)
+    for block in frames:
+        sc.push_rows(block)
+    rows_rate = len(t) / (time.perf_counter() - started)
     sc = StreamCompensator(model)
     started = time.perf_counter()
     for a in range(0, len(t), frame):
         sc.push(t[a : a + frame], {"x": x[a : a + frame]})
-    return list_rate, len(t) / (time.perf_counter() - started)
+    return rows_rate, len(t) / (time.perf_counter() - started)
 
 
 def _peak_rss_mb() -> float:
@@ -85,18 +84,18 @@ def rows(quick: bool = False) -> list[dict]:
                 "ok": None if target is None else bool(rate >= target),
             }
         )
-    # --- the fleet's frames: 10 samples (100 Hz, 10 frames/s), binary frames as floats
+    # --- the fleet's frames: 10 samples (100 Hz, 10 frames/s), as rows
     n_small = 20_000 if quick else 200_000
     for label, start_s in (("after power-on", 0.0), ("2 h after power-on (tail table)", 7200.0)):
-        list_rate, push_rate = _small_frame_rates(model, t[:n_small] + start_s, x[:n_small], 10)
+        rows_rate, push_rate = _small_frame_rates(model, t[:n_small] + start_s, x[:n_small], 10)
         out.append(
             {
-                "benchmark": f"stream off, frames of 10 as Python floats (push_list), {label}",
-                "measured": list_rate,
+                "benchmark": f"stream off, frames of 10 rows (push_rows), {label}",
+                "measured": rows_rate,
                 "unit": "samples/s",
-                "reference": f"push() of the same frames as arrays: {push_rate:.3g} samples/s "
-                f"(push_list × {list_rate / push_rate:.2f}); "
-                f"{10 / list_rate * 1e6:.1f} µs per frame",
+                "reference": f"push() of the same frames as named arrays: {push_rate:.3g} "
+                f"samples/s (push_rows × {rows_rate / push_rate:.2f}); "
+                f"{10 / rows_rate * 1e6:.1f} µs per frame",
                 "target": "(shown for context)",
                 "ok": None,
             }

@@ -1,5 +1,6 @@
-"""The stream handler's own CPU per frame, in process: `_Stream` on a fake
-socket, so neither uvicorn nor the network is in the figure. The 1,000-stream load pays
+"""The stream handler's own CPU per frame, in process: the WebSocket handler's
+`on_message` (its model-switch check, `StreamSession.handle`, the send) on a fake socket, so
+neither uvicorn nor the network is in the figure. The 1,000-stream load pays
 this on top of uvicorn's per-message cost (the echo ceiling's).
 
     python -m bench.bench_handler [--quick]
@@ -17,10 +18,12 @@ from starlette.websockets import WebSocketState
 
 from models.drift import DriftModel
 from models.simulate import simulate_runs
+from service import wire
 from service.api import stream as stream_api
 from service.cache import LoadedModel
 from service.metrics import make_metrics
 from service.schemas.stream import StartMessage
+from service.streaming.session import StreamSession
 
 
 class _Cache:
@@ -53,36 +56,31 @@ class _Socket:
         self.sent += 1
 
 
-def _open_stream(model: DriftModel) -> tuple[stream_api._Stream, _Socket]:
-    """A binary, one-axis, mode-off stream as `_Stream._open` leaves it."""
+def _open_stream(model: DriftModel) -> tuple[stream_api._Connection, _Socket]:
+    """A binary, one-axis, mode-off stream as the handler's start leaves it."""
     socket = _Socket()
-    s = stream_api._Stream(socket, "BENCH-1")
-    s._configure(
+    connection = stream_api._Connection(socket, "BENCH-1")
+    connection.session = StreamSession(
         StartMessage(type="start", axes=["x"], format="binary"),
         LoadedModel("BENCH-1", 1, model, ""),
+        max_frame_bytes=1 << 24,
     )
-    return s, socket
+    return connection, socket
 
 
 async def _per_frame(model: DriftModel, frame: int, n_frames: int, start_s: float) -> float:
     """Best of three passes: seconds of handler CPU per frame of `frame` samples."""
-    frames = []
+    messages = []
     for seq in range(n_frames):
-        block = np.empty((frame, 2))
-        block[:, 0] = start_s + np.arange(seq * frame, (seq + 1) * frame) / 100.0
-        block[:, 1] = -3.0
-        frames.append(seq.to_bytes(8, "little") + block.tobytes())
+        t = start_s + np.arange(seq * frame, (seq + 1) * frame) / 100.0
+        data = wire.encode_columns(seq, [t, np.full(frame, -3.0)])
+        messages.append({"type": "websocket.receive", "bytes": data})
     best = float("inf")
     for _ in range(3):
-        s, socket = _open_stream(model)
+        connection, socket = _open_stream(model)
         started = time.perf_counter()
-        for data in frames:  # what _Stream.run does with a (well-formed) binary frame
-            if len(data) <= s.small_bytes:
-                if s._switch_due():
-                    await s._maybe_switch()
-                await socket.send_bytes(s._small_binary(data))
-            else:
-                await s._on_binary(data)
+        for message in messages:
+            await connection.on_message(message)
         best = min(best, (time.perf_counter() - started) / n_frames)
         assert socket.sent == n_frames
     return best

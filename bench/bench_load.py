@@ -1,9 +1,9 @@
 """Load benchmarks: one `drift serve` process on this machine (and two, for the
-1,000-stream and `lag` loads), the load generator (bench/loadgen.py) on the same cores.
+1,000-stream and `lag` loads), the load generator (bench/loadgen/) on the same cores.
 
 - streams: 64 binary streams of 256-sample frames (and the echo ceiling, same frames and
   server settings), 64 JSON streams, 1,000 streams at 100 Hz in frames of 10, 64 `lag`
-  streams; every answer checked (bench/loadgen.py);
+  streams; every answer checked (bench/loadgen/);
 - uploads: 50 concurrent uploads of 100 k-sample three-axis runs (PostgreSQL);
 - training: 100 paper-sized devices queued at once, one `drift worker` then two (PostgreSQL).
 
@@ -512,7 +512,6 @@ class _Retrying:
 def training_rows(quick: bool = False) -> list[dict]:
     n = 10 if quick else 100
     serials = [f"FLEET-{i:04d}" for i in range(n)]
-    results = {}
     env = {"DRIFT_IN_PROCESS_WORKER": "false"}
     with (
         tempfile.TemporaryDirectory() as tmp,
@@ -520,19 +519,31 @@ def training_rows(quick: bool = False) -> list[dict]:
         drift_server(tmp, database_url=url, env=env) as srv,
     ):
         _upload_devices(srv, serials)
-        for k in (1, 2):  # round 2 retrains the same devices (version 2)
-            with workers(url, k) as procs:
-                time.sleep(5.0)  # the workers' start (imports) is not training time
-                if any(p.poll() is not None for p in procs):
-                    raise RuntimeError("a drift worker exited at start")
-                results[k] = _train_all(srv, serials)
-            print(f"[load] training, {k} worker(s): {results[k]}", file=sys.stderr)
+        results = train_with_workers(srv, url, serials)
+    return worker_rows(results, f"training {n} paper-sized devices queued at once")
+
+
+def train_with_workers(srv, url: str, serials: list[str], body: dict | None = None) -> dict:
+    """Train every device with one `drift worker`, then again (version 2) with two:
+    {workers: _train_all's result}."""
+    results = {}
+    for k in (1, 2):
+        with workers(url, k) as procs:
+            time.sleep(5.0)  # the workers' start (imports) is not training time
+            if any(p.poll() is not None for p in procs):
+                raise RuntimeError("a drift worker exited at start")
+            results[k] = _train_all(srv, serials, body)
+        print(f"[load] training, {k} worker(s): {results[k]}", file=sys.stderr)
+    return results
+
+
+def worker_rows(results: dict, label: str) -> list[dict]:
+    """The rows of train_with_workers: jobs/s per worker count, against one worker."""
     rows = []
     for k, r in results.items():
         rows.append(
             {
-                "benchmark": f"training {n} paper-sized devices queued at once, {k} worker"
-                f"{'s' if k > 1 else ''} (PostgreSQL)",
+                "benchmark": f"{label}, {k} worker{'s' if k > 1 else ''} (PostgreSQL)",
                 "measured": r["jobs_per_s"],
                 "unit": "jobs/s",
                 "reference": f"{r['ready']}/{r['jobs']} versions ready in {r['elapsed_s']:.1f} s"
@@ -543,7 +554,7 @@ def training_rows(quick: bool = False) -> list[dict]:
                 )
                 + f"; {_load()}",
                 "target": "all versions ready; jobs/s reported",
-                "ok": bool(r["ready"] == r["jobs"] == n),
+                "ok": bool(r["ready"] == r["jobs"]),
             }
         )
     return rows

@@ -29,7 +29,7 @@ AXES = ("x", "y", "z")
 
 
 def mpu_runs(pattern: str):
-    from service.cli_evaluate import read_csv_run
+    from service.cli.evaluate import read_csv_run
 
     return [read_csv_run(p)[0] for p in sorted(DATA.glob(pattern))]
 

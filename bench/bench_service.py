@@ -12,11 +12,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
-import os
-import socket
 import sqlite3
-import struct
-import subprocess
 import sys
 import tempfile
 import time
@@ -26,52 +22,29 @@ import httpx
 import numpy as np
 from websockets.sync.client import connect
 
+from bench.loadgen import TOKEN, drift_server
 from models.simulate import simulate_runs
-
-TOKEN = "bench-admin-token"
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from service import wire
 
 
 @contextlib.contextmanager
 def serve(workdir: Path):
-    """A `drift serve` subprocess on a free port with its own SQLite file."""
-    port = _free_port()
-    db = workdir / "bench.db"
-    env = dict(
-        os.environ,
-        DRIFT_DATABASE_URL=f"sqlite:///{db}",
-        DRIFT_ADMIN_TOKEN=TOKEN,
-        DRIFT_LOG_LEVEL="WARNING",
-    )
-    drift = Path(sys.executable).with_name("drift")
-    proc = subprocess.Popen(
-        [str(drift), "serve", "--host", "127.0.0.1", "--port", str(port)],
-        env=env,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    base = f"http://127.0.0.1:{port}"
-    try:
-        for _ in range(300):
-            with contextlib.suppress(httpx.HTTPError):
-                if httpx.get(f"{base}/readyz", timeout=1).status_code == 200:
-                    break
-            time.sleep(0.1)
-        else:
-            raise RuntimeError("drift serve did not become ready")
-        yield base, db
-    finally:
-        proc.terminate()
-        proc.wait(timeout=20)
+    """A `drift serve` subprocess on a free port with its own SQLite file: (URL, file)."""
+    with drift_server(workdir) as server:
+        yield server.base, Path(server.database_url.removeprefix("sqlite:///"))
 
 
 def _headers(**extra) -> dict:
     return {"Authorization": f"Bearer {TOKEN}", **extra}
+
+
+def _timed_upload(client: httpx.Client, path: str, content, content_type: str) -> float:
+    """Seconds of one upload (which must succeed)."""
+    started = time.perf_counter()
+    r = client.post(path, content=content, headers=_headers(**{"Content-Type": content_type}))
+    seconds = time.perf_counter() - started
+    r.raise_for_status()
+    return seconds
 
 
 def _upload_rows(client: httpx.Client, db: Path, n: int) -> list[dict]:
@@ -88,28 +61,14 @@ def _upload_rows(client: httpx.Client, db: Path, n: int) -> list[dict]:
             "axes": {a: v.tolist() for a, v in axes.items()},
         }
     )
-    started = time.perf_counter()
-    r = client.post(
-        "/v1/devices/BENCH-UP-JSON/runs",
-        content=body,
-        headers=_headers(**{"Content-Type": "application/json"}),
-    )
-    json_s = time.perf_counter() - started
-    r.raise_for_status()
+    json_s = _timed_upload(client, "/v1/devices/BENCH-UP-JSON/runs", body, "application/json")
     csv = io.StringIO()
     csv.write("t_s,x,y,z\n")
     np.savetxt(
         csv, np.column_stack([t, axes["x"] + 1, axes["y"], axes["z"]]), fmt="%.3f", delimiter=","
     )
     csv_bytes = csv.getvalue().encode()
-    started = time.perf_counter()
-    r2 = client.post(
-        "/v1/devices/BENCH-UP-CSV/runs?unit=mg",
-        content=csv_bytes,
-        headers=_headers(**{"Content-Type": "text/csv"}),
-    )
-    csv_s = time.perf_counter() - started
-    r2.raise_for_status()
+    csv_s = _timed_upload(client, "/v1/devices/BENCH-UP-CSV/runs?unit=mg", csv_bytes, "text/csv")
     with sqlite3.connect(db) as con:
         stored = con.execute("select sum(length(data)) from run_data").fetchone()[0]
     per_sample = stored / (2 * n)
@@ -194,11 +153,9 @@ def _stream_rows(base: str, serial: str, n_frames: int) -> list[dict]:
                 x = rng.normal(-3, 1.5, frame)
                 sent = time.perf_counter()
                 if fmt == "binary":
-                    ws.send(
-                        struct.pack("<Q", seq) + np.column_stack([t, x]).astype("<f8").tobytes()
-                    )
+                    ws.send(wire.encode_columns(seq, [t, x]))
                     reply = ws.recv()
-                    assert struct.unpack_from("<Q", reply)[0] == seq
+                    assert wire.decode(reply, 2)[0] == seq
                 else:
                     ws.send(
                         json.dumps(

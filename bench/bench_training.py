@@ -216,12 +216,11 @@ def big_rows(quick: bool) -> list[dict]:
 
 
 def queue_rows(quick: bool) -> list[dict]:
-    from bench.bench_load import _load, _train_all, drift_server, pg_database, workers
+    from bench.bench_load import drift_server, pg_database, train_with_workers, worker_rows
 
     n_devices = 4 if quick else 20
     n = 2_000 if quick else 10_000
     serials = [f"LONG-{i:03d}" for i in range(n_devices)]
-    results = {}
     with (
         tempfile.TemporaryDirectory() as tmp,
         pg_database() as url,
@@ -237,32 +236,9 @@ def queue_rows(quick: bool) -> list[dict]:
                         "reference": dict(run.reference_mg),
                     }
                     client.post(f"/v1/devices/{serial}/runs", json=body).raise_for_status()
-        for k in (1, 2):  # round 2 retrains the same devices (version 2)
-            with workers(url, k) as procs:
-                time.sleep(5.0)  # the workers' start (imports) is not training time
-                if any(p.poll() is not None for p in procs):
-                    raise RuntimeError("a drift worker exited at start")
-                results[k] = _train_all(srv, serials, {"params": {"anchor_s": ANCHOR_S}})
-    rows = []
-    for k, r in results.items():
-        rows.append(
-            {
-                "benchmark": f"training {n_devices} devices of 5 × {n:,} s at 1 Hz × 3 axes "
-                f"queued at once, {k} worker{'s' if k > 1 else ''} (PostgreSQL)",
-                "measured": r["jobs_per_s"],
-                "unit": "jobs/s",
-                "reference": f"{r['ready']}/{r['jobs']} versions ready in {r['elapsed_s']:.1f} s"
-                + (
-                    f"; × {r['jobs_per_s'] / results[1]['jobs_per_s']:.2f} of one worker"
-                    if k > 1
-                    else ""
-                )
-                + f"; {_load()}",
-                "target": "all versions ready; jobs/s reported",
-                "ok": bool(r["ready"] == r["jobs"] == n_devices),
-            }
-        )
-    return rows
+        results = train_with_workers(srv, url, serials, {"params": {"anchor_s": ANCHOR_S}})
+    label = f"training {n_devices} devices of 5 × {n:,} s at 1 Hz × 3 axes queued at once"
+    return worker_rows(results, label)
 
 
 def rows(quick: bool = False) -> list[dict]:

@@ -7,7 +7,7 @@ no metrics: what uvicorn + Starlette + the WebSocket implementation cost on thei
 
     python -m bench.echo_server --port 8100 [--ws websockets] [--loop auto] [--deflate]
 
-The uvicorn options default to what `drift serve` uses (service/cli.py), so the echo and
+The uvicorn options default to what `drift serve` uses (service/cli/main.py), so the echo and
 the service run on the same server settings.
 """
 

@@ -19,6 +19,7 @@ import pywt
 
 from models.fast_predictor import FastPredictor
 from models.grnn import GRNN
+from models.jsonable import jsonable
 from models.selection import (
     CANDIDATES,
     FEATURE_SCALES,
@@ -321,45 +322,44 @@ class DriftModel:
             fast = self._fast[axis] = self.grnn_[axis].make_fast_predictor()
         return fast
 
-    def drift_shape(
-        self, axis: str, t_s, temperature_c=None, exact: bool = False, increasing: bool = False
-    ) -> np.ndarray:
+    def drift_shape(self, axis: str, t_s, temperature_c=None, exact: bool = False) -> np.ndarray:
         """The shape ĝ_rel (mg) of an axis: the drift relative to the turn-on offset when
         the axis is anchored, the whole drift otherwise (0 for identity and offset-only).
         Elementwise, so a stream cut into frames gets bit-identical values to the batch.
 
         A GRNN on time alone is evaluated by its tabulated fast predictor (within 1e-6 mg
-        of the exact sum); `exact=True` computes the GRNN sum itself. `increasing=True`
-        promises finite, strictly increasing times (a validated stream frame): the same
-        values, fewer array passes.
+        of the exact sum); `exact=True` computes the GRNN sum itself.
         """
+        t = np.asarray(t_s, dtype=np.float64)
+        return self.shape_function(axis, exact=exact)(t, temperature_c)
+
+    def shape_function(
+        self, axis: str, exact: bool = False, increasing: bool = False
+    ) -> Callable[[np.ndarray, np.ndarray | None], np.ndarray]:
+        """`drift_shape` of one axis as a function of (t, temperature_c), resolved once: a
+        stream calls it per frame, where the lookups drift_shape repeats would cost as much
+        as a ten-sample frame's table reads. `increasing=True`: the caller passes finite,
+        strictly increasing float64 times (a validated stream frame), so the fast predictor
+        reads the range from the two ends."""
         self._check_fitted()
         if axis not in self.choice_:
             raise ValueError(f"the model has no axis {axis!r}; it has {self.axes_}")
-        t = np.asarray(t_s, dtype=np.float64)
         shape = self.shape_[axis]
         if shape == "none":
-            return np.zeros(t.shape)
+            return _zero_shape
         fast = None if exact else self._fast_predictor(axis)
         if fast is not None:
-            return np.asarray(fast(t, increasing=increasing), dtype=np.float64)
-        if "temperature" in self.axis_features_[axis] and temperature_c is None:
-            raise ValueError("this model uses temperature: give temperature_c")
-        if shape == "cubic":
-            return self.cubic_[axis].predict(np.broadcast_to(temperature_c, t.shape))
-        return self.grnn_[axis].predict(self._design(axis, t, temperature_c))
+            return lambda t, temperature_c=None: fast(t, increasing)
+        uses_temperature = "temperature" in self.axis_features_[axis]
 
-    def drift_shape_list(self, axis: str, t_s: Sequence[float]) -> list[float] | None:
-        """drift_shape of a few times given as Python floats, in plain Python (a stream's
-        small frames, where numpy's per-call cost dominates): the same bits. None when the
-        array path is needed: temperature, or a time beyond the fast table."""
-        self._check_fitted()
-        if axis not in self.choice_:
-            return None
-        if self.shape_[axis] == "none":
-            return [0.0] * len(t_s)
-        fast = self._fast_predictor(axis)
-        return None if fast is None else fast.predict_list(t_s)
+        def evaluate(t: np.ndarray, temperature_c=None) -> np.ndarray:
+            if uses_temperature and temperature_c is None:
+                raise ValueError("this model uses temperature: give temperature_c")
+            if shape == "cubic":
+                return self.cubic_[axis].predict(np.broadcast_to(temperature_c, t.shape))
+            return self.grnn_[axis].predict(self._design(axis, t, temperature_c))
+
+        return evaluate
 
     def prepare(self) -> DriftModel:
         """Build the per-axis fast predictors now (they are otherwise built on first use,
@@ -409,11 +409,23 @@ class DriftModel:
         return out
 
     def offsets(self, axis, x, shape, window) -> np.ndarray | float:
-        """The offset subtracted from each sample besides the shape (see `compensate`)."""
-        if window is None or not window.any() or not self.anchored_[axis]:
-            return self.anchor_offset_mg_[axis]
-        own = self.device_offset(axis, x[window], shape[window])
-        return np.where(window, self.anchor_offset_mg_[axis], own)
+        """The offset subtracted from each sample besides the shape (see `compensate`):
+        the device's own, measured in the anchor `window`, after it."""
+        own = None
+        if window is not None and window.any() and self.anchored_[axis]:
+            own = self.device_offset(axis, x[window], shape[window])
+        return self.sample_offsets(axis, window, own)
+
+    def sample_offsets(
+        self, axis: str, inside: np.ndarray | None, own: float | None
+    ) -> np.ndarray | float:
+        """The one offset rule, of the batch and of a stream: the training runs' mean
+        turn-on offset inside the anchor window (`inside`, per sample) and wherever the
+        device's own (`own`) is not known; the device's own after the window."""
+        mean_offset = self.anchor_offset_mg_[axis]
+        if inside is None or own is None:
+            return mean_offset
+        return np.where(inside, mean_offset, own)
 
     def device_offset(self, axis: str, x_window: np.ndarray, shape_window: np.ndarray) -> float:
         """A device's own turn-on offset from its static anchor window, taken as each
@@ -532,15 +544,15 @@ class DriftModel:
                 if isinstance(value, np.ndarray):
                     arrays[f"{axis}.{name}"] = value
                 else:
-                    scalars[name] = _jsonable(value)
-            grnn_state[axis] = {"params": _jsonable(grnn.get_params()), "fitted": scalars}
-        fitted = {name: _jsonable(getattr(self, name)) for name in self._HEADER_FIELDS}
+                    scalars[name] = jsonable(value)
+            grnn_state[axis] = {"params": jsonable(grnn.get_params()), "fitted": scalars}
+        fitted = {name: jsonable(getattr(self, name)) for name in self._HEADER_FIELDS}
         fitted["t_range_"] = list(self.t_range_)
         fitted["cubic_"] = {a: c.to_dict() for a, c in self.cubic_.items()}
         header = {
             "schema": ARTIFACT_SCHEMA,
             "schema_version": ARTIFACT_SCHEMA_VERSION,
-            "params": _jsonable(self.get_params()),
+            "params": jsonable(self.get_params()),
             "fitted": fitted,
             "grnn": grnn_state,
             "arrays_sha256": _arrays_digest(arrays),
@@ -626,23 +638,6 @@ def _upgrade_v1(header: dict) -> dict:
     return {**header, "params": params, "fitted": fitted, "grnn": grnn}
 
 
-def _jsonable(value):
-    """Plain JSON values for numpy scalars, tuples and nested containers."""
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.bool_):
-        return bool(value)
-    if isinstance(value, np.integer):
-        return int(value)
-    if isinstance(value, np.floating):
-        return float(value)
-    return value
-
-
 def _arrays_digest(arrays: Mapping[str, np.ndarray]) -> str:
     digest = hashlib.sha256()
     for name in sorted(arrays):
@@ -725,3 +720,8 @@ def _check_run(run: Run, index: int, need_temperature: bool) -> None:
             _check_temperature(run.temperature_c, len(t), required=False)
     except ValueError as exc:
         raise ValueError(f"training run {name}: {exc}") from exc
+
+
+def _zero_shape(t: np.ndarray, temperature_c=None) -> np.ndarray:
+    """The shape of identity and offset-only: none."""
+    return np.zeros(t.shape)

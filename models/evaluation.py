@@ -40,6 +40,7 @@ from collections.abc import Callable, Mapping, Sequence
 import allantools
 import numpy as np
 
+from models.jsonable import jsonable
 from models.selection import CANDIDATES, AxisEngine
 
 __all__ = [
@@ -315,22 +316,6 @@ def quality_gate(axis_entry: Mapping, served: str) -> dict:
 # --------------------------------------------------------------------------- service entry
 
 
-def _jsonable(obj):
-    if isinstance(obj, Mapping):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return [_jsonable(v) for v in obj.tolist()]
-    if isinstance(obj, bool | np.bool_):
-        return bool(obj)
-    if isinstance(obj, int | np.integer):
-        return int(obj)
-    if isinstance(obj, float | np.floating):
-        return _f(obj)
-    return obj
-
-
 def axis_entry(engine: AxisEngine) -> dict:
     """One axis's evaluation with its quality gate."""
     entry = evaluate_engine(engine)
@@ -351,7 +336,9 @@ def fit_and_evaluate(
     model.fit(
         runs, validation_run, lambda axis, engine: axes.update({axis: axis_entry(engine)}), progress
     )
-    return _jsonable({"schema": SCHEMA, "params": model.get_params(), "axes": axes})
+    return jsonable(
+        {"schema": SCHEMA, "params": model.get_params(), "axes": axes}, finite_only=True
+    )
 
 
 def evaluate_model_version(

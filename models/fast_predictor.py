@@ -92,11 +92,8 @@ class _TailTable:
         self.origin, self.direction, self.inv_dz = float(origin), float(direction), inv_dz
         self.n_int, self.coef, self.bad, self.proven = int(n_int), coef, bad, bool(proven)
         self.cols = tuple(np.ascontiguousarray(coef[:, j]) for j in range(4))
-
-    @property
-    def flat(self) -> memoryview:
-        """The coefficients as one flat sequence of Python floats (row i at 4i … 4i + 3)."""
-        return memoryview(self.coef).cast("B").cast("d")
+        #: the coefficients as one flat sequence of Python floats (row i at 4i … 4i + 3)
+        self.flat = memoryview(np.ascontiguousarray(coef)).cast("B").cast("d")
 
 
 class FastPredictor:
@@ -191,7 +188,8 @@ class FastPredictor:
         self._step = step
         self._inv_step = 1.0 / step
         self._n_int = n_int
-        self._coef = coef
+        # flat, for the small-call path: row i at 4i … 4i + 3, read as Python floats
+        self._coef_flat = memoryview(np.ascontiguousarray(coef)).cast("B").cast("d")
         # u = t·_mul − _off: position in the table, in intervals (one expression for the
         # array and the small-call paths, so both give bit-identical values).
         self._mul = self._inv_step / self.scale
@@ -449,8 +447,7 @@ class FastPredictor:
         input needs more than the tables or an end value (an interval left exact, an input
         past the horizon, a non-finite input): then call the predictor with an array."""
         mul, off, n_int, bad = self._mul, self._off, self._n_int, self._bad
-        coef = memoryview(self._coef).cast("B").cast("d")  # flat: row i at 4i … 4i + 3
-        tail_coef: dict[int, memoryview] = {}
+        coef = self._coef_flat
         out = []
         # A frame's inputs mostly share an interval (the table's step is at most σ/16):
         # its four coefficients are read once per interval, not once per input.
@@ -490,9 +487,7 @@ class FastPredictor:
                     return None
                 s = p - i
                 s = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
-                c = tail_coef.get(side)
-                if c is None:
-                    c = tail_coef[side] = table.flat
+                c = table.flat
                 j = 4 * i
                 out.append(c[j] + s * (c[j + 1] + s * (c[j + 2] + s * c[j + 3])))
         return out

@@ -31,7 +31,7 @@ async def start(app: FastAPI) -> None:
         poll_s=settings.activation_poll_s,
     )
     app.state.model_cache = cache
-    from service.api.stream import StreamRegistry
+    from service.streaming.registry import StreamRegistry
 
     app.state.streams = StreamRegistry()
     await cache.start()

@@ -31,8 +31,8 @@ from models.drift import DriftModel, Run
 from models.evaluation import fit_and_evaluate as evaluate_fit
 from service.db import session_scope
 from service.errors import ProblemError
-from service.ingest import to_engine_run
 from service.queries import jobs as job_queries
+from service.run_data import to_engine_run
 from service.schemas.versions import DEFAULT_PARAMS, TrainingRequest
 from service.tables import Device, Job, ModelVersion, RunData, RunRecord
 

@@ -2,23 +2,17 @@
 
 from __future__ import annotations
 
-import contextlib
 import os
-import shutil
-import socket
-import subprocess
 import sys
-import time
 import uuid
 from collections.abc import Callable, Iterator
-from pathlib import Path
 
-import httpx
 import pytest
 from sqlalchemy import Engine, create_engine, func, select, text
 from sqlalchemy.engine import make_url
 
-ADMIN_TOKEN = "test-admin-token"
+from tests.processes import ADMIN_TOKEN, drift_serve_process
+
 DEFAULT_PG_URL = "postgresql+psycopg://postgres@127.0.0.1:5432/test"
 
 
@@ -165,72 +159,6 @@ def upload_run(admin_headers) -> Callable:
         )
 
     return upload
-
-
-def free_port() -> int:
-    """A TCP port that is free right now on 127.0.0.1."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def drift_command() -> list[str]:
-    """The `drift` executable next to this Python (or `python -m service.cli`)."""
-    exe = Path(sys.executable).with_name("drift")
-    if exe.exists():
-        return [str(exe)]
-    found = shutil.which("drift")
-    return [found] if found else [sys.executable, "-m", "service.cli"]
-
-
-@contextlib.contextmanager
-def drift_serve_process(workdir: Path, extra_env: dict | None = None) -> Iterator[dict]:
-    """A real `drift serve` on a free port with a SQLite DB in `workdir`, until healthy.
-
-    Yields {"url", "database_url", "env", "log_path"}; the process is stopped on exit.
-    """
-    port = free_port()
-    database_url = f"sqlite:///{workdir / 'live.db'}"
-    env = {
-        **os.environ,
-        "DRIFT_DATABASE_URL": database_url,
-        "DRIFT_ADMIN_TOKEN": ADMIN_TOKEN,
-        **(extra_env or {}),
-    }
-    log_path = workdir / "serve.log"
-    log = open(log_path, "wb")  # noqa: SIM115 - closed below
-    proc = subprocess.Popen(
-        [*drift_command(), "serve", "--host", "127.0.0.1", "--port", str(port)],
-        env=env,
-        stdout=log,
-        stderr=subprocess.STDOUT,
-    )
-    url = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + 30
-        while True:
-            if proc.poll() is not None:
-                raise RuntimeError(
-                    f"drift serve exited with {proc.returncode}:\n"
-                    + log_path.read_text(errors="replace")
-                )
-            try:
-                if httpx.get(url + "/healthz", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if time.monotonic() > deadline:
-                raise RuntimeError("drift serve did not become healthy within 30 s")
-            time.sleep(0.1)
-        yield {"url": url, "database_url": database_url, "env": env, "log_path": log_path}
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-        log.close()
 
 
 @pytest.fixture

@@ -7,67 +7,18 @@ import time
 
 from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse
-from sqlalchemy.orm import Session
 
 from models.units import from_mg
 from service.api.params import Serial
 from service.auth import StreamKey
-from service.cache import LoadedModel, ModelCache
 from service.db import SessionDep
 from service.errors import ProblemError
 from service.ingest import canonicalize
-from service.queries import versions as queries
 from service.schemas.compensate import CompensateOut, CompensateRequest
+from service.serving import check_compatible, resolve_model
 
 log = logging.getLogger(__name__)
 router = APIRouter(tags=["compensation"])
-
-#: Status of "the device has no active model version" (API.md is silent): 409 Conflict,
-#: the device exists but is not in a state to compensate; 404 stays for unknown things.
-NO_MODEL_STATUS = 409
-
-
-def resolve_model(
-    session: Session, cache: ModelCache, serial: str, version: int | None
-) -> tuple[LoadedModel, int | None]:
-    """(the model to use, the device's active version); ProblemError 404/409 otherwise.
-
-    `version` None means the active version. Blocking (loads the artifact on a cache miss).
-    """
-    device = queries.device_by_serial(session, serial)
-    if device is None:
-        raise ProblemError(404, "Not Found", f"device {serial!r} does not exist")
-    active = device.active_version
-    wanted = version if version is not None else active
-    if wanted is None:
-        raise ProblemError(
-            NO_MODEL_STATUS, "No active model", f"device {serial!r} has no active model version"
-        )
-    session.commit()  # nothing else is read: give the connection back before loading
-    loaded = cache.get_sync(serial, wanted)
-    if loaded is None:
-        raise ProblemError(404, "Not Found", f"device {serial!r} has no model version {wanted}")
-    return loaded, active
-
-
-def check_compatible(loaded: LoadedModel, axes: list[str], has_temperature: bool) -> None:
-    """409 problem when the samples do not fit the model version (its axes, temperature):
-    the same body may suit another version, so the conflict is with the device's state."""
-    missing = [a for a in axes if a not in loaded.axes]
-    if missing:
-        raise ProblemError(
-            409,
-            "Samples do not fit the model",
-            f"model version {loaded.version} has no axis {missing[0]!r}; it has {loaded.axes}",
-            errors=[{"loc": ["body", "axes", missing[0]], "msg": "axis not in the model"}],
-        )
-    if loaded.uses_temperature and not has_temperature:
-        raise ProblemError(
-            409,
-            "Samples do not fit the model",
-            f"model version {loaded.version} uses temperature: give temperature_c",
-            errors=[{"loc": ["body", "temperature_c"], "msg": "required by the model"}],
-        )
 
 
 @router.post(

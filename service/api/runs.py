@@ -16,6 +16,7 @@ from service.auth import AdminKey, ReadKey, RunsWriteKey
 from service.db import SessionDep
 from service.errors import ProblemError
 from service.queries import runs as q
+from service.run_data import decode_run_data
 from service.schemas.common import (
     DEFAULT_LIMIT,
     Limit,
@@ -245,7 +246,7 @@ def get_samples(
             404, "Not Found", f"run has no axis {axis!r} (axes: {', '.join(record.axes)})"
         )
     data = q.get_run_data(session, run_id)
-    t_s, values, _temperature = ingest.decode_run_data(data.data)
+    t_s, values, _temperature = decode_run_data(data.data)
     mg = to_mg(values[axis], record.unit, record.lsb_per_g)
     return SamplesOut(
         run_id=record.id,

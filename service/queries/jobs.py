@@ -60,26 +60,25 @@ def take(session: Session, job_id: str, now: datetime, worker_id: str, lease_unt
     return result.rowcount == 1
 
 
-def renew(session: Session, job_id: str, worker_id: str, lease_until: datetime) -> bool:
-    """Extend the lease of a job this worker holds; False if it lost it."""
+def _update_held(session: Session, job_id: str, worker_id: str, **values) -> bool:
+    """Set `values` on a running job this worker holds; False if it lost it."""
     result = session.execute(
         update(Job)
         .where(Job.id == job_id, Job.worker_id == worker_id, Job.status == "running")
-        .values(lease_until=lease_until)
+        .values(**values)
         .execution_options(synchronize_session=False)
     )
     return result.rowcount == 1
+
+
+def renew(session: Session, job_id: str, worker_id: str, lease_until: datetime) -> bool:
+    """Extend the lease of a job this worker holds; False if it lost it."""
+    return _update_held(session, job_id, worker_id, lease_until=lease_until)
 
 
 def report_progress(session: Session, job_id: str, worker_id: str, progress: dict) -> bool:
     """Record how far a job this worker holds is; False if it lost it."""
-    result = session.execute(
-        update(Job)
-        .where(Job.id == job_id, Job.worker_id == worker_id, Job.status == "running")
-        .values(progress=progress)
-        .execution_options(synchronize_session=False)
-    )
-    return result.rowcount == 1
+    return _update_held(session, job_id, worker_id, progress=progress)
 
 
 def finish(

@@ -8,8 +8,8 @@ from sqlalchemy import and_, delete, or_, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from service.ingest import ENCODING, CanonicalRun, encode_run_data
 from service.queries.devices import get_device, get_or_create_device
+from service.run_data import ENCODING, CanonicalRun, encode_run_data
 from service.tables import Device, RunData, RunRecord, utcnow
 
 

@@ -14,6 +14,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from service import wire
 from service.schemas.common import ModelVersion
 from service.schemas.runs import LSB_PER_G, MAX_SECONDS
 
@@ -173,8 +174,8 @@ class ErrorMessage(BaseModel):
 
 
 #: Binary data frames: a little-endian uint64 `seq`, then rows of little-endian float64.
-BINARY_HEADER = "<Q"
-BINARY_ROW_ITEM = "<d"
+BINARY_HEADER = wire.SEQ.format
+BINARY_ROW_ITEM = wire.ROW_STRUCT
 #: Columns of a row, client → server and server → client.
 BINARY_CLIENT_COLUMNS = [
     "t_s",

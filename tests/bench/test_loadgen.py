@@ -10,36 +10,44 @@ import numpy as np
 import pytest
 
 import bench.loadgen as lg
-from bench.loadgen import FS_HZ, LoadSpec, _Stream, drift_server, echo_server, run_load
+from bench.loadgen import (
+    FS_HZ,
+    GeneratedStream,
+    LoadSpec,
+    drift_server,
+    echo_server,
+    load,
+    run_load,
+    traffic,
+)
+from service import wire
 
 pytestmark = pytest.mark.slow
 
 
-def _stream(sid: int = 3, **kw) -> _Stream:
+def _stream(sid: int = 3, **kw) -> GeneratedStream:
     pool = np.linspace(-5.0, 5.0, 1 << 16)
-    return _Stream(LoadSpec(**{"frame": 4, **kw}), sid=sid, pool=pool)
+    return GeneratedStream(LoadSpec(**{"frame": 4, **kw}), sid=sid, pool=pool)
 
 
 def _answer(fmt: str, seq: int, t, x) -> bytes | str:
     """A server answer of these times and values, as the service sends it."""
     if fmt == "binary":
-        block = np.empty((len(t), 2), dtype="<f8")
-        block[:, 0], block[:, 1] = t, x
-        return seq.to_bytes(8, "little") + block.tobytes()
+        return wire.encode_columns(seq, [np.asarray(t), np.asarray(x)])
     t_s, values = np.asarray(t, dtype=np.float64).tolist(), np.asarray(x).tolist()
     message = {"type": "compensated", "seq": seq, "model_version": 1, "t_s": t_s, "x": values}
     return json.dumps(message)
 
 
-def _feed(s: _Stream, seq: int, t, x, *, final: bool = False) -> None:
-    """Decode and check an answer as _Stream.run does (the answer's own format)."""
+def _feed(s: GeneratedStream, seq: int, t, x, *, final: bool = False) -> None:
+    """Decode and check an answer as GeneratedStream.run does (the answer's own format)."""
     decoded = s.decode(_answer(s.spec.fmt, seq, t, x))
     assert decoded is not None and decoded[0] == seq
     s.check_answer(*decoded, final=final)
 
 
-def _reference_encode(s: _Stream, seq: int) -> bytes | str:
-    """Frame `seq` encoded the straightforward way (one numpy pass per frame)."""
+def _reference_encode(s: GeneratedStream, seq: int) -> bytes | str:
+    """Frame `seq` encoded one frame at a time (the generator packs a chunk per pass)."""
     t, x = s.frame_samples(seq)
     if s.spec.fmt == "binary":  # a binary frame has the layout of a binary answer
         return _answer("binary", seq, t, x)
@@ -138,7 +146,9 @@ def test_bit_off_after_many_frames_is_caught(fmt):
 
 def test_malformed_answers_are_caught():
     s = _stream()
-    with pytest.raises(RuntimeError, match="not a seq and rows"):
+    with pytest.raises(
+        RuntimeError, match="binary answer: a binary frame is a uint64 seq then rows of 2"
+    ):
         s.decode(_answer("binary", 0, *s.frame_samples(0))[:-8])  # half a row
     with pytest.raises(RuntimeError, match="server error 422: bad"):
         s.decode(json.dumps({"type": "error", "status": 422, "detail": "bad"}))
@@ -182,8 +192,8 @@ def test_whole_streams_keep_every_answered_value(fmt):
 def test_frames_equal_the_reference_encoding(fmt, frame):
     pool = lg.make_pool()
     for sid in (0, 3, 999):
-        s = _Stream(LoadSpec(frame=frame, fmt=fmt), sid=sid, pool=pool)
-        k = lg._frames_per_chunk(frame)
+        s = GeneratedStream(LoadSpec(frame=frame, fmt=fmt), sid=sid, pool=pool)
+        k = traffic.frames_per_chunk(frame)
         # in order across chunk boundaries (as sent), then back and forth
         seqs = [*range(2 * k + 2), 5 * k - 1, 5 * k, 3, 7 * k + 1, 0]
         for seq in seqs:
@@ -191,7 +201,7 @@ def test_frames_equal_the_reference_encoding(fmt, frame):
 
 
 def test_sample_times_grow_by_doubling():
-    times = lg._SampleTimes(initial=8)
+    times = traffic.SampleTimes(initial=8)
     want = np.arange(100) / FS_HZ
     assert times.raw(3, 5) == want[3:5].astype("<f8").tobytes()
     assert times.raw(90, 100) == want[90:100].astype("<f8").tobytes()
@@ -204,8 +214,8 @@ def test_sample_times_grow_by_doubling():
 def test_frames_are_deterministic():
     s = _stream(fmt="binary")
     data = s.encode(5)
-    assert int.from_bytes(data[:8], "little") == 5
-    rows = np.frombuffer(data, dtype="<f8", offset=8).reshape(-1, 2)
+    seq, rows = wire.decode(data, 2)
+    assert seq == 5
     assert np.array_equal(rows[:, 0], np.arange(20, 24) / FS_HZ)
     assert s.decode(data)[0] == 5
 
@@ -258,7 +268,7 @@ def test_a_wrong_number_is_reported(server):
     res = run_load(server, LoadSpec(streams=1, frame=16, duration_s=0.5, processes=1))
     assert res.ok
     results = [{"sid": 0, "kept": [(0, [0.0] * 16, [1.0] * 16)], "whole": None}]
-    lg._verify(server, res.spec, "LOAD-1", results, res)
+    load._verify(server, res.spec, "LOAD-1", results, res)
     assert res.mismatches and "stream 0: sample 0" in res.mismatches[0]
 
 
@@ -270,8 +280,8 @@ def test_echo_ceiling_small_load():
 
 
 def test_handler_benchmark_answers_every_frame():
-    # bench/bench_handler.py drives _Stream on a fake socket; it asserts that every frame
-    # was answered, and here that its rows are well formed (no figure is judged).
+    # bench/bench_handler.py drives the WebSocket handler on a fake socket; it asserts that
+    # every frame was answered, and here that its rows are well formed (no figure is judged).
     from bench.bench_handler import rows
 
     out = rows(quick=True)

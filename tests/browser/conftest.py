@@ -18,7 +18,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.conftest import ADMIN_TOKEN, drift_command, drift_serve_process
+from tests.processes import ADMIN_TOKEN, drift_command, drift_serve_process
 
 CHROMIUM = Path(os.environ.get("DRIFT_TEST_CHROMIUM", "/usr/bin/chromium"))
 CHROMIUM_ARGS = [

@@ -38,7 +38,7 @@ def test_the_quickstart_runs_as_written(tmp_path):
     blocks = quickstart_blocks()
     server_block = blocks[0][1]
     token = re.search(r"DRIFT_ADMIN_TOKEN=(\S+)", server_block).group(1)
-    with drift_serve_process(tmp_path, {"DRIFT_ADMIN_TOKEN": token}) as server:
+    with drift_serve_process(tmp_path, admin_token=token) as server:
         port = server["url"].rsplit(":", 1)[1]
         script = ["set -euo pipefail"]
         for lang, code in blocks[1:]:

@@ -6,7 +6,7 @@ import subprocess
 
 import httpx
 
-from tests.conftest import ADMIN_TOKEN, drift_command
+from tests.processes import ADMIN_TOKEN, drift_command
 
 HEADERS = {"Authorization": f"Bearer {ADMIN_TOKEN}"}
 

@@ -11,7 +11,7 @@ import httpx
 import psutil
 from websockets.sync.client import connect
 
-from service.cli_stream import stream_url
+from service.cli.stream import stream_url
 from tests.conftest import ADMIN_TOKEN, drift_serve_process
 from tests.service.helpers import run_body, sim_runs
 
@@ -36,7 +36,7 @@ def _serving_processes(port: int) -> list[psutil.Process]:
 
 
 def test_two_processes_serve_one_port(tmp_path):
-    with drift_serve_process(tmp_path, {"DRIFT_PROCESSES": "2"}) as server:
+    with drift_serve_process(tmp_path, processes=2) as server:
         url = server["url"]
         workers = _serving_processes(urlsplit(url).port)
         assert len(workers) == 2, [p.cmdline() for p in workers]

@@ -9,8 +9,8 @@ import httpx
 import numpy as np
 from websockets.sync.client import connect
 
-from service.cli_stream import read_csv, replay, stream_url
-from tests.conftest import ADMIN_TOKEN, drift_command
+from service.cli.stream import read_csv, replay, stream_url
+from tests.processes import ADMIN_TOKEN, drift_command
 from tests.service.helpers import run_body, sim_runs
 
 HEADERS = {"Authorization": f"Bearer {ADMIN_TOKEN}"}

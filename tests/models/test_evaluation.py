@@ -16,7 +16,7 @@ from models.drift import DriftModel, Run
 from models.selection import AxisEngine, choose
 from models.simulate import DeviceSpec, simulate_runs
 from models.wavelet import wp_denoise
-from service import cli_evaluate
+from service.cli import evaluate as cli_evaluate
 
 DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "mpu6050-static"
 BASE_ROWS = (

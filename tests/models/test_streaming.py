@@ -73,14 +73,18 @@ def test_every_candidate_streams_the_batch_bits(runs, name):
         assert np.array_equal(t, run.t_s)
         for axis in ("x", "y"):
             assert np.array_equal(out[axis], batch[axis])
-        if temp is None:  # frames of Python floats too
-            sc = StreamCompensator(model, denoise="off", anchor_s=anchor_s)
-            got = []
-            for a, b in _frames(run.n_samples, np.random.default_rng(5), max_frame=24):
-                got += sc.push_list(
-                    run.t_s[a:b].tolist(), {ax: run.axes[ax][a:b].tolist() for ax in ("x", "y")}
-                )[1]["x"]
-            assert np.array_equal(got, batch["x"])
+        # frames as rows [t, x, y, (temperature)], small ones (the predictor's
+        # plain-Python calls) and larger ones
+        sc = StreamCompensator(model, denoise="off", anchor_s=anchor_s)
+        columns = [run.t_s, run.axes["x"], run.axes["y"]] + ([temp] if temp is not None else [])
+        rows = np.column_stack(columns)
+        got = [
+            sc.push_rows(rows[a:b])
+            for a, b in _frames(run.n_samples, np.random.default_rng(5), max_frame=24)
+        ]
+        assert np.array_equal(
+            np.concatenate(got), np.column_stack([run.t_s, batch["x"], batch["y"]])
+        )
 
 
 @pytest.mark.parametrize("anchor_s", [None, 45.0])
@@ -97,77 +101,42 @@ def test_off_mode_equals_batch_exactly(model, runs, anchor_s, seed):
 
 @pytest.mark.parametrize("anchor_s", [None, 45.0])
 @pytest.mark.parametrize("offset_s", [0.0, 5e4, 1e9])  # in the table, its tail, far past
-def test_push_list_equals_batch_exactly(model, runs, anchor_s, offset_s):
-    # Frames of Python floats (the service's binary frames): small ones take the
-    # plain-Python path, larger ones push(); either way the batch's bits.
-    run = runs[3]
-    t_s = run.t_s + offset_s
-    batch = model.compensate(t_s, run.axes, anchor_s=anchor_s)
-    sc = StreamCompensator(model, denoise="off", anchor_s=anchor_s)
-    t_out, x_out = [], {"x": [], "y": []}
-    for a, b in _frames(run.n_samples, np.random.default_rng(3), max_frame=24):
-        t, out = sc.push_list(
-            t_s[a:b].tolist(), {ax: run.axes[ax][a:b].tolist() for ax in ("x", "y")}
-        )
-        assert all(type(v) is float for v in t + out["x"])
-        t_out += t
-        for ax in ("x", "y"):
-            x_out[ax] += out[ax]
-    assert np.array_equal(t_out, t_s)
-    for axis in ("x", "y"):
-        assert np.array_equal(x_out[axis], batch[axis])
-
-
-@pytest.mark.parametrize("anchor_s", [None, 45.0])
-@pytest.mark.parametrize("offset_s", [0.0, 5e4])  # in the table, in its tail
 def test_push_rows_equals_batch_exactly(model, runs, anchor_s, offset_s):
-    # Frames as one array of rows [t, x, y] (the service's binary frames viewed in place):
-    # push_rows answers once the anchor window is complete, push() before; the batch's bits.
+    # Frames as one array of rows [t, x, y] (the service's binary frames viewed in place),
+    # of up to 24 rows: the predictor's plain-Python calls and its array calls; the
+    # batch's bits either way.
     run = runs[3]
     t_s = run.t_s + offset_s
     batch = model.compensate(t_s, run.axes, anchor_s=anchor_s)
     sc = StreamCompensator(model, denoise="off", anchor_s=anchor_s)
     rows = np.column_stack([t_s, run.axes["x"], run.axes["y"]])
-    t_out, x_out, by_rows = [], {"x": [], "y": []}, 0
-    for a, b in _frames(run.n_samples, np.random.default_rng(5)):
-        out = sc.push_rows(rows[a:b])
-        if out is None:
-            pushed = sc.push(t_s[a:b], {ax: run.axes[ax][a:b] for ax in ("x", "y")})
-            out = np.column_stack([pushed.t_s, pushed.axes["x"], pushed.axes["y"]])
-        else:
-            by_rows += 1
-        t_out.append(out[:, 0])
-        x_out["x"].append(out[:, 1])
-        x_out["y"].append(out[:, 2])
-    assert by_rows > 10
-    assert np.array_equal(np.concatenate(t_out), t_s)
-    for axis in ("x", "y"):
-        assert np.array_equal(np.concatenate(x_out[axis]), batch[axis])
+    out = [sc.push_rows(rows[a:b]) for a, b in _frames(run.n_samples, np.random.default_rng(3), 24)]
+    assert np.array_equal(np.concatenate(out), np.column_stack([t_s, batch["x"], batch["y"]]))
 
 
 @pytest.mark.parametrize(
-    "rows",
+    ("rows", "match"),
     [
-        [[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]],  # time not increasing
-        [[1.0, 0.0, 0.0], [np.nan, 0.0, 0.0]],
-        [[1.0, np.inf, 0.0], [2.0, 0.0, 0.0]],
-        [[1.0, 0.0], [2.0, 0.0]],  # one axis short
-        np.empty((0, 3)),
+        ([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]], "strictly increasing"),
+        ([[1.0, 0.0, 0.0], [np.nan, 0.0, 0.0]], "t_s contains NaN"),
+        ([[1.0, 0.0, 0.0], [2.0, 0.0, -np.inf]], "axis 'y' contains NaN"),
+        ([[1.0, np.inf, 0.0], [2.0, 0.0, 0.0]], "axis 'x' contains NaN"),
+        ([[1.0, 0.0], [2.0, 0.0]], "3 columns"),
+        (np.empty((2, 3, 1)), "3 columns"),
     ],
 )
-def test_push_rows_leaves_what_it_cannot_take_to_push(model, rows):
+def test_push_rows_rejects_a_bad_frame_and_keeps_nothing(model, rows, match):
     sc = StreamCompensator(model)
-    assert sc.push_rows(np.asarray(rows, dtype=np.float64)) is None
-    assert sc.push_rows(np.array([[1.0, 0.0, 0.0]])) is not None  # nothing was kept
+    with pytest.raises(ValueError, match=match):
+        sc.push_rows(np.asarray(rows, dtype=np.float64))
+    assert sc.push_rows(np.array([[1.0, 0.0, 0.0]]))[0, 0] == 1.0  # nothing was kept
 
 
-def test_push_rows_only_in_mode_off_after_the_anchor(model):
-    rows = np.array([[1.0, 0.0, 0.0], [2.0, 0.0, 0.0]])
-    assert StreamCompensator(model, denoise="lag").push_rows(rows) is None
-    anchored = StreamCompensator(model, anchor_s=10.0)
-    assert anchored.push_rows(rows) is None  # the anchor window is still open: push()
-    anchored.push(np.array([1.0, 20.0]), {"x": np.zeros(2), "y": np.zeros(2)})
-    assert anchored.push_rows(rows + [[30.0, 0.0, 0.0]]) is not None
+@pytest.mark.filterwarnings("ignore:overflow encountered")
+def test_finite_values_whose_sum_overflows_are_accepted(model):
+    sc = StreamCompensator(model)
+    out = sc.push_rows(np.array([[1.0, 1e308, 1e308], [2.0, 1e308, 1e308]]))
+    assert np.isfinite(out).all()
 
 
 @pytest.mark.parametrize(
@@ -179,13 +148,14 @@ def test_push_rows_only_in_mode_off_after_the_anchor(model):
         ([1.0, 2.0], {"x": [0.0, 0.0]}, "no values for axis 'y'"),
         ([1.0, 2.0], {"x": [0.0], "y": [0.0, 0.0]}, "axis 'x' has 1 values"),
         ([1.0, 2.0], {"x": [0.0, 0.0], "y": [0.0, 0.0], "z": [0.0, 0.0]}, "axis 'z'"),
+        ([[1.0, 2.0]], {"x": [0.0, 0.0], "y": [0.0, 0.0]}, "1-D"),
     ],
 )
-def test_push_list_rejects_what_push_rejects(model, t, values, match):
+def test_push_rejects_a_bad_frame_and_keeps_nothing(model, t, values, match):
     sc = StreamCompensator(model)
     with pytest.raises(ValueError, match=match):
-        sc.push_list(t, values)
-    assert sc.push_list([1.0], {"x": [0.0], "y": [0.0]})[0] == [1.0]  # nothing was kept
+        sc.push(t, values)
+    assert sc.push([1.0], {"x": [0.0], "y": [0.0]}).t_s.tolist() == [1.0]  # nothing was kept
 
 
 def test_off_mode_with_a_temperature_model_equals_batch(runs):

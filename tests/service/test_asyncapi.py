@@ -15,6 +15,7 @@ from referencing import Registry, Resource
 from referencing.jsonschema import DRAFT202012 as _DRAFT
 from starlette.websockets import WebSocketDisconnect
 
+from service import wire
 from service.schemas.stream import CloseCode
 from tests.service.helpers import ADMIN, seed_device, sim_runs, store_runs, train
 
@@ -65,12 +66,12 @@ class Contract:
 
     def check_binary(self, sent_by: str, frame: bytes, axes: list[str], temperature: bool):
         layout = self.binary[sent_by]
-        assert [h["struct"] for h in layout["header"]] == ["<Q"]
-        assert layout["rows"]["struct"] == "<d"
+        # the document states the layout of service.wire
+        assert [h["struct"] for h in layout["header"]] == [wire.SEQ.format] == ["<Q"]
+        assert layout["rows"]["struct"] == wire.ROW_STRUCT == "<d"
         columns = 1 + len(axes) + (temperature and sent_by == "client")
         assert len(layout["rows"]["columns"]) == 2 + (sent_by == "client")
-        assert len(frame) >= 8 and (len(frame) - 8) % (8 * columns) == 0, len(frame)
-        return int.from_bytes(frame[:8], "little")
+        return wire.decode(frame, columns)[0]
 
 
 class Recorder:
@@ -90,7 +91,7 @@ class Recorder:
         self.ws.send_text(text)
 
     def send_rows(self, seq: int, rows: np.ndarray) -> None:
-        frame = np.uint64(seq).astype("<u8").tobytes() + rows.astype("<f8").tobytes()
+        frame = wire.encode(seq, rows)
         assert self.contract.check_binary("client", frame, self.axes, self.temperature) == seq
         self.seen.append(("client", "binary"))
         self.ws.send_bytes(frame)

@@ -124,20 +124,26 @@ def test_in_process_worker_runs_jobs(client):
     assert 'drift_training_jobs_total{status="succeeded"} 1.0' in client.get("/metrics").text
 
 
+def _queued_job(client, serial: str):
+    """(session factory, job id) of a training job queued for a new device."""
+    seed_device(client, serial)
+    return client.app.state.session_factory, train(client, serial, wait=False).json()["job"]["id"]
+
+
+def _expire_lease(session, job_id: str, **values) -> None:
+    """Make the job's lease a second past (and set `values`), as a dead worker leaves it."""
+    past = datetime.now(UTC) - timedelta(seconds=1)
+    session.execute(update(Job).where(Job.id == job_id).values(lease_until=past, **values))
+
+
 def test_an_expired_lease_is_claimed_again(no_worker):
     c = no_worker
-    factory = c.app.state.session_factory
-    seed_device(c, "J-7")
-    job_id = train(c, "J-7", wait=False).json()["job"]["id"]
+    factory, job_id = _queued_job(c, "J-7")
     with session_scope(factory) as s:
         assert claim_next(s, "dead-worker", 60).id == job_id
     with session_scope(factory) as s:  # lease still valid: nothing to claim
         assert claim_next(s, "w2", 60) is None
-        s.execute(
-            update(Job)
-            .where(Job.id == job_id)
-            .values(lease_until=datetime.now(UTC) - timedelta(seconds=1))
-        )
+        _expire_lease(s, job_id)
     with session_scope(factory) as s:
         job = claim_next(s, "w2", 60)
         assert job.id == job_id and job.worker_id == "w2" and job.attempts == 2
@@ -151,20 +157,9 @@ def test_an_expired_lease_is_claimed_again(no_worker):
 
 def test_a_job_lost_too_often_is_failed(no_worker):
     c = no_worker
-    factory = c.app.state.session_factory
-    seed_device(c, "J-8")
-    job_id = train(c, "J-8", wait=False).json()["job"]["id"]
+    factory, job_id = _queued_job(c, "J-8")
     with session_scope(factory) as s:
-        s.execute(
-            update(Job)
-            .where(Job.id == job_id)
-            .values(
-                status="running",
-                attempts=3,
-                worker_id="gone",
-                lease_until=datetime.now(UTC) - timedelta(seconds=1),
-            )
-        )
+        _expire_lease(s, job_id, status="running", attempts=3, worker_id="gone")
     process_one(factory, c.app.state.settings, "w3")
     job = _job(c, job_id)
     assert job["status"] == "failed" and "lost" in job["error"]

@@ -405,7 +405,7 @@ def test_samples_plain_and_envelope(client, upload_run, admin_headers):
 
 def test_engine_run_roundtrip(client, upload_run):
     from service.db import session_scope
-    from service.ingest import to_engine_run
+    from service.run_data import to_engine_run
     from service.tables import RunData, RunRecord
 
     body = {

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from starlette.websockets import WebSocketDisconnect
 
-from models.streaming import SMALL_FRAME
+from models.fast_predictor import SMALL_CALL
+from tests.frames import binary_frame, json_frame, parse_binary
 from tests.service.helpers import (
     ADMIN,
     make_client,
@@ -45,25 +46,6 @@ def batch(client, t, axes, **extra):
 def start(ws, **fields):
     ws.send_json({"type": "start", "axes": ["x", "y"], **fields})
     return ws.receive_json()
-
-
-def json_frame(seq, t, axes, names=("x", "y")):
-    return {
-        "type": "samples",
-        "seq": seq,
-        "t_s": np.asarray(t).tolist(),
-        **{a: np.asarray(axes[a]).tolist() for a in names},
-    }
-
-
-def binary_frame(seq, t, axes, names=("x", "y")):
-    rows = np.column_stack([t] + [axes[a] for a in names]).astype("<f8")
-    return np.uint64(seq).astype("<u8").tobytes() + rows.tobytes()
-
-
-def parse_binary(data, n_axes=2):
-    seq = int(np.frombuffer(data[:8], "<u8")[0])
-    return seq, np.frombuffer(data[8:], "<f8").reshape(-1, 1 + n_axes)
 
 
 def expect_close(ws, code, status=None):
@@ -113,8 +95,8 @@ def test_binary_frames_equal_compensate(trained, anchor_s):
     t, axes = samples()
     expected = batch(trained, t, axes, anchor_s=anchor_s)
     rows = []
-    # small frames (≤ SMALL_FRAME rows) take the plain-Python path; the same bits
-    sizes = itertools.cycle([10, 0, 1, SMALL_FRAME, SMALL_FRAME + 1, 100])
+    # small frames (≤ SMALL_CALL rows) take the plain-Python path; the same bits
+    sizes = itertools.cycle([10, 0, 1, SMALL_CALL, SMALL_CALL + 1, 100])
     with trained.websocket_connect(URL, headers=ADMIN) as ws:
         assert start(ws, format="binary", anchor_s=anchor_s)["type"] == "ready"
         lo, seq = 0, 1000
@@ -322,7 +304,7 @@ def test_time_must_increase_across_frames_and_binary_shapes(trained):
         start(ws, format="binary")
         ws.send_bytes(binary_frame(0, np.array([1.0]), {"x": [np.inf], "y": [0.0]}))
         expect_close(ws, 1007, 422)
-    # frames above SMALL_FRAME rows take push_rows, which leaves a bad frame to push()
+    # frames above SMALL_CALL rows take push_rows, which leaves a bad frame to push()
     t20 = np.arange(1.0, 21.0)
     for t, x, detail in (
         (t20, np.r_[np.zeros(19), np.nan], "axis 'x' contains NaN"),
@@ -461,7 +443,7 @@ def test_every_candidate_streams_the_bits_of_compensate(client, name):
             uses_temperature = ready["temperature"]
             assert uses_temperature == ("temperature" in name)
             rows, lo = [], 0
-            for seq, size in enumerate(itertools.cycle([10, 1, SMALL_FRAME + 1, 64])):
+            for seq, size in enumerate(itertools.cycle([10, 1, SMALL_CALL + 1, 64])):
                 if lo >= len(t):
                     break
                 sl = slice(lo, lo + size)

@@ -10,23 +10,21 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import tempfile
-import time
 import uuid
 from collections import defaultdict
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-import httpx
 import pytest
 from sqlalchemy import create_engine, text
 from sqlalchemy.engine import make_url
 
-from tests.conftest import ADMIN_TOKEN, DEFAULT_PG_URL, drift_command, free_port
+from tests.conftest import DEFAULT_PG_URL
+from tests.processes import ADMIN_TOKEN, Proc, free_port
 
 ADMIN = {"Authorization": f"Bearer {ADMIN_TOKEN}"}
 PG_BIN = Path(os.environ.get("DRIFT_TEST_PG_BIN", "/usr/lib/postgresql/15/bin"))
@@ -68,89 +66,6 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config) -> None:
 # ---------------------------------------------------------------------------- processes
 
 
-def wait_until(predicate: Callable[[], object], timeout: float, what: str, step: float = 0.05):
-    """Poll `predicate` until it returns something truthy; AssertionError after `timeout`."""
-    deadline = time.monotonic() + timeout
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(step)
-
-
-class Proc:
-    """A `drift serve` or `drift worker` child process with its log file."""
-
-    def __init__(self, args: list[str], env: dict[str, str], log_path: Path, url: str | None):
-        self.args, self.env, self.log_path, self.url = args, env, log_path, url
-        self._log = open(log_path, "ab")  # noqa: SIM115 - closed in stop()
-        self.proc = subprocess.Popen(
-            [*drift_command(), *args], env=env, stdout=self._log, stderr=subprocess.STDOUT
-        )
-
-    @classmethod
-    def serve(cls, workdir: Path, name: str, database_url: str | None = None) -> Proc:
-        """`drift serve` on a free port; on `database_url`, else its own SQLite file
-        `workdir/<name>.db`."""
-        port = free_port()
-        env = {
-            **os.environ,
-            "DRIFT_DATABASE_URL": database_url or f"sqlite:///{workdir / f'{name}.db'}",
-            "DRIFT_ADMIN_TOKEN": ADMIN_TOKEN,
-            "PYTHONUNBUFFERED": "1",
-        }
-        args = ["serve", "--host", "127.0.0.1", "--port", str(port)]
-        proc = cls(args, env, workdir / f"{name}-serve.log", f"http://127.0.0.1:{port}")
-        proc.db_url = env["DRIFT_DATABASE_URL"]
-        return proc
-
-    @classmethod
-    def worker(cls, workdir: Path, name: str, database_url: str) -> Proc:
-        """`drift worker` on `database_url` (PostgreSQL: the API runs no worker of its own)."""
-        env = {
-            **os.environ,
-            "DRIFT_DATABASE_URL": database_url,
-            "DRIFT_ADMIN_TOKEN": ADMIN_TOKEN,
-            "PYTHONUNBUFFERED": "1",
-        }
-        return cls(["worker"], env, workdir / f"{name}-worker.log", None)
-
-    @property
-    def pid(self) -> int:
-        return self.proc.pid
-
-    def log(self) -> str:
-        return self.log_path.read_text(errors="replace")
-
-    def wait_healthy(self, timeout: float = 40.0) -> None:
-        def healthy() -> bool:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"{self.args} exited {self.proc.returncode}:\n{self.log()}")
-            try:
-                return httpx.get(self.url + "/healthz", timeout=1).status_code == 200
-            except httpx.HTTPError:
-                return False
-
-        wait_until(healthy, timeout, f"{self.args} to become healthy", step=0.1)
-
-    def signal(self, sig: int) -> None:
-        if self.proc.poll() is None:
-            os.kill(self.proc.pid, sig)
-
-    def stop(self, timeout: float = 15.0) -> int | None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        self._log.close()
-        return self.proc.returncode
-
-
 @pytest.fixture
 def procs(tmp_path) -> Iterator[Callable[..., Proc]]:
     """procs("serve"|"worker", database_url, **settings) -> a started Proc (stopped at the end).
@@ -160,25 +75,12 @@ def procs(tmp_path) -> Iterator[Callable[..., Proc]]:
     started: list[Proc] = []
 
     def start(kind: str, database_url: str, *, wait: bool = True, **settings) -> Proc:
-        env = {
-            **os.environ,
-            "DRIFT_DATABASE_URL": database_url,
-            "DRIFT_ADMIN_TOKEN": ADMIN_TOKEN,
-            "DRIFT_LOG_LEVEL": "INFO",
-            "PYTHONUNBUFFERED": "1",
-        }
-        env.update({f"DRIFT_{k.upper()}": str(v) for k, v in settings.items()})
-        n = len(started)
+        name = f"{kind}{len(started)}"
+        settings = {"log_level": "INFO", **settings}
         if kind == "serve":
-            port = free_port()
-            proc = Proc(
-                ["serve", "--host", "127.0.0.1", "--port", str(port)],
-                env,
-                tmp_path / f"serve{n}.log",
-                f"http://127.0.0.1:{port}",
-            )
+            proc = Proc.serve(tmp_path, name, database_url, **settings)
         else:
-            proc = Proc(["worker"], env, tmp_path / f"worker{n}.log", None)
+            proc = Proc.worker(tmp_path, name, database_url, **settings)
         started.append(proc)
         if wait and kind == "serve":
             proc.wait_healthy()

@@ -51,10 +51,5 @@ def samples(n=200, t0=3.0, axes=("x", "y"), seed=11):
     return t0 + np.asarray(run.t_s), {a: np.asarray(v) for a, v in run.axes.items()}
 
 
-def binary_frame(seq, t, axes, names=("x", "y")) -> bytes:
-    rows = np.column_stack([t] + [axes[a] for a in names]).astype("<f8")
-    return int(seq).to_bytes(8, "little") + rows.tobytes()
-
-
 def ws_url(base_url: str, serial: str) -> str:
     return base_url.replace("http://", "ws://") + f"/v1/devices/{serial}/stream"

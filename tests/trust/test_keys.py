@@ -15,9 +15,9 @@ from starlette.websockets import WebSocketDisconnect
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from tests.conftest import drift_command
+from tests.processes import drift_command, wait_until
 from tests.service.helpers import ADMIN, run_body, seed_device, sim_runs, train
-from tests.trust.conftest import OTHER, OWN, wait_until
+from tests.trust.conftest import OTHER, OWN
 from tests.trust.helpers import ws_url
 
 PATTERN = "LINE3-*"

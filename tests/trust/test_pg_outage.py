@@ -15,8 +15,9 @@ import pytest
 from sqlalchemy import create_engine, func, select, text
 from websockets.sync.client import connect
 
+from tests.processes import wait_until
 from tests.service.helpers import run_body, sim_runs
-from tests.trust.conftest import ADMIN, wait_until
+from tests.trust.conftest import ADMIN
 from tests.trust.helpers import seed_runs, train, ws_url
 
 pytestmark = pytest.mark.slow

@@ -17,8 +17,8 @@ import pytest
 from sqlalchemy import create_engine, select
 from websockets.sync.client import connect
 
-from tests.conftest import drift_command
-from tests.trust.conftest import ADMIN, wait_until
+from tests.processes import drift_command, wait_until
+from tests.trust.conftest import ADMIN
 from tests.trust.helpers import seed_runs, train, wait_job, ws_url
 
 pytestmark = pytest.mark.slow

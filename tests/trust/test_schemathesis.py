@@ -21,7 +21,8 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import ADMIN_TOKEN
-from tests.trust.conftest import Proc, fresh_pg_database
+from tests.processes import Proc
+from tests.trust.conftest import fresh_pg_database
 from tests.trust.helpers import seed_runs, train
 
 ROOT = Path(__file__).parents[2]

@@ -16,8 +16,10 @@ import pytest
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
+from service import wire
+from tests.frames import binary_frame
 from tests.trust.conftest import ADMIN, OWN
-from tests.trust.helpers import binary_frame, samples, ws_url
+from tests.trust.helpers import samples, ws_url
 
 CLOSE_NORMAL, CLOSE_UNSUPPORTED, CLOSE_INVALID = 1000, 1003, 1007
 CLOSE_POLICY, CLOSE_TOO_BIG = 1008, 1009
@@ -66,14 +68,14 @@ CASES = [
     (
         "binary rows 2 wide instead of 3",
         _start(format="binary"),
-        [(1).to_bytes(8, "little") + np.arange(1.0, 9.0).astype("<f8").tobytes()],
+        [wire.encode(1, np.arange(1.0, 9.0).reshape(4, 2))],
         CLOSE_INVALID,
         422,
     ),
     (
         "binary rows 4 wide instead of 3",
         _start(format="binary"),
-        [(1).to_bytes(8, "little") + np.arange(1.0, 17.0).astype("<f8").tobytes()],
+        [wire.encode(1, np.arange(1.0, 17.0).reshape(4, 4))],
         CLOSE_INVALID,
         422,
     ),

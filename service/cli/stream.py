@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from service import wire
 from service.recordings import read_recording
 
 
@@ -70,13 +71,17 @@ def _take(result: Result, axes: list[str], t: np.ndarray, values: dict[str, np.n
         result.out.setdefault(a, []).append(values[a])
 
 
+def _take_rows(result: Result, axes: list[str], frame: bytes) -> None:
+    _seq, rows = wire.decode(frame, 1 + len(axes))
+    _take(result, axes, rows[:, 0], {a: rows[:, i + 1] for i, a in enumerate(axes)})
+
+
 def _receive_answer(ws, fmt: str, axes: list[str], result: Result) -> None:
     """Read messages until the answer to the last data frame (noting model switches)."""
     while True:
         message = ws.recv()
         if isinstance(message, bytes):
-            rows = np.frombuffer(message, "<f8", offset=8).reshape(-1, 1 + len(axes))
-            _take(result, axes, rows[:, 0], {a: rows[:, i + 1] for i, a in enumerate(axes)})
+            _take_rows(result, axes, message)
             return
         doc = json.loads(message)
         if doc["type"] == "model":
@@ -138,8 +143,7 @@ def replay(
                 cols = [data.t_s[sl]] + [data.axes[a][sl] for a in axes]
                 if temperature is not None:
                     cols.append(temperature[sl])
-                rows = np.column_stack(cols).astype("<f8")
-                ws.send(np.uint64(seq).astype("<u8").tobytes() + rows.tobytes())
+                ws.send(wire.encode_columns(seq, cols))
             else:
                 doc = {"type": "samples", "seq": seq, "t_s": data.t_s[sl].tolist()}
                 doc.update({a: data.axes[a][sl].tolist() for a in axes})
@@ -156,13 +160,7 @@ def replay(
                 message = ws.recv()
                 if isinstance(message, bytes) or json.loads(message)["type"] == "compensated":
                     if isinstance(message, bytes):
-                        rows = np.frombuffer(message, "<f8", offset=8).reshape(-1, 1 + len(axes))
-                        _take(
-                            result,
-                            axes,
-                            rows[:, 0],
-                            {a: rows[:, i + 1] for i, a in enumerate(axes)},
-                        )
+                        _take_rows(result, axes, message)
                     else:
                         doc = json.loads(message)
                         _take(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import gc
 import logging
 import signal
@@ -56,7 +57,7 @@ def cmd_migrate(args: argparse.Namespace) -> int:
 #: instead of 700. Each one promotes whatever is alive at that moment (frames in flight),
 #: and promotions are what trigger full collections: in a 10 s load of 1,000 streams, the
 #: defaults gave two full collections (0.6-1.0 s together, every stream stopped), these
-#: none (bench/loadgen.py reports them per run; README "Garbage collection").
+#: none (bench/loadgen reports them per run; docs/design-choices.md, "Garbage collection").
 GC_THRESHOLDS = (10_000, 20, 20)
 
 
@@ -100,7 +101,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     processes = args.processes if args.processes is not None else settings.processes
     logger.info("serving on http://%s:%s with %d process(es)", host, port, processes)
     uvicorn.run(
-        "service.cli:serve_app",
+        "service.cli.main:serve_app",
         factory=True,
         host=host,
         port=port,
@@ -132,12 +133,18 @@ def cmd_worker(args: argparse.Namespace) -> int:
     return 0
 
 
+@contextlib.contextmanager
 def _keys_session(settings: Settings):
+    """A session on the migrated database, its engine disposed after."""
     from service.db import make_engine, make_session_factory, session_scope, upgrade
 
     upgrade(settings.database_url)
     engine = make_engine(settings.database_url)
-    return engine, session_scope(make_session_factory(engine))
+    try:
+        with session_scope(make_session_factory(engine)) as session:
+            yield session
+    finally:
+        engine.dispose()
 
 
 def cmd_keys_create(args: argparse.Namespace) -> int:
@@ -146,16 +153,13 @@ def cmd_keys_create(args: argparse.Namespace) -> int:
     from service.queries.keys import create_key
 
     scopes = [s.strip() for s in args.scopes.split(",") if s.strip()]
-    engine, scope = _keys_session(settings)
     try:
-        with scope as session:
+        with _keys_session(settings) as session:
             key, token = create_key(session, args.name, scopes, args.serial)
             key_id = key.id
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    finally:
-        engine.dispose()
     print(token)
     print(f"created key {key_id} ({args.name}); the token is shown only once", file=sys.stderr)
     return 0
@@ -166,23 +170,19 @@ def cmd_keys_list(args: argparse.Namespace) -> int:
     settings: Settings = args.settings
     from service.queries.keys import list_keys
 
-    engine, scope = _keys_session(settings)
-    try:
-        with scope as session:
-            rows = [
-                (
-                    str(k.id),
-                    k.name,
-                    k.prefix + "…",
-                    ",".join(k.scopes),
-                    k.serial_pattern or "*",
-                    "revoked" if k.revoked_at else "active",
-                    k.created_at.strftime("%Y-%m-%dT%H:%M:%SZ"),
-                )
-                for k in list_keys(session)
-            ]
-    finally:
-        engine.dispose()
+    with _keys_session(settings) as session:
+        rows = [
+            (
+                str(k.id),
+                k.name,
+                k.prefix + "…",
+                ",".join(k.scopes),
+                k.serial_pattern or "*",
+                "revoked" if k.revoked_at else "active",
+                k.created_at.strftime("%Y-%m-%dT%H:%M:%SZ"),
+            )
+            for k in list_keys(session)
+        ]
     header = ("ID", "NAME", "PREFIX", "SCOPES", "SERIALS", "STATE", "CREATED")
     widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]
     for row in [header, *rows]:
@@ -195,12 +195,8 @@ def cmd_keys_revoke(args: argparse.Namespace) -> int:
     settings: Settings = args.settings
     from service.queries.keys import revoke_key
 
-    engine, scope = _keys_session(settings)
-    try:
-        with scope as session:
-            key = revoke_key(session, args.id)
-    finally:
-        engine.dispose()
+    with _keys_session(settings) as session:
+        key = revoke_key(session, args.id)
     if key is None:
         print(f"error: no key {args.id}", file=sys.stderr)
         return 1
@@ -327,10 +323,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--train", action="store_true", help="request training after the upload")
     p.set_defaults(func=cmd_simulate)
 
-    from service import cli_evaluate, cli_stream
+    from service.cli import evaluate, stream
 
-    cli_evaluate.register(sub)
-    cli_stream.register(sub)
+    evaluate.register(sub)
+    stream.register(sub)
     return parser
 
 
@@ -349,7 +345,3 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     args.settings = settings
     return int(func(args) or 0)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from models.jsonable import jsonable
 from models.units import to_mg
 from service.recordings import read_recording
 
@@ -190,7 +191,7 @@ def run(args: argparse.Namespace) -> int:
     except (ValueError, OSError, TypeError) as exc:
         print(f"drift evaluate: error: {exc}", file=sys.stderr)
         return 2
-    result["source"] = evaluation._jsonable(source)
+    result["source"] = jsonable(source, finite_only=True)
 
     if args.json:
         print(json.dumps(result, allow_nan=False, indent=1))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from sqlalchemy import select
 
-from service import cli
+from service.cli import main as cli
 from service.settings import get_settings
 
 

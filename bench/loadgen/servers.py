@@ -1,0 +1,181 @@
+"""Server control: a `drift serve` (or the echo ceiling) on a free port, until ready."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import httpx
+
+TOKEN = "bench-load-admin-token"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class Server:
+    """A server under test: its base URL, process, and (drift only) database."""
+
+    base: str
+    proc: subprocess.Popen
+    database_url: str | None = None
+    token: str = TOKEN
+    processes: int = 1  # API processes (DRIFT_PROCESSES); /metrics is one process's
+
+    @property
+    def ws_base(self) -> str:
+        return self.base.replace("http://", "ws://")
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def headers(self) -> dict:
+        return {"Authorization": f"Bearer {self.token}"}
+
+    def train_device(self, serial: str, n_runs: int = 9, seed: int = 0) -> int:
+        """Upload `n_runs` simulated paper-sized runs and train; returns the version."""
+        from models.simulate import simulate_runs
+
+        with httpx.Client(base_url=self.base, headers=self.headers(), timeout=120) as c:
+            for run in simulate_runs(n_runs=n_runs, seed=seed):
+                c.post(
+                    f"/v1/devices/{serial}/runs",
+                    json={
+                        "t_s": run.t_s.tolist(),
+                        "unit": "mg",
+                        "axes": {"x": run.axes["x"].tolist()},
+                        "reference": {"x": run.reference_mg["x"]},
+                    },
+                ).raise_for_status()
+            r = c.post(f"/v1/devices/{serial}/models?wait=true", json={})
+            if r.status_code != 201:
+                raise RuntimeError(f"training failed: HTTP {r.status_code} {r.text[:300]}")
+            return int(r.json()["version"])
+
+    def load_model(self, serial: str, version: int):
+        """The DriftModel of (serial, version), read from the server's database."""
+        from sqlalchemy import create_engine, text
+
+        from models.drift import DriftModel
+
+        engine = create_engine(self.database_url)
+        try:
+            with engine.connect() as con:
+                blob = con.execute(
+                    text(
+                        "select mv.artifact from model_versions mv join devices d"
+                        " on d.id = mv.device_id where d.serial = :s and mv.version = :v"
+                    ),
+                    {"s": serial, "v": version},
+                ).scalar_one()
+        finally:
+            engine.dispose()
+        return DriftModel.from_bytes(bytes(blob)).prepare()
+
+
+def _wait_ready(base: str, proc: subprocess.Popen, path: str, timeout_s: float = 60) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"server exited with {proc.returncode}")
+        with contextlib.suppress(httpx.HTTPError):
+            if httpx.get(base + path, timeout=1).status_code < 500:
+                return
+        time.sleep(0.1)
+    raise RuntimeError("server did not become ready")
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=10)
+
+
+@contextlib.contextmanager
+def drift_server(
+    workdir: Path | str,
+    *,
+    database_url: str | None = None,
+    env: dict | None = None,
+    uvicorn_args: list[str] | None = None,
+    log_path: Path | str | None = None,
+) -> Iterator[Server]:
+    """A real `drift serve` on a free port (temp SQLite unless `database_url`).
+
+    `uvicorn_args` (experiments only): run `uvicorn service.app:create_app --factory` with
+    these extra options instead, after `drift migrate`, to compare server settings.
+    """
+    port = free_port()
+    url = database_url or f"sqlite:///{Path(workdir) / 'load.db'}"
+    full_env = dict(
+        os.environ,
+        DRIFT_DATABASE_URL=url,
+        DRIFT_ADMIN_TOKEN=TOKEN,
+        DRIFT_LOG_LEVEL="WARNING",
+        DRIFT_MAX_STREAMS="5000",
+        DRIFT_MAX_STREAMS_PER_KEY="5000",
+        **(env or {}),
+    )
+    bindir = Path(sys.executable).parent
+    if uvicorn_args is None:
+        cmd = [str(bindir / "drift"), "serve", "--host", "127.0.0.1", "--port", str(port)]
+    else:
+        subprocess.run([str(bindir / "drift"), "migrate"], env=full_env, check=True)
+        cmd = [
+            sys.executable,
+            "-m",
+            "uvicorn",
+            "service.app:create_app",
+            "--factory",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--log-level",
+            "warning",
+            "--no-access-log",
+            *uvicorn_args,
+        ]
+    out = open(log_path, "ab") if log_path else subprocess.DEVNULL  # noqa: SIM115
+    proc = subprocess.Popen(cmd, env=full_env, stdout=out, stderr=out)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        _wait_ready(base, proc, "/readyz")
+        yield Server(base, proc, url, processes=int(full_env.get("DRIFT_PROCESSES", "1")))
+    finally:
+        _stop(proc)
+        if log_path:
+            out.close()
+
+
+@contextlib.contextmanager
+def echo_server(extra_args: list[str] | None = None) -> Iterator[Server]:
+    """bench/echo_server.py under uvicorn with `drift serve`'s settings, on a free port."""
+    port = free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "bench.echo_server", "--port", str(port), *(extra_args or [])],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    base = f"http://127.0.0.1:{port}"
+    try:
+        _wait_ready(base, proc, "/")
+        yield Server(base, proc)
+    finally:
+        _stop(proc)

@@ -1,0 +1,98 @@
+"""The stream's binary frame: a little-endian uint64 `seq`, then rows of little-endian
+float64, row after row.
+
+Client → server rows are [t_s, each axis of start.axes, temp_c when ready.temperature];
+server → client rows are [t_s, each compensated axis]. This module is the only place that
+packs or unpacks them: the service, `drift stream`, the load generator and the tests all
+come through here. No I/O, numpy only.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Sequence
+
+import numpy as np
+
+#: The header: one little-endian uint64, the frame's sequence number.
+SEQ = struct.Struct("<Q")
+SEQ_BYTES = SEQ.size
+#: One value of a row, as numpy and as struct spell it.
+VALUE = np.dtype("<f8")
+ROW_STRUCT = "<d"
+MAX_SEQ = 2**64 - 1
+
+
+class FrameError(ValueError):
+    """A byte string that is not a binary frame of the expected width."""
+
+
+def frame_bytes(n_rows: int, n_columns: int) -> int:
+    """The length of a frame of n_rows rows of n_columns values."""
+    return SEQ_BYTES + VALUE.itemsize * n_rows * n_columns
+
+
+def is_frame(data: bytes, n_columns: int) -> bool:
+    """Whether `data` is a seq followed by whole rows of n_columns values."""
+    return len(data) >= SEQ_BYTES and (len(data) - SEQ_BYTES) % (VALUE.itemsize * n_columns) == 0
+
+
+def decode(data: bytes, n_columns: int) -> tuple[int, np.ndarray]:
+    """(seq, rows): the rows a read-only (n, n_columns) float64 view of `data`, not a copy."""
+    if not is_frame(data, n_columns):
+        raise FrameError(
+            f"a binary frame is a uint64 seq then rows of {n_columns} float64; "
+            f"got {len(data)} bytes"
+        )
+    n_rows = (len(data) - SEQ_BYTES) // (VALUE.itemsize * n_columns)
+    rows = np.ndarray((n_rows, n_columns), VALUE, data, SEQ_BYTES)  # half frombuffer's cost
+    return SEQ.unpack_from(data)[0], rows
+
+
+def column_views(data: bytes, n_columns: int) -> tuple[int, list[memoryview]]:
+    """(seq, columns) without numpy: each column a memoryview of 8-byte items over `data`,
+    the float64 bits as sent (a client that compares bits, a load generator)."""
+    if not is_frame(data, n_columns):
+        raise FrameError(
+            f"a binary frame is a uint64 seq then rows of {n_columns} float64; "
+            f"got {len(data)} bytes"
+        )
+    items = memoryview(data)[SEQ_BYTES:].cast("Q")
+    return SEQ.unpack_from(data)[0], [items[k::n_columns] for k in range(n_columns)]
+
+
+def decode_seq(data: bytes) -> int:
+    """The seq of a frame (at least its header), without reading the rows."""
+    return SEQ.unpack_from(data)[0]
+
+
+def encode(seq: int, rows: np.ndarray) -> bytes:
+    """The frame of `seq` and a 2-D array of rows (any float dtype; sent as float64)."""
+    rows = np.asarray(rows)
+    if rows.ndim != 2:
+        raise FrameError(f"rows must be 2-D, got shape {rows.shape}")
+    if rows.dtype != VALUE:
+        rows = rows.astype(VALUE)
+    return SEQ.pack(seq) + rows.tobytes()  # row after row, whatever the strides
+
+
+def encode_columns(seq: int, columns: Sequence[np.ndarray]) -> bytes:
+    """The frame of `seq` and equal-length columns (t_s first)."""
+    rows = np.empty((len(columns[0]), len(columns)), dtype=VALUE)
+    for k, column in enumerate(columns):
+        rows[:, k] = column
+    return SEQ.pack(seq) + rows.tobytes()
+
+
+def encode_many(first_seq: int, rows: np.ndarray) -> list[bytes]:
+    """Frames first_seq, first_seq + 1, … of a (frames, rows, columns) array, packed in one
+    numpy pass (a load generator's batch of frames)."""
+    rows = np.ascontiguousarray(rows, dtype=VALUE)
+    if rows.ndim != 3:
+        raise FrameError(f"expected (frames, rows, columns), got shape {rows.shape}")
+    n_frames = rows.shape[0]
+    width = rows.shape[1] * rows.shape[2]
+    packed = np.empty((n_frames, 1 + width), dtype=VALUE)
+    packed.view("<u8")[:, 0] = np.arange(first_seq, first_seq + n_frames, dtype=np.uint64)
+    packed[:, 1:] = rows.reshape(n_frames, width)
+    return [frame.tobytes() for frame in packed]
