@@ -39,12 +39,12 @@ def is_frame(data: bytes, n_columns: int) -> bool:
 
 def decode(data: bytes, n_columns: int) -> tuple[int, np.ndarray]:
     """(seq, rows): the rows a read-only (n, n_columns) float64 view of `data`, not a copy."""
-    if not is_frame(data, n_columns):
+    n_rows, rest = divmod(len(data) - SEQ_BYTES, VALUE.itemsize * n_columns)
+    if rest or n_rows < 0:
         raise FrameError(
             f"a binary frame is a uint64 seq then rows of {n_columns} float64; "
             f"got {len(data)} bytes"
         )
-    n_rows = (len(data) - SEQ_BYTES) // (VALUE.itemsize * n_columns)
     rows = np.ndarray((n_rows, n_columns), VALUE, data, SEQ_BYTES)  # half frombuffer's cost
     return SEQ.unpack_from(data)[0], rows
 
