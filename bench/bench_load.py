@@ -520,7 +520,7 @@ def training_rows(quick: bool = False) -> list[dict]:
     ):
         _upload_devices(srv, serials)
         results = train_with_workers(srv, url, serials)
-    return worker_rows(results, f"training {n} paper-sized devices queued at once")
+    return worker_rows(results, f"training {n} paper-sized devices queued at once", n)
 
 
 def train_with_workers(srv, url: str, serials: list[str], body: dict | None = None) -> dict:
@@ -537,7 +537,7 @@ def train_with_workers(srv, url: str, serials: list[str], body: dict | None = No
     return results
 
 
-def worker_rows(results: dict, label: str) -> list[dict]:
+def worker_rows(results: dict, label: str, n_devices: int) -> list[dict]:
     """The rows of train_with_workers: jobs/s per worker count, against one worker."""
     rows = []
     for k, r in results.items():
@@ -554,7 +554,7 @@ def worker_rows(results: dict, label: str) -> list[dict]:
                 )
                 + f"; {_load()}",
                 "target": "all versions ready; jobs/s reported",
-                "ok": bool(r["ready"] == r["jobs"]),
+                "ok": bool(r["ready"] == r["jobs"] == n_devices),
             }
         )
     return rows

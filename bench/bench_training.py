@@ -238,7 +238,7 @@ def queue_rows(quick: bool) -> list[dict]:
                     client.post(f"/v1/devices/{serial}/runs", json=body).raise_for_status()
         results = train_with_workers(srv, url, serials, {"params": {"anchor_s": ANCHOR_S}})
     label = f"training {n_devices} devices of 5 × {n:,} s at 1 Hz × 3 axes queued at once"
-    return worker_rows(results, label)
+    return worker_rows(results, label, n_devices)
 
 
 def rows(quick: bool = False) -> list[dict]:

@@ -390,7 +390,7 @@ class FastPredictor:
         if n == 0:
             return np.empty(0)
         if n <= SMALL_CALL:
-            small = self.predict_list(t.tolist(), increasing)
+            small = self.predict_list(t.tolist())
             if small is not None:
                 return np.array(small)  # Python floats: float64
         u = t * self._mul
@@ -441,29 +441,14 @@ class FastPredictor:
             out[slow] = self.exact(t[slow])
         return out
 
-    def predict_list(self, t: Sequence[float], increasing: bool = False) -> list[float] | None:
+    def predict_list(self, t: Sequence[float]) -> list[float] | None:
         """ŷ at a few inputs given as Python floats, computed in plain Python, where
         numpy's per-call cost would dominate (a stream's frame of ten samples). The same
         operations in the same order as the array path, so the same bits. None when an
         input needs more than the tables or an end value (an interval left exact, an input
-        past the horizon, a non-finite input): then call the predictor with an array.
-        `increasing`: as for __call__."""
+        past the horizon, a non-finite input): then call the predictor with an array."""
         mul, off, n_int, bad = self._mul, self._off, self._n_int, self._bad
         coef = self._coef_flat
-        if increasing and t:
-            # The common frame: every input in one interval of the main table (the step is
-            # at most σ/16; ten samples at 100 Hz span 0.09 s). Increasing inputs lie
-            # between the first and the last, so those two decide.
-            first, last = t[0] * mul - off, t[-1] * mul - off
-            if first >= 0.0 and last < n_int and int(first) == int(last):
-                i = int(first)
-                if bad is None or not bad[i]:
-                    j = 4 * i
-                    c0, c1, c2, c3 = coef[j], coef[j + 1], coef[j + 2], coef[j + 3]
-                    # s = u − i with u = q·mul − off, as below
-                    return [
-                        c0 + s * (c1 + s * (c2 + s * c3)) for s in [q * mul - off - i for q in t]
-                    ]
         out = []
         # A frame's inputs mostly share an interval (the table's step is at most σ/16):
         # its four coefficients are read once per interval, not once per input.

@@ -162,20 +162,20 @@ class StreamCompensator:
             )
         n = rows.shape[0]
         if n == 0:
-            return np.empty((0, 1 + len(self.axes)))
+            return self._no_rows()
         first, last = self._check(rows)
         if self._t0 is None:
             self._t0 = first
         self._last_t = last
         t = rows[:, 0]
         temp = rows[:, -1] if self._temp else None
-        signal = rows[:, : 1 + len(self.axes)] if self._temp else rows
-        if self.denoise == "off" and self._anchor_done:  # the fleet's frames: no block
-            return self._compensate(t, signal.copy(), temp)
-        block = _Block(t, {a: rows[:, k] for k, a in enumerate(self.axes, 1)}, temp)
-        self._update_anchor(block)
         if self.denoise == "off":
+            if not self._anchor_done:
+                self._update_anchor(self._block(rows, t, temp))
+            signal = rows[:, : 1 + len(self.axes)] if self._temp else rows
             return self._compensate(t, signal.copy(), temp)
+        block = self._block(rows, t, temp)
+        self._update_anchor(block)
         if self.denoise == "causal":
             return self._push_causal(block)
         return self._push_lag(block)
@@ -209,7 +209,7 @@ class StreamCompensator:
     def flush(self) -> StreamOutput:
         """Everything still held back (lag mode: denoised with what has arrived)."""
         if self.denoise != "lag" or len(self._pending) == 0:
-            return StreamOutput(np.empty((0, 1 + len(self.axes))), self._axis_names)
+            return StreamOutput(self._no_rows(), self._axis_names)
         window = _Block.join(self._context, self._pending)
         emit = self._pending
         denoised = self._denoise(window, start=len(self._context), stop=len(window))
@@ -230,6 +230,14 @@ class StreamCompensator:
         # resolved once per model: a frame calls them directly (a validated frame's times
         # are finite and increasing)
         self._shapes = {a: model.shape_function(a, increasing=True) for a in self.axes}
+
+    def _block(self, rows: np.ndarray, t: np.ndarray, temp: np.ndarray | None) -> _Block:
+        """A frame's rows as a block of columns (views)."""
+        return _Block(t, {a: rows[:, k] for k, a in enumerate(self.axes, 1)}, temp)
+
+    def _no_rows(self) -> np.ndarray:
+        """The answer with nothing ready: rows [t, each axis] of no sample."""
+        return np.empty((0, 1 + len(self.axes)))
 
     def _empty_block(self) -> _Block:
         empty = np.empty(0, dtype=np.float64)
@@ -320,7 +328,7 @@ class StreamCompensator:
         self._pending = _Block.join(self._pending, block)
         ready = len(self._pending) - self.lag
         if ready <= 0:
-            return np.empty((0, 1 + len(self.axes)))
+            return self._no_rows()
         window = _Block.join(self._context, self._pending)
         start = len(self._context)
         emit = self._pending.slice(None, ready)

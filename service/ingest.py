@@ -275,6 +275,3 @@ def _upload_from_arrays(fields: dict[str, Any]) -> RunUpload:
             "temperature_c": fields.get("temperature_c"),
         }
     )
-
-
-# --- storage -----------------------------------------------------------------------------

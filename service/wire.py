@@ -34,29 +34,35 @@ def frame_bytes(n_rows: int, n_columns: int) -> int:
 
 def is_frame(data: bytes, n_columns: int) -> bool:
     """Whether `data` is a seq followed by whole rows of n_columns values."""
-    return len(data) >= SEQ_BYTES and (len(data) - SEQ_BYTES) % (VALUE.itemsize * n_columns) == 0
+    try:
+        _n_rows(data, n_columns)
+    except FrameError:
+        return False
+    return True
 
 
-def decode(data: bytes, n_columns: int) -> tuple[int, np.ndarray]:
-    """(seq, rows): the rows a read-only (n, n_columns) float64 view of `data`, not a copy."""
+def _n_rows(data: bytes, n_columns: int) -> int:
+    """The rows of a frame of n_columns values per row; FrameError unless whole."""
     n_rows, rest = divmod(len(data) - SEQ_BYTES, VALUE.itemsize * n_columns)
     if rest or n_rows < 0:
         raise FrameError(
             f"a binary frame is a uint64 seq then rows of {n_columns} float64; "
             f"got {len(data)} bytes"
         )
-    rows = np.ndarray((n_rows, n_columns), VALUE, data, SEQ_BYTES)  # half frombuffer's cost
+    return n_rows
+
+
+def decode(data: bytes, n_columns: int) -> tuple[int, np.ndarray]:
+    """(seq, rows): the rows a read-only (n, n_columns) float64 view of `data`, not a copy."""
+    # np.ndarray over the buffer: half frombuffer's cost plus reshape
+    rows = np.ndarray((_n_rows(data, n_columns), n_columns), VALUE, data, SEQ_BYTES)
     return SEQ.unpack_from(data)[0], rows
 
 
 def column_views(data: bytes, n_columns: int) -> tuple[int, list[memoryview]]:
     """(seq, columns) without numpy: each column a memoryview of 8-byte items over `data`,
     the float64 bits as sent (a client that compares bits, a load generator)."""
-    if not is_frame(data, n_columns):
-        raise FrameError(
-            f"a binary frame is a uint64 seq then rows of {n_columns} float64; "
-            f"got {len(data)} bytes"
-        )
+    _n_rows(data, n_columns)
     items = memoryview(data)[SEQ_BYTES:].cast("Q")
     return SEQ.unpack_from(data)[0], [items[k::n_columns] for k in range(n_columns)]
 

@@ -107,11 +107,9 @@ class StreamSession:
 
     def handle(self, frame: str | bytes) -> Answer:
         """The answer to one client frame (Close on a fault)."""
-        if isinstance(frame, bytes):
-            if len(frame) > self.max_frame_bytes:
-                check_size(frame, self.max_frame_bytes)  # raises
-            return self._binary(frame)
         check_size(frame, self.max_frame_bytes)
+        if isinstance(frame, bytes):
+            return self._binary(frame)
         message = parse_json(frame)
         kind = message.get("type")
         if kind == "samples":
@@ -155,7 +153,7 @@ class StreamSession:
             raise invalid(str(exc)) from exc
         self._count(rows.shape[0], started)
         self.last_seq = seq
-        return Answer((self._encode(seq, out) if self._converts else wire.encode(seq, out),))
+        return Answer((self._encode(seq, out),))
 
     def _samples(self, message: dict) -> Answer:
         if self.binary:

@@ -534,12 +534,12 @@ def test_fast_predictor_horizon_leaves_far_inputs_to_the_exact_sum():
 
 @pytest.mark.parametrize("start", [0.0, 500.004, 1023.0 - 0.05])
 def test_fast_predictor_small_increasing_frames_give_the_array_bits(start):
-    # frames of ten samples at 100 Hz, mostly inside one table interval (the small call's
-    # one-interval case), some across a boundary or the table's end: the array's bits
+    # frames of ten samples at 100 Hz, mostly inside one table interval, some across a
+    # boundary or the table's end: the small call's plain Python gives the array's bits
     x, y, _ = _runs(8, 1024, seed=27)
     fast = GRNN(sigma=40.0).fit(x, y).make_fast_predictor()
     t = start + np.arange(2000) / 100.0
     whole = fast(t)
-    frames = [fast.predict_list(t[i : i + 10].tolist(), True) for i in range(0, t.size, 10)]
+    frames = [fast.predict_list(t[i : i + 10].tolist()) for i in range(0, t.size, 10)]
     assert all(f is not None for f in frames)
     np.testing.assert_array_equal(np.concatenate(frames), whole)
