@@ -1,4 +1,5 @@
-# PostgreSQL, a one-shot migration, two API replicas behind different host ports, one worker.
+# PostgreSQL, a one-shot migration, two API replicas behind HAProxy (port 8000; each replica
+# also on its own host port), one worker.
 x-drift: &drift
   build: .
   image: driftcomp:latest
@@ -56,6 +57,23 @@ services:
     depends_on:
       migrate:
         condition: service_completed_successfully
+
+  # WebSocket tunnels, /readyz checks, a device routed by its serial (deploy/haproxy.cfg)
+  balancer:
+    image: haproxy:2.6
+    volumes:
+      - ./deploy/haproxy.cfg:/usr/local/etc/haproxy/haproxy.cfg:ro
+    environment:
+      LB_BIND: "*:8000"
+      LB_API_A: api-a:8000
+      LB_API_B: api-b:8000
+    ports:
+      - "8000:8000"
+    depends_on:
+      api-a:
+        condition: service_started
+      api-b:
+        condition: service_started
 
 volumes:
   pgdata:

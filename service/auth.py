@@ -17,6 +17,7 @@ from sqlalchemy.orm import Session
 
 from service.db import SessionDep
 from service.errors import ProblemError
+from service.ratelimit import limit_key
 from service.schemas.common import SERIAL_PATTERN
 
 SCOPES = ("runs:write", "models:write", "stream", "read", "admin")
@@ -129,8 +130,7 @@ def _check_rate(request: Request, principal: Principal) -> None:
     limiter = getattr(request.app.state, "rate_limiter", None)
     if limiter is None or not limiter.enabled:
         return
-    key = f"id:{principal.key_id}" if principal.key_id is not None else principal.name
-    wait_s = limiter.take(key)
+    wait_s = limiter.take(limit_key(principal))
     if wait_s > 0:
         raise ProblemError(
             429,

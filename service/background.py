@@ -1,6 +1,7 @@
-"""Background tasks of an API process: the model cache's activation poller and, when
-configured (`settings.in_process_worker`, None = auto: True with SQLite), one in-process
-training worker thread."""
+"""Background tasks of an API process: the model cache's activation poller, on PostgreSQL
+its change listener (`service.listener`), and, when configured
+(`settings.in_process_worker`, None = auto: True with SQLite), one in-process training
+worker thread."""
 
 from __future__ import annotations
 
@@ -11,7 +12,9 @@ import threading
 from fastapi import FastAPI
 
 from service.cache import ModelCache
+from service.db import is_postgres
 from service.jobs import run_worker
+from service.listener import ChangeListener, connect_params
 
 log = logging.getLogger(__name__)
 
@@ -29,12 +32,20 @@ async def start(app: FastAPI) -> None:
         app.state.session_factory,
         size=settings.model_cache_size,
         poll_s=settings.activation_poll_s,
+        listening_poll_s=settings.activation_poll_listening_s,
     )
     app.state.model_cache = cache
     from service.streaming.registry import StreamRegistry
 
     app.state.streams = StreamRegistry()
     await cache.start()
+    app.state.change_listener = None
+    if settings.activation_listen and is_postgres(app.state.engine):
+        listener = ChangeListener(
+            cache, connect_params(app.state.engine, settings.db_connect_timeout_s)
+        )
+        await listener.start()
+        app.state.change_listener = listener
     app.state.worker_stop = None
     app.state.worker_thread = None
     if _wants_worker(settings):
@@ -63,6 +74,9 @@ async def stop(app: FastAPI) -> None:
         await asyncio.to_thread(thread.join, 10)
         if thread.is_alive():
             log.warning("in-process worker still training at shutdown; its lease will expire")
+    listener = getattr(app.state, "change_listener", None)
+    if listener is not None:
+        await listener.stop()
     cache = getattr(app.state, "model_cache", None)
     if cache is not None:
         await cache.stop()

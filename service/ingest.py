@@ -23,6 +23,7 @@ from service.schemas.runs import (
     RunUpload,
 )
 from service.settings import Settings
+from service.upload_json import UploadJsonParser
 
 _HASH_VERSION = b"driftcomp-run-v1\0"
 
@@ -54,12 +55,11 @@ def _finite_scalar(value: float | None, loc: list[Any]) -> float | None:
 
 
 def parse_json_upload(raw: bytes) -> RunUpload:
-    """The JSON body parsed into a `RunUpload` (422 problem when invalid)."""
-    try:
-        return RunUpload.model_validate_json(raw)
-    except ValidationError as exc:
-        errors = [{**e, "loc": ["body", *e["loc"]]} for e in exc.errors()]
-        raise validation_problem(errors) from None
+    """A whole JSON body parsed into a `RunUpload` (422 problem when invalid): the parser
+    the upload route feeds chunk by chunk, fed at once."""
+    parser = UploadJsonParser()
+    parser.feed(raw)
+    return parser.finish()
 
 
 def canonicalize(upload: RunUpload, settings: Settings) -> CanonicalRun:

@@ -1,8 +1,13 @@
 """Per-key request rate limit: an in-process token bucket per API key (429 + Retry-After).
 
 `settings.rate_limit_per_min` tokens are added per minute, up to `rate_limit_burst` (0 means
-the per-minute figure); every authenticated HTTP request takes one. The buckets live in the
-process: with several replicas each enforces the limit on its own share of the traffic.
+the per-minute figure); every authenticated HTTP request takes one, and so does every
+stream start (after its key is authenticated), from the same bucket: one budget per key,
+whatever the key spends it on, so a fleet reconnecting at once is held to the same rate as
+a client polling, and no second knob is needed. Frames of an open stream take none (open
+streams are bounded by `max_streams_per_key`). A refused start gets an error message with
+status 429 and `retry_after_s`, then close code 1013. The buckets live in the process:
+with several replicas each enforces the limit on its own share of the traffic.
 """
 
 from __future__ import annotations
@@ -10,6 +15,15 @@ from __future__ import annotations
 import math
 import threading
 import time
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from service.auth import Principal
+
+
+def limit_key(principal: Principal) -> str:
+    """The bucket of a principal: its stored key's id, or the admin token's name."""
+    return f"id:{principal.key_id}" if principal.key_id is not None else principal.name
 
 
 class RateLimiter:
@@ -44,6 +58,11 @@ class RateLimiter:
             return (1.0 - tokens) / self.rate
 
     @staticmethod
-    def retry_after(wait_s: float) -> str:
-        """The `Retry-After` header value (whole seconds, at least 1)."""
-        return str(max(1, math.ceil(wait_s)))
+    def retry_after_s(wait_s: float) -> int:
+        """Whole seconds to wait, at least 1 (rounded up: retrying then finds a token)."""
+        return max(1, math.ceil(wait_s))
+
+    @classmethod
+    def retry_after(cls, wait_s: float) -> str:
+        """The `Retry-After` header value."""
+        return str(cls.retry_after_s(wait_s))

@@ -24,11 +24,20 @@ class Settings(BaseSettings):
     processes: int = Field(default=1, ge=1)
     max_body_bytes: int = 64 * MiB
     max_samples_per_run: int = 20_000_000
+    #: Uploads whose bodies are read and parsed at once, per process; more wait (their
+    #: sockets unread), so that memory is bounded by this many runs' arrays.
+    max_concurrent_uploads: int = Field(default=16, ge=1)
     max_ws_frame_bytes: int = 1 * MiB
     max_streams_per_key: int = 256
     max_streams: int = 2000
     model_cache_size: int = 64
     activation_poll_s: float = 0.5
+    #: PostgreSQL: LISTEN for activations and revocations (pushed by the database). Off:
+    #: poll only, e.g. behind a transaction-pooling PgBouncer, which cannot carry LISTEN.
+    activation_listen: bool = True
+    #: Seconds between activation polls while the listener is connected (a fallback for
+    #: changes made outside the service); activation_poll_s applies while it is not.
+    activation_poll_listening_s: float = Field(default=30.0, gt=0)
     job_lease_s: float = 60.0
     worker_poll_s: float = 0.2
     in_process_worker: bool | None = None

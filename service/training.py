@@ -31,6 +31,7 @@ from models.drift import DriftModel, Run
 from models.evaluation import fit_and_evaluate as evaluate_fit
 from service.db import session_scope
 from service.errors import ProblemError
+from service.notify import Activation, publish
 from service.queries import jobs as job_queries
 from service.run_data import to_engine_run
 from service.schemas.versions import DEFAULT_PARAMS, TrainingRequest
@@ -300,6 +301,7 @@ def persist(session: Session, inp: TrainingInput, out: TrainingOutput, worker_id
     )
     if inp.activate and out.gate["passed"]:
         device.active_version = version
+        publish(session, Activation(device.serial, version))  # leaves with the commit
     session.flush()
     if not job_queries.finish(
         session, inp.job_id, worker_id, now, status="succeeded", model_version=version

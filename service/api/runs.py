@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from typing import Annotated
 
+import anyio
 import numpy as np
 from fastapi import APIRouter, Query, Request, Response
-from fastapi.concurrency import run_in_threadpool
 
 from models.units import to_mg
 from service import ingest
@@ -26,6 +26,7 @@ from service.schemas.common import (
     run_cursor,
 )
 from service.schemas.runs import LSB_PER_G, Reading, RunOut, RunUpload, SamplesOut, Unit
+from service.upload_body import read_json_upload, store_limiter, upload_limiter
 
 router = APIRouter(tags=["runs"])
 UPLOAD_TYPES = ("application/json", "text/csv")
@@ -134,25 +135,31 @@ async def upload_run(
             "Unsupported Media Type",
             f"Content-Type must be application/json or text/csv, not {media_type or 'none'!r}",
         )
-    raw = await request.body()
     settings = request.app.state.settings
-
-    def parse_and_store():
+    refs = {"x": reference_x, "y": reference_y, "z": reference_z}
+    async with upload_limiter(request.app):
         if media_type == "text/csv":
-            refs = {"x": reference_x, "y": reference_y, "z": reference_z}
-            upload = ingest.parse_csv(
-                raw,
-                unit=unit,
-                lsb_per_g=lsb_per_g,
-                reference={a: v for a, v in refs.items() if v is not None},
-                label=label,
-            )
-        else:
-            upload = ingest.parse_json_upload(raw)
-        run = ingest.canonicalize(upload, settings)
-        return q.store_run(session, serial, run), run.n_samples
+            raw = await request.body()
 
-    (record, created), n_samples = await run_in_threadpool(parse_and_store)
+            def parse() -> RunUpload:
+                return ingest.parse_csv(
+                    raw,
+                    unit=unit,
+                    lsb_per_g=lsb_per_g,
+                    reference={a: v for a, v in refs.items() if v is not None},
+                    label=label,
+                )
+
+        else:
+            parse = (await read_json_upload(request)).finish
+
+        def parse_and_store():
+            run = ingest.canonicalize(parse(), settings)
+            return q.store_run(session, serial, run), run.n_samples
+
+        (record, created), n_samples = await anyio.to_thread.run_sync(
+            parse_and_store, limiter=store_limiter(request.app)
+        )
     response.headers["Location"] = f"/v1/devices/{serial}/runs/{record.id}"
     if created:
         metrics = request.app.state.metrics

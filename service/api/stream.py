@@ -31,10 +31,11 @@ from pydantic import ValidationError
 from starlette.websockets import WebSocketDisconnect, WebSocketState
 
 from service.asyncapi import asyncapi_document
-from service.auth import SERIAL_RE, authenticate, bearer_token
+from service.auth import SERIAL_RE, Principal, authenticate, bearer_token
 from service.cache import LoadedModel
 from service.db import session_scope
 from service.errors import ProblemError, is_outage
+from service.ratelimit import limit_key
 from service.schemas.stream import CloseCode, ErrorMessage, ReadyMessage, StartMessage
 from service.serving import resolve_model
 from service.streaming.registry import StreamRegistry
@@ -89,8 +90,13 @@ class _Connection:
                     self._version(),
                     close.detail,
                 )
-                error = ErrorMessage(type="error", status=close.status, detail=close.detail)
-                await self._send(error.model_dump_json())
+                error = ErrorMessage(
+                    type="error",
+                    status=close.status,
+                    detail=close.detail,
+                    retry_after_s=close.retry_after_s,
+                )
+                await self._send(error.model_dump_json(exclude_none=True))
             await self._close(close.code)
         except WebSocketDisconnect:
             log.info(
@@ -218,6 +224,7 @@ class _Connection:
             )
             if principal is None:
                 raise Close(CloseCode.POLICY, 401, "unknown or revoked token")
+            self._check_rate(principal)
             if not principal.has_scope("stream"):
                 raise Close(CloseCode.POLICY, 403, "this key lacks the scope 'stream'")
             if not principal.allows_serial(self.serial):
@@ -233,8 +240,24 @@ class _Connection:
                 422,
                 f"model version {loaded.version} has no axis {missing[0]!r}; it has {loaded.axes}",
             )
-        key_name = f"id:{principal.key_id}" if principal.key_id is not None else principal.name
-        return loaded, active, key_name
+        return loaded, active, limit_key(principal)
+
+    def _check_rate(self, principal: Principal) -> None:
+        """Close 1013 with 429 when the key used up its rate limit: a start takes a token
+        from the key's bucket, the one its HTTP requests take from (service.ratelimit)."""
+        limiter = getattr(self.app.state, "rate_limiter", None)
+        if limiter is None or not limiter.enabled:
+            return
+        wait_s = limiter.take(limit_key(principal))
+        if wait_s > 0:
+            retry_after_s = limiter.retry_after_s(wait_s)
+            raise Close(
+                CloseCode.OVERLOADED,
+                429,
+                f"rate limit of {limiter.rate * 60:g} requests per minute for this key "
+                f"reached (a stream start is one); retry after {retry_after_s} s",
+                retry_after_s=retry_after_s,
+            )
 
     def _cleanup(self) -> None:
         if self.metrics is not None and self.session is not None:

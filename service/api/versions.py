@@ -15,6 +15,7 @@ from service.auth import ModelsWriteKey, ReadKey
 from service.db import SessionDep, session_scope
 from service.errors import ProblemError
 from service.jobs import count_job, enqueue_training
+from service.notify import Activation, publish
 from service.queries import jobs as job_queries
 from service.queries import versions as queries
 from service.schemas.common import MAX_VERSION, Limit, VersionCursor
@@ -232,6 +233,7 @@ def activate(
             "activate it with ?force=true",
         )
     device.active_version = version
+    publish(session, Activation(serial, version))  # to every replica, on commit
     session.commit()
     cache = getattr(request.app.state, "model_cache", None)
     if cache is not None:

@@ -21,9 +21,11 @@ if TYPE_CHECKING:
 logger = logging.getLogger("service.cli")
 
 #: uvicorn options of `drift serve` (bench/echo_server.py runs its ceiling with the same).
-#: permessage-deflate off: compressing float64 frames (noise, barely compressible) cost
-#: half the stream throughput (bench/bench_load.py).
-UVICORN_OPTIONS: dict = {"ws_per_message_deflate": False}
+#: websockets' Sans-I/O protocol: the cheapest message of the WebSocket implementations and
+#: servers compared by bench/bench_servers.py (uvicorn's "auto" picks it too, when
+#: websockets is installed). permessage-deflate off: compressing float64 frames (noise,
+#: barely compressible) cost half the stream throughput (bench/bench_load.py).
+UVICORN_OPTIONS: dict = {"ws": "websockets-sansio", "ws_per_message_deflate": False}
 
 
 def setup_logging(level: str) -> None:

@@ -1,12 +1,18 @@
 """`drift stream`: replay a CSV over the compensation WebSocket and print what it did.
 
     drift stream --url ws://127.0.0.1:8000 --serial S --token T --csv run.csv [--axes x,y] \
-        [--unit g] [--frame 256] [--format json|binary] [--denoise off|causal|lag] [--rate HZ]
+        [--unit g] [--frame 256] [--format json|binary] [--denoise off|causal|lag] [--rate HZ] \
+        [--version N] [--retries 5]
 
 The CSV has a header `t_s,<axes>[,temp_c]` (axes x, y, z; the MPU6050 names ax_g, ay_g,
 az_g are read as x, y, z in g); `--axes` streams some of them (default: all). The CSV's
 temperature is sent when the model uses it. `--url` is the server's base URL (ws://,
 wss://, http:// or https://) or the full stream URL.
+
+When the connection drops or the server restarts (close 1012, 1001; through a balancer,
+the device is then routed to another replica), the replay reconnects, starts again on the
+same model version and sends again the frames not yet answered: each frame is answered
+exactly once.
 """
 
 from __future__ import annotations
@@ -15,6 +21,7 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Callable, Collection, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -60,6 +67,8 @@ class Result:
     versions: list[int] = field(default_factory=list)
     lag_samples: int = 0
     rtt_s: list[float] = field(default_factory=list)
+    answered: list[int] = field(default_factory=list)  # the seq of each answer, in order
+    reconnects: int = 0
     t_s: list[np.ndarray] = field(default_factory=list)
     out: dict[str, list[np.ndarray]] = field(default_factory=dict)
     elapsed_s: float = 0.0
@@ -93,6 +102,79 @@ def _receive_answer(ws, fmt: str, axes: list[str], result: Result) -> None:
             return
 
 
+#: Close codes after which a replay reconnects: the server going away (1001), restarting
+#: (1012, uvicorn on SIGTERM), overloaded (1013, "retry later"), and 1006, a connection
+#: that dropped without a close frame.
+RECONNECT_CODES = frozenset({1001, 1006, 1012, 1013})
+#: HTTP answers to the upgrade that mean "no replica right now" (a balancer's).
+RECONNECT_STATUSES = frozenset({502, 503, 504})
+
+
+def should_reconnect(exc: BaseException) -> bool:
+    """Whether a failure is the connection or the server going away (reconnect and resume)
+    rather than the server refusing the stream (an error message, a policy close)."""
+    from websockets.exceptions import ConnectionClosed, InvalidStatus
+
+    if isinstance(exc, ConnectionClosed):
+        return exc.rcvd is None or exc.rcvd.code in RECONNECT_CODES
+    if isinstance(exc, InvalidStatus):
+        return exc.response.status_code in RECONNECT_STATUSES
+    return isinstance(exc, OSError)  # refused, reset, timed out
+
+
+def backoff_s(attempt: int, base_s: float = 0.2, cap_s: float = 5.0) -> float:
+    """The wait before reconnect attempt `attempt` (1, 2, ...): doubling, capped."""
+    return min(cap_s, base_s * 2 ** (attempt - 1))
+
+
+def unanswered(sent: Iterable[int], answered: Collection[int]) -> list[int]:
+    """The seqs of `sent` whose answer has not arrived, in order: what a reconnected stream
+    sends again, so that every frame is answered exactly once."""
+    return [seq for seq in sent if seq not in answered]
+
+
+def resume_start(start: dict, versions: list[int]) -> dict:
+    """The start message of a reconnect: the first one, pinned to the version that was
+    answering (the frames after the drop are compensated by the model of those before)."""
+    return {**start, "version": start.get("version") or versions[-1]}
+
+
+def _open(ws, start: dict) -> dict:
+    """Send `start`; the server's ready message (RuntimeError when it refuses)."""
+    ws.send(json.dumps(start))
+    ready = json.loads(ws.recv())
+    if ready.get("type") != "ready":
+        raise RuntimeError(f"server refused the stream: {ready}")
+    return ready
+
+
+def _send_frame(ws, fmt: str, seq: int, cols: list[np.ndarray], axes: list[str]) -> None:
+    if fmt == "binary":
+        ws.send(wire.encode_columns(seq, cols))
+        return
+    doc = {"type": "samples", "seq": seq, "t_s": cols[0].tolist()}
+    doc.update({a: cols[i + 1].tolist() for i, a in enumerate(axes)})
+    if len(cols) > len(axes) + 1:
+        doc["temperature_c"] = cols[-1].tolist()
+    ws.send(json.dumps(doc))
+
+
+def _stop(ws, axes: list[str], result: Result) -> None:
+    """Send stop and take what the server still held back, until it closes."""
+    from websockets.exceptions import ConnectionClosed
+
+    try:
+        ws.send(json.dumps({"type": "stop"}))
+        while True:
+            message = ws.recv()
+            if isinstance(message, bytes):
+                _take_rows(result, axes, message)
+            elif (doc := json.loads(message))["type"] == "compensated":
+                _take(result, axes, np.asarray(doc["t_s"]), {a: np.asarray(doc[a]) for a in axes})
+    except ConnectionClosed:
+        pass
+
+
 def replay(
     url: str,
     token: str,
@@ -104,74 +186,80 @@ def replay(
     denoise: str = "off",
     rate_hz: float | None = None,
     version: int | None = None,
+    retries: int = 5,
+    connect: Callable | None = None,
 ) -> Result:
-    """Send `data` frame by frame, waiting for each answer; returns what came back."""
-    from websockets.exceptions import ConnectionClosed
-    from websockets.sync.client import connect
+    """Send `data` frame by frame, waiting for each answer; returns what came back.
+
+    Once the stream is open, when the connection drops or the server goes away
+    (`should_reconnect`), reconnects up to `retries` times in a row (`backoff_s` apart),
+    starts again pinned to the version that was answering and sends again the frames not
+    yet answered (`unanswered`). With `denoise` causal or lag the new stream's window
+    starts afresh at that frame, and in lag mode the samples the closed stream still held
+    back are not recovered (`summary` shows received < sent)."""
+    if connect is None:
+        from websockets.sync.client import connect
 
     axes = list(data.axes)
     result = Result()
-    with connect(url, additional_headers={"Authorization": f"Bearer {token}"}, max_size=None) as ws:
-        ws.send(
-            json.dumps(
-                {
-                    "type": "start",
-                    "axes": axes,
-                    "unit": unit,
-                    "version": version,
-                    "denoise": denoise,
-                    "format": fmt,
-                }
-            )
-        )
-        ready = json.loads(ws.recv())
-        if ready.get("type") != "ready":
-            raise RuntimeError(f"server refused the stream: {ready}")
-        result.versions.append(ready["model_version"])
-        result.lag_samples = int(ready.get("lag_samples", 0))
-        temperature = data.temperature if ready.get("temperature") else None
-        if ready.get("temperature") and temperature is None:
-            raise RuntimeError("the model uses temperature, and the CSV has no temp_c column")
-        began = time.perf_counter()
-        n = len(data.t_s)
-        for seq, lo in enumerate(range(0, n, frame)):
-            sl = slice(lo, min(n, lo + frame))
-            if rate_hz:
-                time.sleep(max(0.0, began + lo / rate_hz - time.perf_counter()))
-            sent = time.perf_counter()
-            if fmt == "binary":
-                cols = [data.t_s[sl]] + [data.axes[a][sl] for a in axes]
-                if temperature is not None:
-                    cols.append(temperature[sl])
-                ws.send(wire.encode_columns(seq, cols))
-            else:
-                doc = {"type": "samples", "seq": seq, "t_s": data.t_s[sl].tolist()}
-                doc.update({a: data.axes[a][sl].tolist() for a in axes})
-                if temperature is not None:
-                    doc["temperature_c"] = temperature[sl].tolist()
-                ws.send(json.dumps(doc))
-            _receive_answer(ws, fmt, axes, result)
-            result.rtt_s.append(time.perf_counter() - sent)
-            result.frames += 1
-            result.samples_sent += sl.stop - sl.start
-        ws.send(json.dumps({"type": "stop"}))
+    start = {
+        "type": "start",
+        "axes": axes,
+        "unit": unit,
+        "version": version,
+        "denoise": denoise,
+        "format": fmt,
+    }
+    n = len(data.t_s)
+    slices = [slice(lo, min(n, lo + frame)) for lo in range(0, n, frame)]
+    answered: set[int] = set()
+    failures = 0
+    began = time.perf_counter()
+    while True:
         try:
-            while True:
-                message = ws.recv()
-                if isinstance(message, bytes) or json.loads(message)["type"] == "compensated":
-                    if isinstance(message, bytes):
-                        _take_rows(result, axes, message)
-                    else:
-                        doc = json.loads(message)
-                        _take(
-                            result,
-                            axes,
-                            np.asarray(doc["t_s"]),
-                            {a: np.asarray(doc[a]) for a in axes},
-                        )
-        except ConnectionClosed:
-            pass
-        result.elapsed_s = time.perf_counter() - began
+            with connect(
+                url, additional_headers={"Authorization": f"Bearer {token}"}, max_size=None
+            ) as ws:
+                if not result.versions:
+                    ready = _open(ws, start)
+                    result.versions.append(ready["model_version"])
+                    result.lag_samples = int(ready.get("lag_samples", 0))
+                    began = time.perf_counter()
+                else:
+                    ready = _open(ws, resume_start(start, result.versions))
+                    if ready["model_version"] != result.versions[-1]:
+                        raise RuntimeError(f"resumed on another model version: {ready}")
+                temperature = data.temperature if ready.get("temperature") else None
+                if ready.get("temperature") and temperature is None:
+                    raise RuntimeError(
+                        "the model uses temperature, and the CSV has no temp_c column"
+                    )
+                for seq in unanswered(range(len(slices)), answered):
+                    sl = slices[seq]
+                    if rate_hz:
+                        time.sleep(max(0.0, began + sl.start / rate_hz - time.perf_counter()))
+                    sent = time.perf_counter()
+                    cols = [data.t_s[sl]] + [data.axes[a][sl] for a in axes]
+                    if temperature is not None:
+                        cols.append(temperature[sl])
+                    _send_frame(ws, fmt, seq, cols, axes)
+                    _receive_answer(ws, fmt, axes, result)
+                    answered.add(seq)
+                    failures = 0
+                    result.answered.append(seq)
+                    result.rtt_s.append(time.perf_counter() - sent)
+                    result.frames += 1
+                    result.samples_sent += sl.stop - sl.start
+                _stop(ws, axes, result)
+                break
+        except Exception as exc:
+            # a stream that never opened is not retried: the URL, key or serial is wrong
+            if not result.versions or not should_reconnect(exc) or failures >= retries:
+                raise
+            failures += 1
+            result.reconnects += 1
+            time.sleep(backoff_s(failures))
+    result.elapsed_s = time.perf_counter() - began
     return result
 
 
@@ -182,6 +270,7 @@ def summary(data: Replay, result: Result, unit: str) -> str:
         f"frames: {result.frames}  samples sent: {result.samples_sent}  "
         f"received: {received}  lag_samples: {result.lag_samples}",
         "model version: " + " -> ".join(str(v) for v in result.versions),
+        f"reconnects: {result.reconnects}",
         f"elapsed: {result.elapsed_s:.3f} s  "
         f"({result.samples_sent / max(result.elapsed_s, 1e-9):,.0f} samples/s, "
         f"{result.frames / max(result.elapsed_s, 1e-9):,.0f} frames/s)",
@@ -230,6 +319,7 @@ def run(args: argparse.Namespace) -> int:
             denoise=args.denoise,
             rate_hz=args.rate,
             version=args.version,
+            retries=args.retries,
         )
     except Exception as exc:  # connection refused, closed with an error, ...
         print(f"drift stream: {type(exc).__name__}: {exc}", file=sys.stderr)
@@ -267,4 +357,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="pace at HZ samples/s (default: as fast as answered)",
     )
     p.add_argument("--version", type=int, default=None, help="pin a model version")
+    p.add_argument(
+        "--retries",
+        type=int,
+        default=5,
+        help="reconnects in a row after a drop or a server restart (0: none)",
+    )
     p.set_defaults(func=run)

@@ -6,6 +6,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from service.auth import generate_token, hash_token, validate_scopes, validate_serial_pattern
+from service.notify import Revocation, publish
 from service.tables import ApiKey, utcnow
 
 
@@ -40,4 +41,5 @@ def revoke_key(session: Session, key_id: int) -> ApiKey | None:
     key = session.get(ApiKey, key_id)
     if key is not None and key.revoked_at is None:
         key.revoked_at = utcnow()
+        publish(session, Revocation(key_id))  # open streams on every replica end, on commit
     return key

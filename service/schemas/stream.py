@@ -47,8 +47,8 @@ CLOSE_MEANINGS = {
     "axes or time base the model cannot serve, no start message within 30 s",
     CloseCode.TOO_BIG: "a frame larger than the server's limit",
     CloseCode.RESTART: "the server is shutting down (uvicorn, on SIGTERM): reconnect",
-    CloseCode.OVERLOADED: "too many open streams, or the database unreachable at start; "
-    "retry later",
+    CloseCode.OVERLOADED: "too many open streams, the key's rate limit reached (429, with "
+    "`retry_after_s`), or the database unreachable at start; retry later",
 }
 
 
@@ -171,6 +171,9 @@ class ErrorMessage(BaseModel):
     type: Literal["error"]
     status: int = Field(ge=400, le=599, description="the HTTP status the fault would have")
     detail: str
+    retry_after_s: int | None = Field(
+        None, ge=1, description="seconds to wait before starting again (a rate limit's 429)"
+    )
 
 
 #: Binary data frames: a little-endian uint64 `seq`, then rows of little-endian float64.

@@ -36,11 +36,19 @@ INLINE_DENOISED_SAMPLES = 1024
 
 
 class Close(Exception):
-    """End the stream: send an error message (when `status`), then close with `code`."""
+    """End the stream: send an error message (when `status`), then close with `code`;
+    `retry_after_s`, when given, tells the client how long to wait before starting again."""
 
-    def __init__(self, code: int, status: int | None = None, detail: str = "") -> None:
+    def __init__(
+        self,
+        code: int,
+        status: int | None = None,
+        detail: str = "",
+        retry_after_s: int | None = None,
+    ) -> None:
         super().__init__(detail)
         self.code, self.status, self.detail = code, status, detail
+        self.retry_after_s = retry_after_s
 
 
 def invalid(detail: str) -> Close:

@@ -8,6 +8,7 @@ import pytest
 from sqlalchemy import update
 
 from service.cache import ArtifactError, ModelCache
+from service.notify import Activation, publish
 from service.tables import Device, ModelVersion
 from tests.service.helpers import ADMIN, seed_device, train
 
@@ -50,6 +51,7 @@ def test_an_activation_in_another_process_is_seen_within_a_second(three_versions
         assert cache.active_version("K-1") == 3
         with db_engine.begin() as conn:  # as another API process would
             conn.execute(update(Device).where(Device.serial == "K-1").values(active_version=1))
+            publish(conn, Activation("K-1", 1))  # PostgreSQL: the notice; SQLite: the poll
         deadline = time.monotonic() + 1.0
         while cache.active_version("K-1") != 1 and time.monotonic() < deadline:
             time.sleep(0.02)

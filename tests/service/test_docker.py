@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import os
 import re
 import shlex
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -11,6 +13,7 @@ import yaml
 
 from service.cli.main import build_parser
 from service.settings import Settings
+from tests.balancer import HAPROXY_CONFIG, haproxy_executable
 
 ROOT = Path(__file__).parents[2]
 
@@ -74,7 +77,7 @@ def test_compose_env_vars_are_settings(compose):
         for var in service.get("environment") or {}:
             if var.startswith("DRIFT_"):
                 assert var in fields, (name, var)
-        if name != "db":
+        if name not in ("db", "balancer"):
             url = service["environment"]["DRIFT_DATABASE_URL"]
             assert url.startswith("postgresql+psycopg://")
 
@@ -91,6 +94,50 @@ def test_compose_ports(compose, dockerfile):
         assert container == (args.port or Settings().port) and container in exposed
         host_ports.append(host)
     assert len(set(host_ports)) == 2
+
+
+def test_compose_balancer_uses_the_project_config(compose):
+    balancer = compose["services"]["balancer"]
+    assert balancer["image"].startswith("haproxy:2.6")
+    (mount,) = balancer["volumes"]
+    source, target, *_ = mount.split(":")
+    assert (ROOT / source).resolve() == HAPROXY_CONFIG.resolve()
+    assert target == "/usr/local/etc/haproxy/haproxy.cfg"  # where the image's CMD reads it
+    env = balancer["environment"]
+    config = HAPROXY_CONFIG.read_text()
+    defaults = dict(re.findall(r"\$\{(\w+)-([^}]*)\}", config))  # ${VAR-default}
+    assert set(re.findall(r"\$\{(\w+)", config)) == set(defaults)  # each has a default
+    assert set(env) <= set(defaults), set(env) - set(defaults)  # compose sets what is read
+    assert {var: defaults[var] for var in env} == env  # the file alone matches compose
+    replicas = []
+    for var in ("LB_API_A", "LB_API_B"):  # each names an API replica and its container port
+        host, port = env[var].rsplit(":", 1)
+        args = _parse_drift(compose["services"][host]["command"])
+        assert args.command == "serve" and args.port == int(port)
+        replicas.append(host)
+    assert set(balancer["depends_on"]) == set(replicas) == {"api-a", "api-b"}
+    (mapping,) = balancer["ports"]
+    assert mapping.split(":")[1] == env["LB_BIND"].rsplit(":", 1)[1]
+
+
+def test_haproxy_config_check(compose):
+    """`haproxy -c` on the project's config, with compose's variables (replicas as
+    loopback addresses: compose's names do not resolve here)."""
+    env = {
+        **compose["services"]["balancer"]["environment"],
+        "LB_API_A": "127.0.0.1:8001",
+        "LB_API_B": "127.0.0.1:8002",
+    }
+    check = subprocess.run(
+        [haproxy_executable(), "-c", "-f", str(HAPROXY_CONFIG)],
+        env={**os.environ, **env},
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    out = check.stdout + check.stderr
+    assert check.returncode == 0, out
+    assert "Configuration file is valid" in out and "WARNING" not in out, out
 
 
 def test_dockerfile(dockerfile):

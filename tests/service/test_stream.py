@@ -395,12 +395,14 @@ def test_a_client_that_disconnects_leaves_nothing_behind(trained):
             ws.receive_json()
             assert app.state.streams.total == 1
         # leaving the block closes the socket without a stop message
+    pool = app.state.engine.pool
     deadline = time.monotonic() + 5
-    while app.state.streams.total and time.monotonic() < deadline:
+    # (a refresh of the model cache may hold a connection for a moment: it must end)
+    while (app.state.streams.total or pool.checkedout()) and time.monotonic() < deadline:
         time.sleep(0.02)
     assert app.state.streams.total == 0 and not app.state.streams.per_key
     assert app.state.model_cache.watched() == []
-    assert app.state.engine.pool.checkedout() == 0
+    assert pool.checkedout() == 0
     metrics = trained.get("/metrics").text
     assert "drift_streams_open 0.0" in metrics
     assert "drift_stream_frames_total 3.0" in metrics

@@ -1,8 +1,8 @@
 """Several replicas on one PostgreSQL (loopback): two `drift serve` and two `drift worker`.
 
 Train through A, stream through B; an activation through A reaches B's open streams within
-1 s (default DRIFT_ACTIVATION_POLL_S); a run uploaded through B is listed through A; a key
-revoked (CLI) is refused at once by both replicas.
+1 s (pushed by LISTEN/NOTIFY); a run uploaded through B is listed through A; a key revoked
+(CLI) is refused at once by both replicas.
 """
 
 from __future__ import annotations

@@ -1,0 +1,104 @@
+"""HAProxy from Debian's package with the project's own config (deploy/haproxy.cfg), in
+front of real `drift serve` replicas: find it, start it, ask its runtime API."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import httpx
+import pytest
+
+from tests.processes import free_port, wait_until
+
+ROOT = Path(__file__).parents[1]
+HAPROXY_CONFIG = ROOT / "deploy" / "haproxy.cfg"
+#: The response header naming the replica that answered (set by the config).
+REPLICA_HEADER = "X-Drift-Replica"
+#: The config's server names, in the order of `balancer_env`'s replicas.
+SERVERS = ("api-a", "api-b")
+
+
+def haproxy_executable() -> str:
+    """Debian's haproxy; outside CI a missing one skips the test (saying why), in CI it
+    fails it (.ci/run installs it)."""
+    debian = "/usr/sbin/haproxy"  # not on a non-root PATH
+    found = shutil.which("haproxy") or (debian if os.access(debian, os.X_OK) else None)
+    if found:
+        return found
+    reason = "haproxy is not installed (apt-get install haproxy)"
+    if os.environ.get("CI"):
+        pytest.fail(f"HAProxy required in CI: {reason}")
+    print(f"\nskipping HAProxy tests: {reason}", file=sys.stderr)
+    pytest.skip(f"HAProxy unavailable: {reason}")
+
+
+def balancer_env(bind: str, api_a: str, api_b: str, admin: str) -> dict[str, str]:
+    """The environment the config reads its addresses from (host:port each)."""
+    return {**os.environ, "LB_BIND": bind, "LB_API_A": api_a, "LB_API_B": api_b, "LB_ADMIN": admin}
+
+
+class Balancer:
+    """`haproxy -db -f deploy/haproxy.cfg` in the foreground, its log in a file."""
+
+    def __init__(self, workdir: Path, replica_urls: list[str]) -> None:
+        hostports = [url.removeprefix("http://") for url in replica_urls]
+        port, self.admin_port = free_port(), free_port()
+        self.url = f"http://127.0.0.1:{port}"
+        env = balancer_env(f"127.0.0.1:{port}", *hostports, f"127.0.0.1:{self.admin_port}")
+        self.log_path = workdir / "haproxy.log"
+        self._log = open(self.log_path, "ab")  # noqa: SIM115 - closed in stop()
+        self.proc = subprocess.Popen(
+            [haproxy_executable(), "-db", "-f", str(HAPROXY_CONFIG)],
+            env=env,
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+        )
+
+    def log(self) -> str:
+        return self.log_path.read_text(errors="replace")
+
+    def wait_ready(self, timeout: float = 15.0) -> None:
+        """Until both replicas are up in the balancer and a request passes through it."""
+
+        def ready() -> bool:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"haproxy exited {self.proc.returncode}:\n{self.log()}")
+            try:
+                passes = httpx.get(self.url + "/readyz", timeout=1).status_code == 200
+            except httpx.HTTPError:
+                return False
+            return passes and all(self.server_up(name) for name in SERVERS)
+
+        wait_until(ready, timeout, "haproxy to route to both replicas", step=0.1)
+
+    def runtime(self, command: str) -> str:
+        """One command of the runtime API (the config's `stats socket`)."""
+        with socket.create_connection(("127.0.0.1", self.admin_port), timeout=5) as s:
+            s.sendall(command.encode() + b"\n")
+            chunks = []
+            while chunk := s.recv(65536):
+                chunks.append(chunk)
+        return b"".join(chunks).decode()
+
+    def server_up(self, name: str) -> bool:
+        """Whether the health checks hold server `name` up (operational state 2)."""
+        for line in self.runtime("show servers state api").splitlines():
+            fields = line.split()
+            if len(fields) > 5 and fields[3] == name:
+                return fields[5] == "2"
+        raise AssertionError(f"no server {name!r} in haproxy's state")
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._log.close()

@@ -1,0 +1,80 @@
+"""The JSON upload parser: chunked like the whole, bit-exact, pydantic's errors, bounded."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from service.errors import ProblemError
+from service.schemas.runs import RunUpload
+from service.upload_json import MAX_DEPTH, UploadJsonParser
+
+
+def parse(raw: bytes, step: int | None = None) -> RunUpload:
+    parser = UploadJsonParser()
+    step = step or max(1, len(raw))
+    for i in range(0, len(raw), step):
+        parser.feed(raw[i : i + step])
+    return parser.finish()
+
+
+def errors(raw: bytes) -> list[dict]:
+    with pytest.raises(ProblemError) as caught:
+        parse(raw)
+    assert caught.value.status == 422
+    return [{"loc": e["loc"], "msg": e["msg"]} for e in caught.value.errors]
+
+
+def test_any_chunking_gives_the_same_bit_exact_arrays():
+    rng = np.random.default_rng(3)
+    bits = rng.integers(0, 2**63, 5000, dtype=np.uint64).view(np.float64)
+    x = np.concatenate([bits[np.isfinite(bits)], rng.normal(0, 5, 5000), [0.1, -0.0, 5e-324]])
+    body = {"t_s": list(range(len(x))), "axes": {"x": x.tolist()}, "temperature_c": 24.5}
+    raw = json.dumps(body).encode()
+    for step in (None, 1, 7, 4096):
+        upload = parse(raw, step)
+        assert isinstance(upload.axes["x"], np.ndarray)
+        assert upload.axes["x"].view(np.uint64).tolist() == x.view(np.uint64).tolist()
+        assert upload.t_s.tolist() == list(range(len(x)))
+        assert upload.temperature_c == 24.5
+
+
+def test_schema_errors_are_pydantics_at_the_same_places():
+    bodies = [
+        {"sample_rate_hz": 1, "axes": {"x": [1, "a"]}},
+        {"sample_rate_hz": 1, "axes": {"x": [1, [2]]}},
+        {"sample_rate_hz": 1, "axes": {"x": []}, "colour": "red"},
+        {"sample_rate_hz": 1, "axes": {"x": [1]}, "temperature_c": [20, None]},
+        {"sample_rate_hz": "fast", "axes": {"w": [1, 2]}, "label": [1, 2]},
+        [1, 2],
+    ]
+    for body in bodies:
+        raw = json.dumps(body).encode()
+        try:
+            RunUpload.model_validate_json(raw)
+        except Exception as exc:  # noqa: BLE001 - pydantic's ValidationError
+            expected = [{"loc": ["body", *e["loc"]], "msg": e["msg"]} for e in exc.errors()]
+        assert errors(raw) == expected, body
+
+
+@pytest.mark.parametrize(
+    "raw",
+    [
+        b"",
+        b"not json",
+        b'{"axes": {"x": [1, 2]',
+        b'{"axes": {"x": [1, NaN]}}',
+        b"{} {}",
+        b"[1e999]",
+    ],
+)
+def test_not_json_is_422_at_the_body(raw):
+    found = errors(raw)
+    assert found[0]["loc"] == ["body"] and found[0]["msg"].startswith("Invalid JSON")
+
+
+def test_nesting_is_bounded():
+    found = errors(b"[" * (MAX_DEPTH + 1) + b"]" * (MAX_DEPTH + 1))
+    assert "nested deeper" in found[0]["msg"]
