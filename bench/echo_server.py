@@ -53,12 +53,9 @@ async def echo(websocket: WebSocket) -> None:
 app = Starlette(routes=[WebSocketRoute("/v1/devices/{serial}/stream", echo)])
 
 
-def main(argv: list[str] | None = None) -> None:
-    import uvicorn
-
-    from service import cli
-
-    opts = getattr(cli, "UVICORN_OPTIONS", {})
+def server_options(argv: list[str] | None = None) -> dict:
+    """uvicorn's keyword arguments for the echo: `drift serve`'s unless overridden."""
+    from service.cli.main import UVICORN_OPTIONS as opts
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--host", default="127.0.0.1")
@@ -72,16 +69,21 @@ def main(argv: list[str] | None = None) -> None:
         help="permessage-deflate (uvicorn ws_per_message_deflate)",
     )
     args = parser.parse_args(argv)
-    uvicorn.run(
-        app,
-        host=args.host,
-        port=args.port,
-        ws=args.ws,
-        loop=args.loop,
-        ws_per_message_deflate=args.deflate,
-        log_level="warning",
-        access_log=False,
-    )
+    return {
+        "host": args.host,
+        "port": args.port,
+        "ws": args.ws,
+        "loop": args.loop,
+        "ws_per_message_deflate": args.deflate,
+        "log_level": "warning",
+        "access_log": False,
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    import uvicorn
+
+    uvicorn.run(app, **server_options(argv))
 
 
 if __name__ == "__main__":

@@ -25,7 +25,20 @@ import time
 from datetime import UTC, datetime
 from pathlib import Path
 
-SUITES = ("wavelet", "grnn", "engine", "handler", "service", "training", "selection", "load")
+SUITES = (
+    "wavelet",
+    "grnn",
+    "engine",
+    "handler",
+    "service",
+    "training",
+    "selection",
+    "load",
+    "servers",
+    "fleet",
+    "push",
+    "upload",
+)
 
 
 def _machine() -> str:

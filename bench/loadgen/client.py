@@ -226,7 +226,8 @@ def client_main(spec: LoadSpec, url: str, token: str, sids, start_queue, conn) -
         pass
     try:
         asyncio.run(_client_async(spec, url, token, sids, start_queue, conn))
-    except Exception as exc:  # noqa: BLE001
-        conn.send(("failed", f"{type(exc).__name__}: {exc}"))
+    except BaseException as exc:  # noqa: BLE001 - whatever it is, the parent is told
+        with contextlib.suppress(OSError):
+            conn.send(("failed", f"{type(exc).__name__}: {exc}"))
     finally:
         conn.close()

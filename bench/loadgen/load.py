@@ -125,10 +125,8 @@ def run_load(server: Server, spec: LoadSpec, serial: str = "LOAD-1") -> LoadResu
     for _, w in pipes:
         w.close()
     errors: list[str] = []
-    for r, _ in pipes:
-        if not r.poll(180):
-            raise RuntimeError("client processes did not connect in time")
-        kind, payload = r.recv()
+    for (r, _), proc in zip(pipes, procs, strict=True):
+        kind, payload = _report(r, proc, 180, "connected")[:2]
         if kind == "failed":
             errors.append(f"client process: {payload}")
     speed_ref = speed_reference_us()
@@ -169,11 +167,8 @@ def run_load(server: Server, spec: LoadSpec, serial: str = "LOAD-1") -> LoadResu
     rtts: list[np.ndarray] = []
     client_lags: list[np.ndarray] = []
     timeout = spec.duration_s + 120
-    for r, _ in pipes:
-        if not r.poll(timeout):
-            errors.append("a client process did not finish in time")
-            continue
-        message = r.recv()
+    for (r, _), proc in zip(pipes, procs, strict=True):
+        message = _report(r, proc, timeout, "finished")
         if message[0] == "failed":
             errors.append(f"client process: {message[1]}")
             continue
@@ -223,6 +218,19 @@ def run_load(server: Server, spec: LoadSpec, serial: str = "LOAD-1") -> LoadResu
     if not spec.echo:
         _verify(server, spec, serial, results, result)
     return result
+
+
+def _report(conn, proc, timeout_s: float, stage: str) -> tuple:
+    """A client process's next message, or ("failed", why) when there is none: no report
+    in time, or the process ended without one (it died before it could catch its error:
+    an import or start-up failure, a signal; its traceback is on stderr)."""
+    if not conn.poll(timeout_s):
+        return ("failed", f"pid {proc.pid} not {stage} within {timeout_s:.0f} s")
+    try:
+        return conn.recv()
+    except EOFError:
+        proc.join(timeout=5)
+        return ("failed", f"pid {proc.pid} exited with code {proc.exitcode} before it {stage}")
 
 
 def _percentiles(values_ms: np.ndarray) -> dict[str, float]:

@@ -85,6 +85,39 @@ class Server:
         return DriftModel.from_bytes(bytes(blob)).prepare()
 
 
+#: The ASGI servers the same app runs under in the server comparison
+#: (bench/bench_servers.py): the arguments after `python -m`, with the options of
+#: `drift serve` (service/cli/main.py: permessage-deflate off, no access log).
+_UVICORN = ["uvicorn", "service.cli.main:serve_app", "--factory", "--no-access-log"]
+ASGI_SERVERS: dict[str, list[str]] = {
+    "uvicorn/websockets": [*_UVICORN, "--ws", "websockets", "--ws-per-message-deflate", "false"],
+    "uvicorn/websockets-sansio": [
+        *_UVICORN,
+        "--ws",
+        "websockets-sansio",
+        "--ws-per-message-deflate",
+        "false",
+    ],
+    "uvicorn/wsproto": [*_UVICORN, "--ws", "wsproto", "--ws-per-message-deflate", "false"],
+    "granian": [
+        "granian",
+        "--interface",
+        "asgi",
+        "--factory",
+        "service.cli.main:serve_app",
+        "--loop",
+        "uvloop",
+        "--no-access-log",
+    ],
+}
+
+
+def _server_command(server: str, port: int) -> list[str]:
+    """`python -m <server> …` on 127.0.0.1:`port` (KeyError for an unknown name)."""
+    args = ASGI_SERVERS[server]
+    return [sys.executable, "-m", *args, "--host", "127.0.0.1", "--port", str(port)]
+
+
 def _wait_ready(base: str, proc: subprocess.Popen, path: str, timeout_s: float = 60) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -114,26 +147,31 @@ def drift_server(
     database_url: str | None = None,
     env: dict | None = None,
     uvicorn_args: list[str] | None = None,
+    server: str | None = None,
     log_path: Path | str | None = None,
 ) -> Iterator[Server]:
     """A real `drift serve` on a free port (temp SQLite unless `database_url`).
 
-    `uvicorn_args` (experiments only): run `uvicorn service.app:create_app --factory` with
-    these extra options instead, after `drift migrate`, to compare server settings.
+    `server`: the same app under another ASGI server instead (a name of ASGI_SERVERS),
+    after `drift migrate`. `uvicorn_args` (experiments only): run uvicorn with these extra
+    options instead.
     """
     port = free_port()
     url = database_url or f"sqlite:///{Path(workdir) / 'load.db'}"
-    full_env = dict(
-        os.environ,
-        DRIFT_DATABASE_URL=url,
-        DRIFT_ADMIN_TOKEN=TOKEN,
-        DRIFT_LOG_LEVEL="WARNING",
-        DRIFT_MAX_STREAMS="5000",
-        DRIFT_MAX_STREAMS_PER_KEY="5000",
-        **(env or {}),
-    )
+    full_env = {
+        **os.environ,
+        "DRIFT_DATABASE_URL": url,
+        "DRIFT_ADMIN_TOKEN": TOKEN,
+        "DRIFT_LOG_LEVEL": "WARNING",
+        "DRIFT_MAX_STREAMS": "5000",
+        "DRIFT_MAX_STREAMS_PER_KEY": "5000",
+        **(env or {}),  # over the defaults above
+    }
     bindir = Path(sys.executable).parent
-    if uvicorn_args is None:
+    if server is not None:
+        subprocess.run([str(bindir / "drift"), "migrate"], env=full_env, check=True)
+        cmd = _server_command(server, port)
+    elif uvicorn_args is None:
         cmd = [str(bindir / "drift"), "serve", "--host", "127.0.0.1", "--port", str(port)]
     else:
         subprocess.run([str(bindir / "drift"), "migrate"], env=full_env, check=True)

@@ -33,6 +33,14 @@ class LoadSpec:
     connect_concurrency: int = 32  # per process
 
 
+def fleet_load(streams: int, frame: int, duration_s: float, **options) -> LoadSpec:
+    """`streams` devices at 100 Hz (a fleet's pace) in binary frames of `frame` samples,
+    up to 8 frames in flight each."""
+    return LoadSpec(
+        streams=streams, frame=frame, rate_hz=100.0, in_flight=8, duration_s=duration_s, **options
+    )
+
+
 @dataclass
 class StreamResult:
     sid: int

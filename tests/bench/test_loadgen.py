@@ -296,3 +296,39 @@ def test_full_gcs_between_two_readings():
     assert (n, longest) == (2, 1.0) and seconds == pytest.approx(0.6)  # one ≤ 0.1, one ≤ 1
     assert lg.gc_full_between(after, after) == (0, 0.0, 0.0)
     assert lg.gc_full_between(None, after) is None
+
+
+def test_a_client_process_that_dies_is_reported():
+    """A client process that ends without a report (killed, or failed before it could
+    catch its error) is an error naming its exit code, not an EOFError of the pipe."""
+    import multiprocessing as mp
+    import os
+
+    ctx = mp.get_context("spawn")
+    reader, writer = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=os._exit, args=(3,), daemon=True)
+    proc.start()
+    writer.close()
+    kind, why = load._report(reader, proc, 30, "connected")
+    proc.join(5)
+    assert kind == "failed"
+    assert "exited with code 3" in why
+
+
+def test_a_client_process_that_is_silent_is_reported():
+    import multiprocessing as mp
+
+    reader, writer = mp.Pipe(duplex=False)
+    proc = mp.get_context("spawn").Process(target=sum, args=([],))  # never started
+    assert load._report(reader, proc, 0.05, "finished")[0] == "failed"
+    writer.close()
+
+
+def test_echo_ceiling_runs_with_the_servers_options():
+    """The echo is the ceiling of the same server settings as `drift serve`."""
+    from bench.echo_server import server_options
+    from service.cli.main import UVICORN_OPTIONS
+
+    options = server_options(["--port", "8100"])
+    assert {k: options[k] for k in UVICORN_OPTIONS} == UVICORN_OPTIONS
+    assert server_options(["--port", "1", "--deflate"])["ws_per_message_deflate"] is True
