@@ -17,7 +17,6 @@ from sqlalchemy.orm import Session
 
 from service.db import SessionDep
 from service.errors import ProblemError
-from service.ratelimit import limit_key
 from service.schemas.common import SERIAL_PATTERN
 
 SCOPES = ("runs:write", "models:write", "stream", "read", "admin")
@@ -128,16 +127,14 @@ def current_key(request: Request, session: SessionDep) -> Principal:
 def _check_rate(request: Request, principal: Principal) -> None:
     """429 problem with `Retry-After` when the key used up its rate limit."""
     limiter = getattr(request.app.state, "rate_limiter", None)
-    if limiter is None or not limiter.enabled:
-        return
-    wait_s = limiter.take(limit_key(principal))
-    if wait_s > 0:
+    retry_after_s = None if limiter is None else limiter.refuse(principal)
+    if retry_after_s is not None:
         raise ProblemError(
             429,
             "Too Many Requests",
-            f"rate limit of {limiter.rate * 60:g} requests per minute for this key reached",
+            limiter.detail(),
             type="https://driftcomp.dev/problems/rate-limited",
-            headers={"Retry-After": limiter.retry_after(wait_s)},
+            headers={"Retry-After": str(retry_after_s)},
         )
 
 

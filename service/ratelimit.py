@@ -57,12 +57,19 @@ class RateLimiter:
                 self._buckets = {k: v for k, v in self._buckets.items() if v[0] < self.capacity}
             return (1.0 - tokens) / self.rate
 
+    def refuse(self, principal: Principal) -> int | None:
+        """Whole seconds `principal` must wait before its next request or stream start, or
+        None when it may go ahead (a token taken; always, with the limit off)."""
+        if not self.enabled:
+            return None
+        wait_s = self.take(limit_key(principal))
+        return self.retry_after_s(wait_s) if wait_s > 0 else None
+
+    def detail(self) -> str:
+        """What a refusal says of the limit."""
+        return f"rate limit of {self.rate * 60:g} requests per minute for this key reached"
+
     @staticmethod
     def retry_after_s(wait_s: float) -> int:
         """Whole seconds to wait, at least 1 (rounded up: retrying then finds a token)."""
         return max(1, math.ceil(wait_s))
-
-    @classmethod
-    def retry_after(cls, wait_s: float) -> str:
-        """The `Retry-After` header value."""
-        return str(cls.retry_after_s(wait_s))

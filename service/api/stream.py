@@ -246,16 +246,12 @@ class _Connection:
         """Close 1013 with 429 when the key used up its rate limit: a start takes a token
         from the key's bucket, the one its HTTP requests take from (service.ratelimit)."""
         limiter = getattr(self.app.state, "rate_limiter", None)
-        if limiter is None or not limiter.enabled:
-            return
-        wait_s = limiter.take(limit_key(principal))
-        if wait_s > 0:
-            retry_after_s = limiter.retry_after_s(wait_s)
+        retry_after_s = None if limiter is None else limiter.refuse(principal)
+        if retry_after_s is not None:
             raise Close(
                 CloseCode.OVERLOADED,
                 429,
-                f"rate limit of {limiter.rate * 60:g} requests per minute for this key "
-                f"reached (a stream start is one); retry after {retry_after_s} s",
+                f"{limiter.detail()} (a stream start is one); retry after {retry_after_s} s",
                 retry_after_s=retry_after_s,
             )
 
