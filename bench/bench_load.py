@@ -323,10 +323,12 @@ def _run_body(i: int, n: int) -> bytes:
     ).encode()
 
 
-def upload_load(srv: Server, n_runs: int = 50, n_samples: int = 100_000, stop=None) -> dict:
-    """`n_runs` concurrent uploads (10 devices), then the same again; checks each run is
-    stored exactly once. Returns the figures."""
-    bodies = [_run_body(i, n_samples) for i in range(n_runs)]
+def upload_load(
+    srv: Server, n_runs: int = 50, n_samples: int = 100_000, stop=None, body=_run_body
+) -> dict:
+    """`n_runs` concurrent uploads (10 devices) of `body(i, n_samples)`, then the same
+    again; checks each run is stored exactly once. Returns the figures."""
+    bodies = [body(i, n_samples) for i in range(n_runs)]
     serials = [f"LINE-{i % 10:02d}" for i in range(n_runs)]
     headers = {"Authorization": f"Bearer {TOKEN}", "Content-Type": "application/json"}
 

@@ -1,8 +1,8 @@
 """Upload memory: a fresh `drift serve` (SQLite) taking many large JSON uploads at once.
 
 50 concurrent uploads of 100,000-sample runs with three axes, per-sample `t_s` and
-`temperature_c` (a factory line's full form, each body a distinct run of its own device):
-the server's peak RSS (VmHWM of the process, which `drift serve` with one process is),
+`temperature_c` (a factory line's full form, each body a distinct run, over ten devices),
+then the same again (bench_load's upload load: each run stored once): the server's peak RSS (VmHWM of the process, which `drift serve` with one process is),
 against its idle RSS after one small upload and the bytes of the bodies, and the wall time
 of the 50 uploads. `--quick`: 10 uploads of 50,000 samples.
 
@@ -11,16 +11,15 @@ of the 50 uploads. `--quick`: 10 uploads of 50,000 samples.
 
 from __future__ import annotations
 
-import asyncio
 import json
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import httpx
 import numpy as np
 
+from bench.bench_load import upload_load
 from bench.loadgen import drift_server
 
 TARGET_MB = 500.0
@@ -36,79 +35,57 @@ def _rss_mb(pid: int) -> tuple[float, float]:
     return kib["VmRSS"] * 1024 / 1e6, kib["VmHWM"] * 1024 / 1e6
 
 
-def bodies(count: int, n: int) -> list[bytes]:
-    """`count` distinct JSON bodies of `n` samples: t_s at 100 Hz, x, y, z in mg at full
+def body(i: int, n: int) -> bytes:
+    """Upload `i`, a distinct run of `n` samples: t_s at 100 Hz, x, y, z in mg at full
     float64 precision (noise, as a still device gives), temperature per sample."""
-    rng = np.random.default_rng(0)
-    t = (np.arange(n) / 100.0).tolist()
-    out = []
-    for i in range(count):
-        body = {
-            "t_s": t,
+    rng = np.random.default_rng(i)
+    return json.dumps(
+        {
+            "t_s": (np.arange(n) / 100.0).tolist(),
             "unit": "mg",
             "axes": {a: (rng.normal(0, 5, n) + (a == "z") * 1000.0).tolist() for a in AXES},
             "reference": {"x": 0.0, "y": 0.0, "z": 1000.0},
             "temperature_c": (25.0 + 0.01 * i + rng.normal(0, 0.05, n)).tolist(),
         }
-        out.append(json.dumps(body).encode())
-    return out
-
-
-async def _upload_all(base: str, headers: dict, payloads: list[bytes]) -> list[int]:
-    """POST every payload at once (one connection each); their statuses."""
-    limits = httpx.Limits(max_connections=len(payloads), max_keepalive_connections=0)
-    async with httpx.AsyncClient(base_url=base, headers=headers, timeout=600, limits=limits) as c:
-
-        async def one(i: int, payload: bytes) -> int:
-            r = await c.post(
-                f"/v1/devices/BENCH-UP-{i:03d}/runs",
-                content=payload,
-                headers={"Content-Type": "application/json"},
-            )
-            return r.status_code
-
-        return await asyncio.gather(*(one(i, p) for i, p in enumerate(payloads)))
+    ).encode()
 
 
 def measure(count: int, n: int) -> dict:
-    """Idle and peak RSS of a fresh server around `count` concurrent uploads of `n` samples."""
-    payloads = bodies(count, n)
+    """Idle and peak RSS of a fresh server around `count` concurrent uploads of `n` samples
+    (bench_load's upload load: then the same again, each run stored once)."""
     with tempfile.TemporaryDirectory() as tmp, drift_server(tmp) as srv:
         small = {"sample_rate_hz": 1.0, "axes": {a: [0.0, 1.0] for a in AXES}}
         httpx.post(
             srv.base + "/v1/devices/BENCH-UP-IDLE/runs", json=small, headers=srv.headers()
         ).raise_for_status()
         idle_mb, _ = _rss_mb(srv.pid)
-        started = time.perf_counter()
-        statuses = asyncio.run(_upload_all(srv.base, srv.headers(), payloads))
-        wall_s = time.perf_counter() - started
-        after_mb, peak_mb = _rss_mb(srv.pid)
+        load = upload_load(srv, count, n, body=body)
+        _, peak_mb = _rss_mb(srv.pid)
     return {
         "count": count,
         "n": n,
         "idle_mb": idle_mb,
         "peak_mb": peak_mb,
-        "after_mb": after_mb,
-        "wall_s": wall_s,
-        "body_mb": sum(len(p) for p in payloads) / 1e6,
+        "wall_s": load["elapsed_s"],
+        "body_mb": load["mb_per_s"] * load["elapsed_s"],
         "arrays_mb": count * n * (len(AXES) + 2) * 8 / 1e6,
-        "created": sum(s == 201 for s in statuses),
+        "ok": load["ok"],
     }
 
 
 def rows(quick: bool = False) -> list[dict]:
     r = measure(10, 50_000) if quick else measure(50, 100_000)
     what = f"{r['count']} concurrent JSON uploads of {r['n']:,}-sample runs (t_s, x, y, z, temp)"
-    all_stored = r["created"] == r["count"]
+
     return [
         {
             "benchmark": f"peak server RSS, {what}",
             "measured": r["peak_mb"],
             "unit": "MB",
             "reference": f"idle server {r['idle_mb']:.0f} MB; bodies {r['body_mb']:.0f} MB, "
-            f"their float64 arrays {r['arrays_mb']:.0f} MB; {r['created']}/{r['count']} stored",
+            f"their float64 arrays {r['arrays_mb']:.0f} MB; each run stored once: {r['ok']}",
             "target": f"≤ {TARGET_MB:.0f} MB",
-            "ok": bool(all_stored and r["peak_mb"] <= TARGET_MB),
+            "ok": bool(r["ok"] and r["peak_mb"] <= TARGET_MB),
         },
         {
             "benchmark": f"wall time, {what}",
