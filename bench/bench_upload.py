@@ -2,9 +2,10 @@
 
 50 concurrent uploads of 100,000-sample runs with three axes, per-sample `t_s` and
 `temperature_c` (a factory line's full form, each body a distinct run, over ten devices),
-then the same again (bench_load's upload load: each run stored once): the server's peak RSS (VmHWM of the process, which `drift serve` with one process is),
-against its idle RSS after one small upload and the bytes of the bodies, and the wall time
-of the 50 uploads. `--quick`: 10 uploads of 50,000 samples.
+then the same again (bench_load's upload load: each run stored once): the server's peak
+RSS (VmHWM of the process, which `drift serve` with one process is), against its idle RSS
+after one small upload and the bytes of the bodies, and the wall time of the 50 uploads.
+`--quick`: 10 uploads of 50,000 samples.
 
     python -m bench.bench_upload [--quick]
 """
