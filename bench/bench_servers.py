@@ -15,12 +15,8 @@ import tempfile
 from pathlib import Path
 
 from bench.loadgen import LoadResult, LoadSpec, drift_server, run_load
-from bench.loadgen.servers import ASGI_SERVERS
+from bench.loadgen.servers import ASGI_SERVERS, DRIFT_SERVE
 from bench.loadgen.traffic import fleet_load
-
-#: `drift serve`'s own server: uvicorn's "auto" WebSocket implementation, which is
-#: websockets' Sans-I/O protocol when websockets is installed (uvicorn ≥ 0.35).
-DEFAULT = "uvicorn/websockets-sansio"
 
 
 def fleet_spec(quick: bool) -> LoadSpec:
@@ -59,7 +55,7 @@ def compare(quick: bool = False) -> dict[str, list[LoadResult]]:
 
 def rows(quick: bool = False) -> list[dict]:
     runs = compare(quick)
-    reference = cpu_us_per_frame(_median(runs[DEFAULT]))
+    reference = cpu_us_per_frame(_median(runs[DRIFT_SERVE]))
     out = []
     for name, server_runs in runs.items():
         r = _median(server_runs)
@@ -69,11 +65,11 @@ def rows(quick: bool = False) -> list[dict]:
         out.append(
             {
                 "benchmark": f"{r.spec.streams:,} streams at 100 Hz, frames of 10, under {name}"
-                + (" (drift serve's)" if name == DEFAULT else "")
+                + (" (drift serve's)" if name == DRIFT_SERVE else "")
                 + f" (median of {len(server_runs)} runs)",
                 "measured": cost,
                 "unit": "µs of server CPU per frame",
-                "reference": f"× {cost / reference:.2f} of {DEFAULT}'s {reference:.0f} µs "
+                "reference": f"× {cost / reference:.2f} of {DRIFT_SERVE}'s {reference:.0f} µs "
                 f"(same run); runs {every} µs; {r.frames_per_s:,.0f} frames/s, rtt p99 "
                 f"{r.rtt_ms['p99']:.1f} ms, server CPU {r.server_cpu_pct:.0f} %, RSS "
                 f"{r.server_rss_mb:.0f} MB; errors {errors} in all runs; "

@@ -112,6 +112,10 @@ ASGI_SERVERS: dict[str, list[str]] = {
 }
 
 
+#: The entry of ASGI_SERVERS that `drift serve` runs (service/cli/main.py UVICORN_OPTIONS).
+DRIFT_SERVE = "uvicorn/websockets-sansio"
+
+
 def _server_command(server: str, port: int) -> list[str]:
     """`python -m <server> …` on 127.0.0.1:`port` (KeyError for an unknown name)."""
     args = ASGI_SERVERS[server]
@@ -153,8 +157,8 @@ def drift_server(
     """A real `drift serve` on a free port (temp SQLite unless `database_url`).
 
     `server`: the same app under another ASGI server instead (a name of ASGI_SERVERS),
-    after `drift migrate`. `uvicorn_args` (experiments only): run uvicorn with these extra
-    options instead.
+    after `drift migrate`. `uvicorn_args` (experiments only): drift serve's uvicorn command
+    with these options added.
     """
     port = free_port()
     url = database_url or f"sqlite:///{Path(workdir) / 'load.db'}"
@@ -168,28 +172,11 @@ def drift_server(
         **(env or {}),  # over the defaults above
     }
     bindir = Path(sys.executable).parent
-    if server is not None:
-        subprocess.run([str(bindir / "drift"), "migrate"], env=full_env, check=True)
-        cmd = _server_command(server, port)
-    elif uvicorn_args is None:
+    if server is None and uvicorn_args is None:
         cmd = [str(bindir / "drift"), "serve", "--host", "127.0.0.1", "--port", str(port)]
-    else:
+    else:  # another server, or drift serve's with extra options (the last one given wins)
         subprocess.run([str(bindir / "drift"), "migrate"], env=full_env, check=True)
-        cmd = [
-            sys.executable,
-            "-m",
-            "uvicorn",
-            "service.app:create_app",
-            "--factory",
-            "--host",
-            "127.0.0.1",
-            "--port",
-            str(port),
-            "--log-level",
-            "warning",
-            "--no-access-log",
-            *uvicorn_args,
-        ]
+        cmd = _server_command(server or DRIFT_SERVE, port) + (uvicorn_args or [])
     out = open(log_path, "ab") if log_path else subprocess.DEVNULL  # noqa: SIM115
     proc = subprocess.Popen(cmd, env=full_env, stdout=out, stderr=out)
     base = f"http://127.0.0.1:{port}"
