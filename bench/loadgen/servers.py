@@ -18,6 +18,7 @@ TOKEN = "bench-load-admin-token"
 
 
 def free_port() -> int:
+    """A TCP port that is free right now on 127.0.0.1."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
