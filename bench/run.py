@@ -5,6 +5,7 @@
     python -m bench.run --only engine,grnn --json
     python -m bench.run --docs docs    # what `make bench` runs: also writes docs/benchmarks.md
     python -m bench.run --only load --docs docs   # re-measure one suite, keep the others
+    python -m bench.ab REV --only handler         # this tree against a revision, interleaved
 
 Each row: what was measured, the figure, the reference measured in the same run, the target,
 and whether it was met. Benchmarks live in bench/bench_*.py and expose rows(quick) ->
@@ -94,7 +95,8 @@ def write_docs(directory: Path, runs: dict, pages: dict[str, str]) -> None:
         f"Measured by `make bench` on {_machine()}. Every figure sits beside a reference "
         "measured in the same run of its suite; compare rows within one suite's run, not "
         "across runs (this machine's speed drifts). How each suite measures: the docstrings "
-        "of `bench/*.py`.\n"
+        "of `bench/*.py`. A change is compared with `python -m bench.ab REV --only SUITES`: "
+        "the two trees' runs alternate in one sitting, and the medians' ratio is printed.\n"
     )
     body = f"# Benchmarks\n\n{head}\n{format_rows(rows)}\n\n" + "\n".join(provenance) + "\n"
     (directory / "benchmarks.md").write_text("<!-- written by make bench -->\n" + body)
