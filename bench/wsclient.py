@@ -3,8 +3,10 @@
 The `websockets` asyncio client spent about 90 µs of CPU per frame round trip in the load
 generator (two tasks woken per frame, a queue, its own framing in Python); with the
 generator on the same two cores as the server, that CPU is taken from the server under
-test and its scheduling delays end up in the measured round trips. This client does only
-what the generator needs, with no task per message:
+test and its scheduling delays end up in the measured round trips. websockets' Sans-I/O
+`ClientProtocol` behind an `asyncio.Protocol` like this one still cost about 14 µs a frame
+more (docs/design-choices.md). This client does only what the generator needs, with no task
+per message:
 
 - the opening handshake (`Sec-WebSocket-Accept` checked), no extensions;
 - masked frames out (`send`), as RFC 6455 requires of a client;
