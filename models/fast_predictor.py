@@ -390,7 +390,7 @@ class FastPredictor:
         if n == 0:
             return np.empty(0)
         if n <= SMALL_CALL:
-            small = self.predict_list(t.tolist(), increasing)
+            small = self.predict_list(t.tolist())
             if small is not None:
                 return np.array(small)  # Python floats: float64
         u = t * self._mul
@@ -441,72 +441,59 @@ class FastPredictor:
             out[slow] = self.exact(t[slow])
         return out
 
-    def predict_list(self, t: Sequence[float], increasing: bool = False) -> list[float] | None:
+    def predict_list(self, t: Sequence[float]) -> list[float] | None:
         """ŷ at a few inputs given as Python floats, computed in plain Python, where
         numpy's per-call cost would dominate (a stream's frame of ten samples). The same
         operations in the same order as the array path, so the same bits. None when an
         input needs more than the tables or an end value (an interval left exact, an input
-        past the horizon, a non-finite input): then call the predictor with an array.
-        `increasing`: as for __call__ (finite, strictly increasing inputs)."""
+        past the horizon, a non-finite input): then call the predictor with an array."""
         mul, off, n_int, bad = self._mul, self._off, self._n_int, self._bad
         coef = self._coef_flat
-        if increasing and t:
-            # A frame of a stream mostly lies in one interval (the table's step is at most
-            # σ/16): when both ends do, so does every input between them, and each is one
-            # Horner step on the same four coefficients (as _horner: u − i, then c0 + s(…)).
-            u_first, u_last = t[0] * mul - off, t[-1] * mul - off
-            if u_first >= 0.0 and u_last < n_int and int(u_first) == int(u_last):
-                i = int(u_first)
-                if bad is None or not bad[i]:
-                    j = 4 * i
-                    c0, c1, c2, c3 = coef[j], coef[j + 1], coef[j + 2], coef[j + 3]
-                    out = []
-                    append = out.append  # a loop: a comprehension here is slower (3.11)
-                    for q in t:
-                        s = q * mul - off - i
-                        append(c0 + s * (c1 + s * (c2 + s * c3)))
-                    return out
         out = []
-        # A frame's inputs mostly share an interval (the table's step is at most σ/16):
-        # its four coefficients are read once per interval, not once per input.
-        row = -1  # the main-table interval whose coefficients c0 … c3 hold (-1: none)
         append = out.append
+        # A frame's inputs mostly share an interval (the table's step is at most σ/16):
+        # the interval whose coefficients c0 … c3 are held is [lo, lo + 1) in u, and an
+        # input inside it is one Horner step (as _horner: s = u − i, then c0 + s(c1 + …)).
+        lo = hi = 0.0  # none held yet
         for q in t:
             u = q * mul - off
-            if 0.0 <= u < n_int:  # so finite: NaN and ±inf fail the comparison
-                i = int(u)
-                if i != row:
+            if not lo <= u < hi:
+                if 0.0 <= u < n_int:  # so finite: NaN and ±inf fail the comparison
+                    i = int(u)
                     if bad is not None and bad[i]:
                         return None
                     j = 4 * i
                     c0, c1, c2, c3 = coef[j], coef[j + 1], coef[j + 2], coef[j + 3]
-                    row = i
-                s = u - i
-                append(c0 + s * (c1 + s * (c2 + s * c3)))
-            elif not math.isfinite(u):
-                return None
-            else:
-                side = 0 if u < 0.0 else 1
-                if self._clamp[side]:
-                    append(self._end_values[side])
-                    continue
-                table = self._tails[side]
-                if table is None:
+                    lo, hi = float(i), i + 1.0
+                elif not math.isfinite(u):
                     return None
-                # _eval_tail for one input: the same steps (the clips are comparisons),
-                # so the same bits
-                p = self._tail_position(side, q / self.scale)
-                if p >= table.n_int:
-                    if not table.proven:
+                else:
+                    tail = self._tail_value(q, u)
+                    if tail is None:
                         return None
-                    append(self._end_values[side])
+                    append(tail)
                     continue
-                i = int(p) if p < table.n_int - 1 else table.n_int - 1
-                if table.bad is not None and table.bad[i]:
-                    return None
-                s = p - i
-                s = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
-                c = table.flat
-                j = 4 * i
-                append(c[j] + s * (c[j + 1] + s * (c[j + 2] + s * c[j + 3])))
+            s = u - lo
+            append(c0 + s * (c1 + s * (c2 + s * c3)))
         return out
+
+    def _tail_value(self, q: float, u: float) -> float | None:
+        """predict_list beyond the main table (u < 0 or u ≥ n_int, finite): _eval_tail's
+        steps for one input (the clips are comparisons), so the same bits; None when the
+        input needs the exact sum."""
+        side = 0 if u < 0.0 else 1
+        if self._clamp[side]:
+            return self._end_values[side]
+        table = self._tails[side]
+        if table is None:
+            return None
+        p = self._tail_position(side, q / self.scale)
+        if p >= table.n_int:
+            return self._end_values[side] if table.proven else None
+        k = int(p) if p < table.n_int - 1 else table.n_int - 1
+        if table.bad is not None and table.bad[k]:
+            return None
+        s = p - k
+        s = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
+        c, j = table.flat, 4 * k
+        return c[j] + s * (c[j + 1] + s * (c[j + 2] + s * c[j + 3]))

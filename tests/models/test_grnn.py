@@ -532,32 +532,32 @@ def test_fast_predictor_horizon_leaves_far_inputs_to_the_exact_sum():
     np.testing.assert_array_equal(fast(beyond), fast.exact(beyond))
 
 
-@pytest.mark.parametrize("increasing", [False, True])
 @pytest.mark.parametrize("start", [0.0, 500.004, 1023.0 - 0.05])
-def test_fast_predictor_small_increasing_frames_give_the_array_bits(start, increasing):
+def test_fast_predictor_small_increasing_frames_give_the_array_bits(start):
     # frames of ten samples at 100 Hz, mostly inside one table interval, some across a
-    # boundary or the table's end: the small call's plain Python gives the array's bits,
-    # by its general loop and by its one-interval case (increasing inputs)
+    # boundary or the table's end: the small call's plain Python gives the array's bits
     x, y, _ = _runs(8, 1024, seed=27)
     fast = GRNN(sigma=40.0).fit(x, y).make_fast_predictor()
     t = start + np.arange(2000) / 100.0
     whole = fast(t)
-    frames = [fast.predict_list(t[i : i + 10].tolist(), increasing) for i in range(0, t.size, 10)]
+    frames = [fast.predict_list(t[i : i + 10].tolist()) for i in range(0, t.size, 10)]
     assert all(f is not None for f in frames)
     np.testing.assert_array_equal(np.concatenate(frames), whole)
+    # in any order, across intervals and back: the interval held is each input's own
+    scattered = np.random.default_rng(28).uniform(t[0], t[-1], 16)
+    assert len(set(np.floor(scattered * fast._mul - fast._off))) > 3  # several intervals
+    np.testing.assert_array_equal(fast.predict_list(scattered.tolist()), fast(scattered))
 
 
-def test_fast_predictor_one_interval_case_leaves_an_unchecked_interval_to_the_array():
-    # an interval that failed its midpoint check is never read from the table, whichever
-    # way the small call reads it
+def test_fast_predictor_small_call_leaves_an_unchecked_interval_to_the_array():
+    # an interval that failed its midpoint check is never read from the table
     x, y, _ = _runs(8, 1024, seed=27)
     fast = GRNN(sigma=40.0).fit(x, y).make_fast_predictor()
     i = fast.n_nodes // 2
     u = i + np.arange(1, 9) / 10.0  # eight inputs inside interval i, in table units
     t = ((u + fast._off) / fast._mul).tolist()
-    assert fast.predict_list(t, increasing=True) is not None
+    assert fast.predict_list(t) is not None
     fast._bad = np.zeros(fast.n_nodes - 1, dtype=bool)
     fast._bad[i] = True
-    assert fast.predict_list(t, increasing=True) is None
     assert fast.predict_list(t) is None
     np.testing.assert_allclose(fast(np.array(t)), fast.exact(np.array(t)), rtol=0, atol=1e-6)
