@@ -467,33 +467,29 @@ class FastPredictor:
                     lo, hi = float(i), i + 1.0
                 elif not math.isfinite(u):
                     return None
-                else:
-                    tail = self._tail_value(q, u)
-                    if tail is None:
+                else:  # beyond the main table: _eval_tail's steps for one input (the
+                    # clips are comparisons), so the same bits
+                    side = 0 if u < 0.0 else 1
+                    if self._clamp[side]:
+                        append(self._end_values[side])
+                        continue
+                    table = self._tails[side]
+                    if table is None:
                         return None
-                    append(tail)
+                    p = self._tail_position(side, q / self.scale)
+                    if p >= table.n_int:
+                        if not table.proven:
+                            return None
+                        append(self._end_values[side])
+                        continue
+                    k = int(p) if p < table.n_int - 1 else table.n_int - 1
+                    if table.bad is not None and table.bad[k]:
+                        return None
+                    s = p - k
+                    s = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
+                    c, j = table.flat, 4 * k
+                    append(c[j] + s * (c[j + 1] + s * (c[j + 2] + s * c[j + 3])))
                     continue
             s = u - lo
             append(c0 + s * (c1 + s * (c2 + s * c3)))
         return out
-
-    def _tail_value(self, q: float, u: float) -> float | None:
-        """predict_list beyond the main table (u < 0 or u ≥ n_int, finite): _eval_tail's
-        steps for one input (the clips are comparisons), so the same bits; None when the
-        input needs the exact sum."""
-        side = 0 if u < 0.0 else 1
-        if self._clamp[side]:
-            return self._end_values[side]
-        table = self._tails[side]
-        if table is None:
-            return None
-        p = self._tail_position(side, q / self.scale)
-        if p >= table.n_int:
-            return self._end_values[side] if table.proven else None
-        k = int(p) if p < table.n_int - 1 else table.n_int - 1
-        if table.bad is not None and table.bad[k]:
-            return None
-        s = p - k
-        s = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
-        c, j = table.flat, 4 * k
-        return c[j] + s * (c[j + 1] + s * (c[j + 2] + s * c[j + 3]))
