@@ -115,16 +115,15 @@ class UploadJsonParser:
         self._numbers = numbers
 
     def _add(self, value: Any) -> None:
-        """Put a finished value into its container (or make it the document)."""
+        """Put a finished value into its container (or make it the document). The
+        container is a dict or a list: an array('d') on the stack is always `numbers`,
+        which _consume turns into a list before anything but a number goes into it."""
         if not self._stack:
             self._root = value
             return
         top = self._stack[-1]
         if isinstance(top, dict):
             top[self._keys[-1]] = value
-        elif isinstance(top, array):  # a container or non-number closes its numeric run
-            top = self._stack[-1] = top.tolist()
-            top.append(value)
         else:
             top.append(value)
 

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import random
+from array import array
 
 import numpy as np
 import pytest
@@ -78,3 +80,35 @@ def test_not_json_is_422_at_the_body(raw):
 def test_nesting_is_bounded():
     found = errors(b"[" * (MAX_DEPTH + 1) + b"]" * (MAX_DEPTH + 1))
     assert "nested deeper" in found[0]["msg"]
+
+
+def test_any_nesting_of_numbers_and_other_values_is_rebuilt_as_parsed():
+    # arrays that start numeric and then hold a string, a null or a container, maps
+    # inside arrays and arrays inside maps, cut into chunks at random places: the document
+    # the parser builds (numeric arrays as array('d')) is json.loads's
+    rng = random.Random(7)
+
+    def value(depth: int):
+        r = rng.random()
+        if depth > 4 or r < 0.3:
+            return rng.choice([1.5, 2, -0.25, "s", None, True])
+        if r < 0.65:
+            return [value(depth + 1) for _ in range(rng.randint(0, 4))]
+        return {f"k{i}": value(depth + 1) for i in range(rng.randint(0, 3))}
+
+    def plain(v):
+        if isinstance(v, array):
+            return v.tolist()
+        if isinstance(v, dict):
+            return {k: plain(x) for k, x in v.items()}
+        return [plain(x) for x in v] if isinstance(v, list) else v
+
+    for _ in range(2000):
+        raw = json.dumps(value(0)).encode()
+        parser = UploadJsonParser()
+        cuts = sorted(rng.sample(range(len(raw) + 1), min(3, len(raw) + 1))) + [len(raw)]
+        for start, stop in zip([0, *cuts], cuts, strict=False):
+            parser.feed(raw[start:stop])
+        parser._coro.close()
+        parser._consume()
+        assert plain(parser._root) == json.loads(raw), raw
