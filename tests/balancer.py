@@ -6,14 +6,13 @@ from __future__ import annotations
 import os
 import shutil
 import socket
-import subprocess
 import sys
 from pathlib import Path
 
 import httpx
 import pytest
 
-from tests.processes import free_port, wait_until
+from tests.processes import LoggedProcess, free_port, wait_until
 
 ROOT = Path(__file__).parents[1]
 HAPROXY_CONFIG = ROOT / "deploy" / "haproxy.cfg"
@@ -42,7 +41,7 @@ def balancer_env(bind: str, api_a: str, api_b: str, admin: str) -> dict[str, str
     return {**os.environ, "LB_BIND": bind, "LB_API_A": api_a, "LB_API_B": api_b, "LB_ADMIN": admin}
 
 
-class Balancer:
+class Balancer(LoggedProcess):
     """`haproxy -db -f deploy/haproxy.cfg` in the foreground, its log in a file."""
 
     def __init__(self, workdir: Path, replica_urls: list[str]) -> None:
@@ -50,24 +49,14 @@ class Balancer:
         port, self.admin_port = free_port(), free_port()
         self.url = f"http://127.0.0.1:{port}"
         env = balancer_env(f"127.0.0.1:{port}", *hostports, f"127.0.0.1:{self.admin_port}")
-        self.log_path = workdir / "haproxy.log"
-        self._log = open(self.log_path, "ab")  # noqa: SIM115 - closed in stop()
-        self.proc = subprocess.Popen(
-            [haproxy_executable(), "-db", "-f", str(HAPROXY_CONFIG)],
-            env=env,
-            stdout=self._log,
-            stderr=subprocess.STDOUT,
-        )
-
-    def log(self) -> str:
-        return self.log_path.read_text(errors="replace")
+        command = [haproxy_executable(), "-db", "-f", str(HAPROXY_CONFIG)]
+        super().__init__(command, env, workdir / "haproxy.log")
 
     def wait_ready(self, timeout: float = 15.0) -> None:
         """Until both replicas are up in the balancer and a request passes through it."""
 
         def ready() -> bool:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"haproxy exited {self.proc.returncode}:\n{self.log()}")
+            self.check_running("haproxy")
             try:
                 passes = httpx.get(self.url + "/readyz", timeout=1).status_code == 200
             except httpx.HTTPError:
@@ -92,13 +81,3 @@ class Balancer:
             if len(fields) > 5 and fields[3] == name:
                 return fields[5] == "2"
         raise AssertionError(f"no server {name!r} in haproxy's state")
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        self._log.close()

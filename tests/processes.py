@@ -54,16 +54,46 @@ def drift_env(database_url: str, **settings) -> dict[str, str]:
     return env
 
 
-class Proc:
+class LoggedProcess:
+    """A child process whose stdout and stderr go to a log file, stopped by SIGTERM (then
+    SIGKILL after `timeout`)."""
+
+    def __init__(self, command: list[str], env: dict[str, str], log_path: Path) -> None:
+        self.log_path = log_path
+        self._log = open(log_path, "ab")  # noqa: SIM115 - closed in stop()
+        self.proc = subprocess.Popen(command, env=env, stdout=self._log, stderr=subprocess.STDOUT)
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def log(self) -> str:
+        return self.log_path.read_text(errors="replace")
+
+    def check_running(self, what: object) -> None:
+        """RuntimeError with the log when the process has exited (while waiting for it)."""
+        if self.proc.poll() is not None:
+            raise RuntimeError(f"{what} exited {self.proc.returncode}:\n{self.log()}")
+
+    def stop(self, timeout: float = 15.0) -> int | None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._log.close()
+        return self.proc.returncode
+
+
+class Proc(LoggedProcess):
     """A `drift serve` or `drift worker` child process with its log file."""
 
     def __init__(self, args: list[str], env: dict[str, str], log_path: Path, url: str | None):
-        self.args, self.env, self.log_path, self.url = args, env, log_path, url
+        self.args, self.env, self.url = args, env, url
         self.db_url = env["DRIFT_DATABASE_URL"]
-        self._log = open(log_path, "ab")  # noqa: SIM115 - closed in stop()
-        self.proc = subprocess.Popen(
-            [*drift_command(), *args], env=env, stdout=self._log, stderr=subprocess.STDOUT
-        )
+        super().__init__([*drift_command(), *args], env, log_path)
 
     @classmethod
     def serve(cls, workdir: Path, name: str, database_url: str | None = None, **settings) -> Proc:
@@ -80,17 +110,9 @@ class Proc:
         env = drift_env(database_url, **settings)
         return cls(["worker"], env, workdir / f"{name}-worker.log", None)
 
-    @property
-    def pid(self) -> int:
-        return self.proc.pid
-
-    def log(self) -> str:
-        return self.log_path.read_text(errors="replace")
-
     def wait_healthy(self, timeout: float = 40.0) -> None:
         def healthy() -> bool:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"{self.args} exited {self.proc.returncode}:\n{self.log()}")
+            self.check_running(self.args)
             try:
                 return httpx.get(self.url + "/healthz", timeout=1).status_code == 200
             except httpx.HTTPError:
@@ -101,17 +123,6 @@ class Proc:
     def signal(self, sig: int) -> None:
         if self.proc.poll() is None:
             os.kill(self.proc.pid, sig)
-
-    def stop(self, timeout: float = 15.0) -> int | None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        self._log.close()
-        return self.proc.returncode
 
 
 @contextlib.contextmanager
