@@ -18,11 +18,11 @@ from starlette.websockets import WebSocketState
 
 from models.drift import DriftModel
 from models.simulate import simulate_runs
-from service import wire
 from service.api import stream as stream_api
-from service.cache import LoadedModel
-from service.metrics import make_metrics
+from service.platform.metrics import make_metrics
 from service.schemas.stream import StartMessage
+from service.serving.cache import LoadedModel
+from service.streaming import wire
 from service.streaming.session import StreamSession
 
 

@@ -91,7 +91,7 @@ def _prepare(srv: Server, url: str) -> str:
                 )
                 if r.status_code != 201 or r.json()["version"] != want:
                     raise RuntimeError(f"training failed: HTTP {r.status_code} {r.text[:300]}")
-    from service.db import make_engine, make_session_factory, session_scope
+    from service.platform.db import make_engine, make_session_factory, session_scope
     from service.queries.keys import create_key
 
     engine = make_engine(url)

@@ -24,7 +24,7 @@ from websockets.sync.client import connect
 
 from bench.loadgen import TOKEN, drift_server
 from models.simulate import simulate_runs
-from service import wire
+from service.streaming import wire
 
 
 @contextlib.contextmanager

@@ -6,8 +6,8 @@ import os
 
 from alembic import context
 
-from service.db import make_engine
-from service.tables import Base
+from service.platform.db import make_engine
+from service.platform.tables import Base
 
 config = context.config
 target_metadata = Base.metadata

@@ -9,15 +9,16 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 
-from service import background
 from service.api import compensate, dashboard, devices, jobs, ops, runs, stream, versions
-from service.db import make_engine, make_session_factory
-from service.errors import install_handlers
-from service.metrics import make_metrics
-from service.middleware import BodyLimitMiddleware, RequestLogMiddleware
-from service.openapi import install_openapi
-from service.ratelimit import RateLimiter
-from service.settings import Settings, get_settings
+from service.api.openapi import install_openapi
+from service.platform.db import make_engine, make_session_factory
+from service.platform.errors import install_handlers
+from service.platform.metrics import make_metrics
+from service.platform.middleware import BodyLimitMiddleware, RequestLogMiddleware
+from service.platform.ratelimit import RateLimiter
+from service.platform.settings import Settings, get_settings
+from service.serving import background as serving
+from service.training import worker
 
 logger = logging.getLogger("service.app")
 
@@ -42,12 +43,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         engine = make_engine(settings.database_url, settings.db_connect_timeout_s)
         app.state.engine = engine
         app.state.session_factory = make_session_factory(engine)
-        await background.start(app)
+        await serving.start(app)
+        worker.start(app)
         logger.info("app started (database %s)", engine.url.render_as_string(hide_password=True))
         try:
             yield
         finally:
-            await background.stop(app)
+            await worker.stop(app)
+            await serving.stop(app)
             engine.dispose()
 
     app = FastAPI(

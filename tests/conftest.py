@@ -47,7 +47,7 @@ def _pg_database() -> Iterator[str]:
 @pytest.fixture(scope="session", params=["sqlite", "postgresql"])
 def db_url(request, tmp_path_factory) -> str:
     """A migrated database URL, once per backend and test session."""
-    from service.db import upgrade
+    from service.platform.db import upgrade
 
     if request.param == "sqlite":
         url = f"sqlite:///{tmp_path_factory.mktemp('db') / 'drift.db'}"
@@ -68,7 +68,7 @@ def _engines() -> Iterator[dict[str, Engine]]:
 @pytest.fixture
 def db_engine(db_url: str, _engines: dict[str, Engine]) -> Engine:
     """An engine on the test database (shared per session; for assertions and cleanup)."""
-    from service.db import make_engine
+    from service.platform.db import make_engine
 
     if db_url not in _engines:
         _engines[db_url] = make_engine(db_url)
@@ -76,7 +76,7 @@ def db_engine(db_url: str, _engines: dict[str, Engine]) -> Engine:
 
 
 def _empty_tables(engine: Engine) -> None:
-    from service.tables import Base
+    from service.platform.tables import Base
 
     with engine.begin() as connection:
         for table in reversed(Base.metadata.sorted_tables):
@@ -86,7 +86,7 @@ def _empty_tables(engine: Engine) -> None:
 @pytest.fixture
 def row_counts(db_engine: Engine) -> Callable[[], dict[str, int]]:
     """A function returning {table: number of rows} (to check that bad input wrote nothing)."""
-    from service.tables import Base
+    from service.platform.tables import Base
 
     def counts() -> dict[str, int]:
         with db_engine.connect() as connection:
@@ -101,7 +101,7 @@ def row_counts(db_engine: Engine) -> Callable[[], dict[str, int]]:
 @pytest.fixture
 def settings(db_url: str, db_engine: Engine):
     """Settings for the test database, with the admin token and an in-process worker."""
-    from service.settings import Settings
+    from service.platform.settings import Settings
 
     _empty_tables(db_engine)
     yield Settings(database_url=db_url, admin_token=ADMIN_TOKEN, in_process_worker=True)
@@ -134,7 +134,7 @@ def admin_headers() -> dict[str, str]:
 @pytest.fixture
 def make_key(client) -> Callable[..., str]:
     """make_key(scopes, serial_pattern=None) -> a new token with those scopes."""
-    from service.db import session_scope
+    from service.platform.db import session_scope
     from service.queries.keys import create_key
 
     def make(scopes, serial_pattern: str | None = None, name: str = "test") -> str:

@@ -1,10 +1,10 @@
-"""Stream frames for tests, through service.wire (the one codec)."""
+"""Stream frames for tests, through service.streaming.wire (the one codec)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from service import wire
+from service.streaming import wire
 
 
 def json_frame(seq, t, axes, names=("x", "y")) -> dict:

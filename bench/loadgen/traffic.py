@@ -1,5 +1,5 @@
 """What the generator sends: its specification, the sample values and times every
-stream shares, and the frames as they go on the wire (service.wire)."""
+stream shares, and the frames as they go on the wire (service.streaming.wire)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from service import wire
+from service.streaming import wire
 
 FS_HZ = 100.0  # nominal sample rate of the generated streams (t_s = index / FS_HZ)
 POOL = 1 << 16  # generated values are slices of one pool of this many mg values

@@ -10,12 +10,12 @@ from fastapi.responses import JSONResponse
 
 from models.units import from_mg
 from service.api.params import Serial
-from service.auth import StreamKey
-from service.db import SessionDep
-from service.errors import ProblemError
-from service.ingest import canonicalize
+from service.platform.auth import StreamKey
+from service.platform.db import SessionDep
+from service.platform.errors import ProblemError
 from service.schemas.compensate import CompensateOut, CompensateRequest
-from service.serving import check_compatible, resolve_model
+from service.serving.resolve import check_compatible, resolve_model
+from service.upload.ingest import canonicalize
 
 log = logging.getLogger(__name__)
 router = APIRouter(tags=["compensation"])

@@ -20,9 +20,9 @@ from fastapi.responses import FileResponse
 from pydantic import BaseModel, Field
 
 from service.api.params import Serial, Version
-from service.auth import SCOPES, CurrentKey, ReadKey
-from service.db import SessionDep
-from service.errors import ProblemError
+from service.platform.auth import SCOPES, CurrentKey, ReadKey
+from service.platform.db import SessionDep
+from service.platform.errors import ProblemError
 from service.queries import versions as version_queries
 
 router = APIRouter()

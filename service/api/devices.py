@@ -8,9 +8,9 @@ from fastapi import APIRouter, Query
 
 from service.api.links import to_device
 from service.api.params import Serial
-from service.auth import ReadKey
-from service.db import SessionDep
-from service.errors import ProblemError
+from service.platform.auth import ReadKey
+from service.platform.db import SessionDep
+from service.platform.errors import ProblemError
 from service.queries import devices as q
 from service.schemas.common import DEFAULT_LIMIT, SERIAL_PATTERN, DeviceCursor, Limit, Page
 from service.schemas.devices import DeviceOut

@@ -6,9 +6,9 @@ from fastapi import APIRouter
 
 from service.api.links import to_version
 from service.api.params import JobId
-from service.auth import ReadKey, check_serial
-from service.db import SessionDep
-from service.errors import ProblemError
+from service.platform.auth import ReadKey, check_serial
+from service.platform.db import SessionDep
+from service.platform.errors import ProblemError
 from service.queries import jobs as queries
 from service.queries import versions as version_queries
 from service.schemas.jobs import JobOut

@@ -7,9 +7,9 @@ from functools import lru_cache
 from fastapi import APIRouter, Request, Response
 from sqlalchemy import text
 
-from service import db
-from service.errors import ProblemError
-from service.metrics import CONTENT_TYPE_LATEST
+from service.platform import db
+from service.platform.errors import ProblemError
+from service.platform.metrics import CONTENT_TYPE_LATEST
 
 router = APIRouter(tags=["operations"])
 

@@ -9,14 +9,12 @@ import numpy as np
 from fastapi import APIRouter, Query, Request, Response
 
 from models.units import to_mg
-from service import ingest
 from service.api.links import SERIAL, link, to_device
 from service.api.params import RunId, Serial
-from service.auth import AdminKey, ReadKey, RunsWriteKey
-from service.db import SessionDep
-from service.errors import ProblemError
+from service.platform.auth import AdminKey, ReadKey, RunsWriteKey
+from service.platform.db import SessionDep
+from service.platform.errors import ProblemError
 from service.queries import runs as q
-from service.run_data import decode_run_data
 from service.schemas.common import (
     DEFAULT_LIMIT,
     Limit,
@@ -26,7 +24,9 @@ from service.schemas.common import (
     run_cursor,
 )
 from service.schemas.runs import LSB_PER_G, Reading, RunOut, RunUpload, SamplesOut, Unit
-from service.upload_body import read_json_upload, store_limiter, upload_limiter
+from service.upload import ingest
+from service.upload.body import read_json_upload, store_limiter, upload_limiter
+from service.upload.run_data import decode_run_data
 
 router = APIRouter(tags=["runs"])
 UPLOAD_TYPES = ("application/json", "text/csv")

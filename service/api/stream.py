@@ -1,14 +1,14 @@
 """`WS /v1/devices/{serial}/stream`: frame-by-frame compensation (API.md "Compensation").
 
 Protocol: the client's text `start` message → `ready`; then data frames, each answered in
-order: JSON `samples` → `compensated`, or binary (service.wire) → binary; `flush` answers
+order: JSON `samples` → `compensated`, or binary (service.streaming.wire) → binary; `flush` answers
 what is held back, `stop` flushes and closes 1000. When another version is activated (and
 the start did not pin one) the stream switches at the next frame and first sends
 `{"type": "model", "model_version": N}`.
 
 Faults: `{"type": "error", "status", "detail"}`, then a close code
 (service.schemas.stream.CLOSE_MEANINGS). The messages, the frame layout and the codes are
-published as an AsyncAPI document (service.asyncapi, `/asyncapi.json`).
+published as an AsyncAPI document (service.api.asyncapi, `/asyncapi.json`).
 
 This module is the socket: it authenticates the start, loads the model, switches versions
 and sends; what a frame means is `service.streaming.session`. No database session is held
@@ -30,14 +30,14 @@ from fastapi import APIRouter, Request, WebSocket
 from pydantic import ValidationError
 from starlette.websockets import WebSocketDisconnect, WebSocketState
 
-from service.asyncapi import asyncapi_document
-from service.auth import SERIAL_RE, Principal, authenticate, bearer_token
-from service.cache import LoadedModel
-from service.db import session_scope
-from service.errors import ProblemError, is_outage
-from service.ratelimit import limit_key
+from service.api.asyncapi import asyncapi_document
+from service.platform.auth import SERIAL_RE, Principal, authenticate, bearer_token
+from service.platform.db import session_scope
+from service.platform.errors import ProblemError, is_outage
+from service.platform.ratelimit import limit_key
 from service.schemas.stream import CloseCode, ErrorMessage, ReadyMessage, StartMessage
-from service.serving import resolve_model
+from service.serving.cache import LoadedModel
+from service.serving.resolve import resolve_model
 from service.streaming.registry import StreamRegistry
 from service.streaming.session import Close, StreamSession, check_size, invalid, parse_json
 
@@ -244,7 +244,7 @@ class _Connection:
 
     def _check_rate(self, principal: Principal) -> None:
         """Close 1013 with 429 when the key used up its rate limit: a start takes a token
-        from the key's bucket, the one its HTTP requests take from (service.ratelimit)."""
+        from the key's bucket, the one its HTTP requests take from (service.platform.ratelimit)."""
         limiter = getattr(self.app.state, "rate_limiter", None)
         retry_after_s = None if limiter is None else limiter.refuse(principal)
         if retry_after_s is not None:

@@ -11,18 +11,18 @@ from fastapi.responses import JSONResponse
 
 from service.api.links import SERIAL, link, to_version
 from service.api.params import Serial, Version
-from service.auth import ModelsWriteKey, ReadKey
-from service.db import SessionDep, session_scope
-from service.errors import ProblemError
-from service.jobs import count_job, enqueue_training
-from service.notify import Activation, publish
+from service.platform.auth import ModelsWriteKey, ReadKey
+from service.platform.db import SessionDep, session_scope
+from service.platform.errors import ProblemError
+from service.platform.tables import Device, Job, ModelVersion
 from service.queries import jobs as job_queries
 from service.queries import versions as queries
 from service.schemas.common import MAX_VERSION, Limit, VersionCursor
 from service.schemas.jobs import JobAccepted, JobRef
 from service.schemas.versions import ModelVersionOut, ModelVersionPage, TrainingRequest
-from service.tables import Device, Job, ModelVersion
-from service.training import check_request
+from service.serving.notify import Activation, publish
+from service.training.fit import check_request
+from service.training.jobs import count_job, enqueue_training
 
 log = logging.getLogger(__name__)
 router = APIRouter(tags=["models"])

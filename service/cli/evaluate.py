@@ -29,7 +29,7 @@ import numpy as np
 
 from models.jsonable import jsonable
 from models.units import to_mg
-from service.recordings import read_recording
+from service.cli.recordings import read_recording
 
 if TYPE_CHECKING:
     from models.drift import Run

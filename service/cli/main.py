@@ -13,7 +13,7 @@ import time
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
-from service.settings import Settings, get_settings
+from service.platform.settings import Settings, get_settings
 
 if TYPE_CHECKING:
     from fastapi import FastAPI
@@ -47,7 +47,7 @@ def _url_for_log(url: str) -> str:
 def cmd_migrate(args: argparse.Namespace) -> int:
     """Apply the Alembic migrations up to head."""
     settings: Settings = args.settings
-    from service.db import upgrade
+    from service.platform.db import upgrade
 
     logger.info("migrating %s", _url_for_log(settings.database_url))
     upgrade(settings.database_url)
@@ -119,7 +119,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
 def cmd_worker(args: argparse.Namespace) -> int:
     """Run a training worker until SIGTERM/SIGINT."""
     settings: Settings = args.settings
-    from service.jobs import run_worker
+    from service.training.jobs import run_worker
 
     stop = threading.Event()
 
@@ -138,7 +138,7 @@ def cmd_worker(args: argparse.Namespace) -> int:
 @contextlib.contextmanager
 def _keys_session(settings: Settings):
     """A session on the migrated database, its engine disposed after."""
-    from service.db import make_engine, make_session_factory, session_scope, upgrade
+    from service.platform.db import make_engine, make_session_factory, session_scope, upgrade
 
     upgrade(settings.database_url)
     engine = make_engine(settings.database_url)

@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from service import wire
-from service.recordings import read_recording
+from service.cli.recordings import read_recording
+from service.streaming import wire
 
 
 @dataclass

@@ -10,7 +10,7 @@ from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session
 
-from service.tables import Device, ModelVersion, RunRecord, utcnow
+from service.platform.tables import Device, ModelVersion, RunRecord, utcnow
 
 
 @dataclass(frozen=True)

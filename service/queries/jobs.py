@@ -7,7 +7,7 @@ from datetime import datetime
 from sqlalchemy import and_, or_, select, update
 from sqlalchemy.orm import Session
 
-from service.tables import Device, Job
+from service.platform.tables import Device, Job
 
 ACTIVE_STATUSES = ("queued", "running")
 

@@ -5,9 +5,14 @@ from __future__ import annotations
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from service.auth import generate_token, hash_token, validate_scopes, validate_serial_pattern
-from service.notify import Revocation, publish
-from service.tables import ApiKey, utcnow
+from service.platform.auth import (
+    generate_token,
+    hash_token,
+    validate_scopes,
+    validate_serial_pattern,
+)
+from service.platform.tables import ApiKey, utcnow
+from service.serving.notify import Revocation, publish
 
 
 def create_key(

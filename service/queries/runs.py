@@ -8,9 +8,9 @@ from sqlalchemy import and_, delete, or_, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
+from service.platform.tables import Device, RunData, RunRecord, utcnow
 from service.queries.devices import get_device, get_or_create_device
-from service.run_data import ENCODING, CanonicalRun, encode_run_data
-from service.tables import Device, RunData, RunRecord, utcnow
+from service.upload.run_data import ENCODING, CanonicalRun, encode_run_data
 
 
 def find_run_by_hash(session: Session, serial: str, sha256: str) -> RunRecord | None:

@@ -5,8 +5,8 @@ from __future__ import annotations
 from sqlalchemy import select
 from sqlalchemy.orm import Session, defer
 
-from service.db import is_postgres
-from service.tables import Device, ModelVersion
+from service.platform.db import is_postgres
+from service.platform.tables import Device, ModelVersion
 
 
 def device_by_serial(session: Session, serial: str, *, for_update: bool = False) -> Device | None:

@@ -14,9 +14,9 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from service import wire
 from service.schemas.common import ModelVersion
 from service.schemas.runs import LSB_PER_G, MAX_SECONDS
+from service.streaming import wire
 
 Axis = Literal["x", "y", "z"]
 Unit = Literal["g", "mg", "m/s2", "lsb"]

@@ -1,7 +1,7 @@
 """One stream's data phase without I/O: `StreamSession.handle(frame) -> Answer`.
 
 After the start message (handled by the WebSocket, which authenticates and loads the model),
-every client frame goes through `handle`: a binary frame (service.wire) or a JSON text
+every client frame goes through `handle`: a binary frame (service.streaming.wire) or a JSON text
 message (`samples`, `flush`, `stop`). The answer holds the frames to send back and,
 after `stop`, the close code; a fault raises `Close`, whose status and detail the socket
 sends as an error message before closing. The WebSocket handler, the handler benchmark
@@ -21,10 +21,10 @@ import orjson
 
 from models.streaming import StreamCompensator
 from models.units import from_mg, to_mg
-from service import wire
-from service.cache import LoadedModel
-from service.metrics import FrameTally
+from service.platform.metrics import FrameTally
 from service.schemas.stream import CloseCode, ModelMessage, StartMessage
+from service.serving.cache import LoadedModel
+from service.streaming import wire
 
 #: Frames up to this many samples (denoise off) are compensated on the event loop; bigger
 #: ones in a worker thread (`StreamSession.inline_bytes`).

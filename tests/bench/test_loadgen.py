@@ -20,7 +20,7 @@ from bench.loadgen import (
     run_load,
     traffic,
 )
-from service import wire
+from service.streaming import wire
 
 pytestmark = pytest.mark.slow
 

@@ -38,7 +38,7 @@ class Stack:
 @pytest.fixture
 def stack(tmp_path: Path, _pg_database: str) -> Iterator[Stack]:
     haproxy_executable()  # skip (or fail in CI) before starting anything
-    from service.db import upgrade
+    from service.platform.db import upgrade
 
     upgrade(_pg_database)  # once, before two replicas would both migrate
     replicas = {

@@ -35,11 +35,11 @@ def sim_runs(n_runs=3, n_samples=256, axes=("x",), seed=0, temperature=False) ->
 def store_runs(app, serial: str, runs: list[Run], *, temperature: bool = False) -> list[str]:
     """Store runs for `serial` through the ingest functions, without HTTP; returns their
     ids. The device is created even when `runs` is empty."""
-    from service.db import session_scope
-    from service.ingest import canonicalize
+    from service.platform.db import session_scope
     from service.queries.devices import get_or_create_device
     from service.queries.runs import store_run
     from service.schemas.runs import RunUpload
+    from service.upload.ingest import canonicalize
 
     ids = []
     with session_scope(app.state.session_factory) as session:

@@ -15,8 +15,8 @@ from referencing import Registry, Resource
 from referencing.jsonschema import DRAFT202012 as _DRAFT
 from starlette.websockets import WebSocketDisconnect
 
-from service import wire
 from service.schemas.stream import CloseCode
+from service.streaming import wire
 from tests.service.helpers import ADMIN, seed_device, sim_runs, store_runs, train
 
 SPEC = Path(__file__).parents[1] / "fixtures" / "asyncapi-3.0.0.schema.json"
@@ -66,7 +66,7 @@ class Contract:
 
     def check_binary(self, sent_by: str, frame: bytes, axes: list[str], temperature: bool):
         layout = self.binary[sent_by]
-        # the document states the layout of service.wire
+        # the document states the layout of service.streaming.wire
         assert [h["struct"] for h in layout["header"]] == [wire.SEQ.format] == ["<Q"]
         assert layout["rows"]["struct"] == wire.ROW_STRUCT == "<d"
         columns = 1 + len(axes) + (temperature and sent_by == "client")

@@ -7,7 +7,7 @@ import logging
 import pytest
 from sqlalchemy import select
 
-from service.auth import (
+from service.platform.auth import (
     Principal,
     generate_token,
     hash_token,
@@ -56,7 +56,7 @@ def test_validation_helpers():
 
 
 def test_tokens_stored_hashed(client, make_key, db_engine):
-    from service.tables import ApiKey
+    from service.platform.tables import ApiKey
 
     token = make_key(["read"])
     with db_engine.connect() as c:
@@ -110,7 +110,7 @@ def test_serial_bound_key(client, make_key, admin_headers):
 
 
 def test_revoked_key_401(client, make_key):
-    from service.db import session_scope
+    from service.platform.db import session_scope
     from service.queries.keys import list_keys, revoke_key
 
     token = make_key(["read"])

@@ -7,9 +7,9 @@ import time
 import pytest
 from sqlalchemy import update
 
-from service.cache import ArtifactError, ModelCache
-from service.notify import Activation, publish
-from service.tables import Device, ModelVersion
+from service.platform.tables import Device, ModelVersion
+from service.serving.cache import ArtifactError, ModelCache
+from service.serving.notify import Activation, publish
 from tests.service.helpers import ADMIN, seed_device, train
 
 

@@ -6,7 +6,7 @@ import pytest
 from sqlalchemy import select
 
 from service.cli import main as cli
-from service.settings import get_settings
+from service.platform.settings import get_settings
 
 
 @pytest.fixture
@@ -43,7 +43,7 @@ def test_parser_subcommands():
 def test_migrate(drift):
     run, url = drift
     assert run("migrate") == 0
-    from service.db import current_revision, head_revision, make_engine
+    from service.platform.db import current_revision, head_revision, make_engine
 
     engine = make_engine(url)
     assert current_revision(engine) == head_revision()
@@ -51,9 +51,9 @@ def test_migrate(drift):
 
 
 def test_keys_lifecycle(drift, capsys):
-    from service.auth import authenticate, hash_token
-    from service.db import make_engine, make_session_factory, session_scope
-    from service.tables import ApiKey
+    from service.platform.auth import authenticate, hash_token
+    from service.platform.db import make_engine, make_session_factory, session_scope
+    from service.platform.tables import ApiKey
 
     run, url = drift
     assert (

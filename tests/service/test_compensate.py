@@ -7,8 +7,8 @@ import pytest
 from sqlalchemy import select
 
 from models.drift import DriftModel
-from service.db import session_scope
-from service.tables import Device, ModelVersion
+from service.platform.db import session_scope
+from service.platform.tables import Device, ModelVersion
 from tests.service.helpers import (
     ADMIN,
     seed_device,

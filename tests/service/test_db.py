@@ -7,14 +7,14 @@ from datetime import UTC, datetime, timedelta, timezone
 import pytest
 from sqlalchemy import text
 
-from service.db import (
+from service.platform.db import (
     is_postgres,
     make_engine,
     make_session_factory,
     naming_convention,
     session_scope,
 )
-from service.tables import Base, Device
+from service.platform.tables import Base, Device
 
 
 def test_sqlite_pragmas(tmp_path):

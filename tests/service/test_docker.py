@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from service.cli.main import build_parser
-from service.settings import Settings
+from service.platform.settings import Settings
 from tests.balancer import HAPROXY_CONFIG, haproxy_executable
 
 ROOT = Path(__file__).parents[2]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from fastapi import APIRouter
 
-from service.errors import ProblemError, problem_response
+from service.platform.errors import ProblemError, problem_response
 
 
 def assert_problem(r, status: int) -> dict:

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from models.simulate import DeviceSpec, simulate_runs
-from service.db import session_scope
-from service.jobs import process_one
+from service.platform.db import session_scope
 from service.queries import jobs as job_queries
-from service.training import ProgressReporter
+from service.training.fit import ProgressReporter
+from service.training.jobs import process_one
 from tests.service.helpers import ADMIN, make_client, seed_device, train, wait_job
 
 # A bias that only wanders (random walk, no warm-up, no repeatable offset): a GRNN of

@@ -9,11 +9,11 @@ from datetime import UTC, datetime, timedelta
 import pytest
 from sqlalchemy import func, select, update
 
-from service import training
-from service.db import is_postgres, session_scope
-from service.jobs import claim_next, process_one
-from service.tables import Device, Job, ModelVersion
-from service.training import LeaseLost, train_job
+from service.platform.db import is_postgres, session_scope
+from service.platform.tables import Device, Job, ModelVersion
+from service.training import fit as training
+from service.training.fit import LeaseLost, train_job
+from service.training.jobs import claim_next, process_one
 from tests.service.helpers import (
     ADMIN,
     make_client,

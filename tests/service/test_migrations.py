@@ -1,4 +1,4 @@
-"""Alembic: upgrade, downgrade, upgrade again, and no difference from service.tables."""
+"""Alembic: upgrade, downgrade, upgrade again, and no difference from service.platform.tables."""
 
 from __future__ import annotations
 
@@ -10,7 +10,13 @@ from pathlib import Path
 from alembic import command
 from sqlalchemy import inspect
 
-from service.db import alembic_config, current_revision, head_revision, make_engine, upgrade
+from service.platform.db import (
+    alembic_config,
+    current_revision,
+    head_revision,
+    make_engine,
+    upgrade,
+)
 
 TABLES = {"devices", "runs", "run_data", "model_versions", "jobs", "api_keys"}
 
@@ -35,7 +41,7 @@ def test_up_down_up_check(db_url, db_engine, settings):
 def test_alembic_ini_works_from_any_cwd(tmp_path):
     """`script_location` is relative to the ini file, not to the working directory."""
     url = f"sqlite:///{tmp_path / 'cwd.db'}"
-    code = "from service.db import upgrade; import sys; upgrade(sys.argv[1])"
+    code = "from service.platform.db import upgrade; import sys; upgrade(sys.argv[1])"
     subprocess.run([sys.executable, "-c", code, url], cwd=tmp_path, check=True, env=os.environ)
     engine = make_engine(url)
     assert current_revision(engine) == head_revision()
@@ -49,4 +55,4 @@ def test_migrations_are_static_and_reversible():
     for path in paths:
         source = path.read_text()
         assert "def downgrade()" in source
-        assert "service.tables" not in source  # migrations do not import the live tables
+        assert "service.platform.tables" not in source  # migrations do not import the live tables

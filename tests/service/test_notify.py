@@ -16,9 +16,9 @@ from fastapi.testclient import TestClient
 from sqlalchemy import text, update
 from starlette.websockets import WebSocketDisconnect
 
-from service.db import session_scope
-from service.notify import CHANNEL, Activation, Revocation, decode, encode, publish
-from service.tables import Device
+from service.platform.db import session_scope
+from service.platform.tables import Device
+from service.serving.notify import CHANNEL, Activation, Revocation, decode, encode, publish
 from tests.processes import wait_until
 from tests.service.helpers import ADMIN, seed_device, train
 
@@ -124,7 +124,7 @@ def test_a_notice_just_before_a_stream_watches_is_not_left_to_the_poll(settings)
 
 
 def test_a_refresh_never_undoes_a_newer_notice(client, monkeypatch):
-    from service import cache as cache_module
+    from service.serving import cache as cache_module
 
     seed_device(client, "RACE-2")
     cache = client.app.state.model_cache
@@ -225,7 +225,7 @@ def test_a_revoked_key_closes_the_other_apps_open_stream(two_apps):
 def test_the_listener_reconnects_after_its_connection_is_killed_and_refreshes(
     two_apps, db_engine, caplog, monkeypatch
 ):
-    from service import listener as listener_module
+    from service.serving import listener as listener_module
 
     monkeypatch.setattr(listener_module, "BACKOFF_S", 1.0)  # a window to change things in
     a, b = two_apps
@@ -255,5 +255,5 @@ def test_the_listener_reconnects_after_its_connection_is_killed_and_refreshes(
         assert _seen_within(cache, "PUSH-1", 2, 1.0) < 1.0
     finally:
         cache.unwatch("PUSH-1")
-    warnings = [r for r in caplog.records if r.name == "service.listener"]
+    warnings = [r for r in caplog.records if r.name == "service.serving.listener"]
     assert any(r.levelname == "WARNING" and "disconnected" in r.message for r in warnings)

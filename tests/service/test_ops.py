@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from alembic import command
 
-from service.db import alembic_config, upgrade
+from service.platform.db import alembic_config, upgrade
 
 
 def test_healthz(client):
@@ -31,7 +31,7 @@ def test_readyz_503_when_unreachable(tmp_path):
     from fastapi.testclient import TestClient
 
     from service.app import create_app
-    from service.settings import Settings
+    from service.platform.settings import Settings
 
     app = create_app(
         Settings(
@@ -90,7 +90,7 @@ def test_metrics_time_full_garbage_collections(client):
 def test_gc_hook_is_installed_once():
     import gc
 
-    from service.metrics import gc_pauses, make_metrics
+    from service.platform.metrics import gc_pauses, make_metrics
 
     make_metrics()
     make_metrics()  # one hook per process, however many apps

@@ -1,4 +1,4 @@
-"""The command line's recording reader (service/recordings.py)."""
+"""The command line's recording reader (service/cli/recordings.py)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from service.recordings import read_recording
+from service.cli.recordings import read_recording
 
 DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "mpu6050-static"
 

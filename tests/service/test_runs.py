@@ -404,9 +404,9 @@ def test_samples_plain_and_envelope(client, upload_run, admin_headers):
 
 
 def test_engine_run_roundtrip(client, upload_run):
-    from service.db import session_scope
-    from service.run_data import to_engine_run
-    from service.tables import RunData, RunRecord
+    from service.platform.db import session_scope
+    from service.platform.tables import RunData, RunRecord
+    from service.upload.run_data import to_engine_run
 
     body = {
         "t_s": [0, 1, 2],

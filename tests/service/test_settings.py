@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from service.settings import Settings, get_settings
+from service.platform.settings import Settings, get_settings
 
 
 def test_defaults(monkeypatch):

@@ -368,7 +368,7 @@ def test_too_many_streams_close_1013(settings, make_key):
             with c.websocket_connect(URL, headers=ADMIN) as second:
                 second.send_json({"type": "start", "axes": ["x"]})
                 expect_close(second, 1013, 503)
-            from service.db import session_scope
+            from service.platform.db import session_scope
             from service.queries.keys import create_key
 
             tokens = []

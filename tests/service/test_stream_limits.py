@@ -35,7 +35,7 @@ def start_stream(client, token: str) -> tuple[dict, int]:
 
 
 def new_key(client, name: str, scopes: list[str]) -> str:
-    from service.db import session_scope
+    from service.platform.db import session_scope
     from service.queries.keys import create_key
 
     with session_scope(client.app.state.session_factory) as session:

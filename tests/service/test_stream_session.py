@@ -9,9 +9,9 @@ import pytest
 
 from models.drift import DriftModel
 from models.simulate import simulate_runs
-from service import wire
-from service.cache import LoadedModel
 from service.schemas.stream import CloseCode, StartMessage
+from service.serving.cache import LoadedModel
+from service.streaming import wire
 from service.streaming.session import Close, StreamSession
 
 

@@ -1,4 +1,4 @@
-"""service.training: params, the plan of a request, fit + evaluation, the one transaction."""
+"""service.training.fit: params, the plan of a request, fit + evaluation, the one transaction."""
 
 from __future__ import annotations
 
@@ -8,12 +8,12 @@ import pytest
 from sqlalchemy import func, select
 
 from models.drift import DriftModel
-from service import training
-from service.db import session_scope
-from service.jobs import claim_next, enqueue_training
+from service.platform.db import session_scope
+from service.platform.tables import Device, ModelVersion
 from service.schemas.versions import DEFAULT_PARAMS, TrainingRequest
-from service.tables import Device, ModelVersion
-from service.training import LeaseLost, fit_and_evaluate, load_input, merged_params, persist
+from service.training import fit as training
+from service.training.fit import LeaseLost, fit_and_evaluate, load_input, merged_params, persist
+from service.training.jobs import claim_next, enqueue_training
 from tests.service.helpers import make_client, seed_device, sim_runs, store_runs
 
 

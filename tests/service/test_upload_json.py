@@ -9,9 +9,9 @@ from array import array
 import numpy as np
 import pytest
 
-from service.errors import ProblemError
+from service.platform.errors import ProblemError
 from service.schemas.runs import RunUpload
-from service.upload_json import MAX_DEPTH, UploadJsonParser
+from service.upload.json_parser import MAX_DEPTH, UploadJsonParser
 
 
 def parse(raw: bytes, step: int | None = None) -> RunUpload:

@@ -75,7 +75,7 @@ def test_versions_are_1_2_3_and_listed_newest_first(client):
 def test_version_numbers_are_never_reused(client, db_engine):
     from sqlalchemy import delete
 
-    from service.tables import ModelVersion
+    from service.platform.tables import ModelVersion
 
     seed_device(client, "DEV-4")
     assert train(client, "DEV-4").json()["version"] == 1

@@ -1,4 +1,4 @@
-"""service.wire against an independent packing with struct, both ways."""
+"""service.streaming.wire against an independent packing with struct, both ways."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import struct
 import numpy as np
 import pytest
 
-from service import wire
+from service.streaming import wire
 
 
 def _by_struct(seq: int, rows: np.ndarray) -> bytes:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import threading
 
-from service.jobs import default_worker_id, run_worker
+from service.training.jobs import default_worker_id, run_worker
 from tests.service.helpers import make_client, seed_device, train, wait_job
 
 

@@ -105,7 +105,7 @@ def _pg_admin_engine():
 def fresh_pg_database() -> Iterator[str]:
     """A fresh, migrated database on the shared PostgreSQL, dropped afterwards (skipped if
     PostgreSQL is unreachable, failed under CI)."""
-    from service.db import upgrade
+    from service.platform.db import upgrade
 
     base, admin = _pg_admin_engine()
     name = f"drift_trust_{uuid.uuid4().hex[:10]}"

@@ -29,7 +29,7 @@ pytestmark = pytest.mark.slow
 
 
 def _count(url: str, table: str, **where) -> int:
-    from service import tables
+    from service.platform import tables
 
     model = {
         "runs": tables.RunRecord,
@@ -49,7 +49,7 @@ def _count(url: str, table: str, **where) -> int:
 
 
 def _job_row(url: str, job_id: str) -> dict:
-    from service.tables import Job
+    from service.platform.tables import Job
 
     engine = create_engine(url)
     try:
@@ -233,7 +233,7 @@ def test_sigterm_closes_streams_1012_and_completes_in_flight(sqlite_url, procs, 
 
 
 def _jobs(url: str, serial: str) -> list[dict]:
-    from service.tables import Device, Job
+    from service.platform.tables import Device, Job
 
     engine = create_engine(url)
     try:

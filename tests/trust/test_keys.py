@@ -41,7 +41,7 @@ def devices(client, monkeypatch):
         assert jobs.status_code == 200
         info[serial] = {"run_id": run_ids[0]}
     # a job id per device, for GET /v1/jobs/{id}
-    from service.tables import Device, Job
+    from service.platform.tables import Device, Job
 
     with client.app.state.session_factory() as session:
         for serial in info:
@@ -158,9 +158,9 @@ def test_revoked_key_stops_at_once_on_every_replica(client, settings, make_key, 
     from fastapi.testclient import TestClient
 
     from service.app import create_app
-    from service.db import session_scope
+    from service.platform.db import session_scope
+    from service.platform.tables import ApiKey
     from service.queries.keys import revoke_key
-    from service.tables import ApiKey
 
     token = make_key(["read", "stream"], name="soon-revoked")
     with (
@@ -305,7 +305,7 @@ def test_rate_limit_per_key_429_with_retry_after(settings, make_key, tally):
     from tests.service.helpers import make_client
 
     with make_client(settings, rate_limit_per_min=60, rate_limit_burst=5) as limited:
-        from service.db import session_scope
+        from service.platform.db import session_scope
         from service.queries.keys import create_key
 
         with session_scope(limited.app.state.session_factory) as session:

@@ -104,8 +104,8 @@ def _ready(url: str) -> int:
 
 
 def test_postgres_outage_streams_continue_uploads_503_then_stored_once(own_pg, procs, tally):
-    from service.db import upgrade
-    from service.tables import RunRecord
+    from service.platform.db import upgrade
+    from service.platform.tables import RunRecord
 
     admin = create_engine(own_pg.url, isolation_level="AUTOCOMMIT")
     with admin.connect() as connection:

@@ -130,7 +130,7 @@ def test_two_serve_two_workers_on_one_postgres(pg_url, procs, tally):
     ]
     done = [wait_job(a.url, j, 60) for j in jobs]
     assert all(j["status"] == "succeeded" and j["model_version"] == 1 for j in done)
-    from service.tables import Job
+    from service.platform.tables import Job
 
     engine = create_engine(pg_url)
     with engine.connect() as connection:

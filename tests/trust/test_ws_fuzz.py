@@ -16,7 +16,7 @@ import pytest
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from service import wire
+from service.streaming import wire
 from tests.frames import binary_frame
 from tests.trust.conftest import ADMIN, OWN
 from tests.trust.helpers import samples, ws_url

@@ -8,7 +8,7 @@ number; the body is never held whole. The rest of the document (the scalars, the
 array holding a non-number) is built as usual, and validated by `RunUpload` with each
 sample array replaced by a one-element stand-in, so the schema's errors are pydantic's, at
 the same places, as when the whole body was validated at once. The arrays' own checks
-(bounds, lengths, order) are `service.ingest.canonicalize`'s, as for CSV bodies.
+(bounds, lengths, order) are `service.upload.ingest.canonicalize`'s, as for CSV bodies.
 
 yajl converts numbers with the C library's correctly rounded `strtod`, so an upload gives
 the same float64 values, and the same content hash, as before and as its CSV twin.
@@ -24,9 +24,9 @@ import ijson
 import numpy as np
 from pydantic import ValidationError
 
-from service.errors import validation_problem
-from service.run_data import AXES
+from service.platform.errors import validation_problem
 from service.schemas.runs import RunUpload
+from service.upload.run_data import AXES
 
 #: Nesting deeper than a run body can be (the upload is 3 levels deep) is refused while
 #: parsing, so that no hostile body can make the validation below recurse without bound.

@@ -18,7 +18,7 @@ import time
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from service.auth import Principal
+    from service.platform.auth import Principal
 
 
 def limit_key(principal: Principal) -> str:

@@ -1,4 +1,4 @@
-"""The change listener of an API process (PostgreSQL): LISTEN on `service.notify.CHANNEL`
+"""The change listener of an API process (PostgreSQL): LISTEN on `service.serving.notify.CHANNEL`
 over a dedicated connection and update the model cache as notices arrive.
 
 One asyncio task per process (started and stopped with the cache's poller, in
@@ -22,8 +22,8 @@ from typing import Any
 import psycopg
 from sqlalchemy import Engine
 
-from service.cache import ModelCache, cancel_task
-from service.notify import CHANNEL, Activation, Revocation, decode
+from service.serving.cache import ModelCache, cancel_task
+from service.serving.notify import CHANNEL, Activation, Revocation, decode
 
 log = logging.getLogger(__name__)
 

@@ -15,8 +15,8 @@ from fastapi import Depends, Request
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from service.db import SessionDep
-from service.errors import ProblemError
+from service.platform.db import SessionDep
+from service.platform.errors import ProblemError
 from service.schemas.common import SERIAL_PATTERN
 
 SCOPES = ("runs:write", "models:write", "stream", "read", "admin")
@@ -79,7 +79,7 @@ def authenticate(session: Session, token: str, admin_token: str | None = None) -
 
     `admin_token` (DRIFT_ADMIN_TOKEN) is compared in constant time and gives every scope.
     """
-    from service.tables import ApiKey
+    from service.platform.tables import ApiKey
 
     if not token:
         return None

@@ -9,7 +9,7 @@ from typing import Any
 from fastapi import FastAPI
 from pydantic import BaseModel
 
-from service.errors import document_problems
+from service.platform.errors import document_problems
 
 
 def install_openapi(app: FastAPI, components: Mapping[str, type[BaseModel]]) -> None:

@@ -26,7 +26,7 @@ import os
 import anyio
 from fastapi import FastAPI, Request
 
-from service.upload_json import UploadJsonParser
+from service.upload.json_parser import UploadJsonParser
 
 #: Bytes of body parsed per thread hop: large enough that the hop (~0.1 ms) is noise next
 #: to the parse (~15 ms), small enough that fifty uploads' batches are a few MB.

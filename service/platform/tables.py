@@ -23,7 +23,7 @@ from sqlalchemy import (
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
-from service.db import metadata
+from service.platform.db import metadata
 
 
 def utcnow() -> datetime:
@@ -59,7 +59,7 @@ class UTCDateTime(TypeDecorator):
 
 
 class Base(DeclarativeBase):
-    """Declarative base sharing `service.db.metadata` (with its naming convention)."""
+    """Declarative base sharing `service.platform.db.metadata` (with its naming convention)."""
 
     metadata = metadata
     type_annotation_map = {datetime: UTCDateTime(), dict[str, Any]: JSON, list[Any]: JSON}

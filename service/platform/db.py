@@ -22,7 +22,7 @@ naming_convention = {
 metadata = MetaData(naming_convention=naming_convention)
 
 SessionFactory = sessionmaker[Session]
-ALEMBIC_INI = Path(__file__).with_name("alembic.ini")
+ALEMBIC_INI = Path(__file__).parents[1] / "alembic.ini"
 
 
 def is_postgres(engine: Engine) -> bool:

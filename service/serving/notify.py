@@ -3,7 +3,7 @@
 A transaction that activates a model version or revokes a key also sends a notice on
 `CHANNEL` (`pg_notify`); PostgreSQL delivers it to every listening process when, and only
 when, that transaction commits, in commit order. Each API process listens
-(`service.listener`) and updates its model cache as notices arrive, so an activation or a
+(`service.serving.listener`) and updates its model cache as notices arrive, so an activation or a
 revocation reaches open streams on every replica without waiting for a poll.
 
 The payload is a small JSON object: `{"serial": ..., "version": ...}` for an activation,

@@ -26,12 +26,12 @@ from typing import Any
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
-from service.db import is_postgres, session_scope
+from service.platform.db import is_postgres, session_scope
+from service.platform.settings import Settings
+from service.platform.tables import Device, Job
 from service.queries import jobs as queries
 from service.schemas.versions import TrainingRequest
-from service.settings import Settings
-from service.tables import Device, Job
-from service.training import LeaseLost, train_job
+from service.training.fit import LeaseLost, train_job
 
 log = logging.getLogger(__name__)
 
@@ -208,7 +208,7 @@ def run_worker(
     """Claim and train jobs until `stop_event` is set (polls every settings.worker_poll_s)."""
     engine = None
     if session_factory is None:
-        from service.db import make_engine, make_session_factory
+        from service.platform.db import make_engine, make_session_factory
 
         engine = make_engine(settings.database_url, settings.db_connect_timeout_s)
         session_factory = make_session_factory(engine)

@@ -29,13 +29,13 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from models.drift import DriftModel, Run
 from models.evaluation import fit_and_evaluate as evaluate_fit
-from service.db import session_scope
-from service.errors import ProblemError
-from service.notify import Activation, publish
+from service.platform.db import session_scope
+from service.platform.errors import ProblemError
+from service.platform.tables import Device, Job, ModelVersion, RunData, RunRecord
 from service.queries import jobs as job_queries
-from service.run_data import to_engine_run
 from service.schemas.versions import DEFAULT_PARAMS, TrainingRequest
-from service.tables import Device, Job, ModelVersion, RunData, RunRecord
+from service.serving.notify import Activation, publish
+from service.upload.run_data import to_engine_run
 
 log = logging.getLogger(__name__)
 

@@ -5,7 +5,7 @@ A recording has a time column (`t_s`, `t`, `time_s` or `time`), one to three axi
 named `x,y,z` (their unit given by the caller) or with a unit suffix such as the MPU6050
 files' `ax_g,ay_g,az_g` (also `x_mg`, `acc_y_ms2`, `z_lsb`, …), and optionally a
 temperature column (`temp_c`, `temperature_c`, …). Samples whose time does not increase are
-dropped and counted. (The API's own CSV upload is parsed in `service/ingest.py`, with the
+dropped and counted. (The API's own CSV upload is parsed in `service/upload/ingest.py`, with the
 API's stricter rules.)
 """
 

@@ -13,8 +13,8 @@ import numpy as np
 from pydantic import ValidationError
 
 from models.units import to_mg
-from service.errors import ProblemError, validation_problem
-from service.run_data import AXES, CanonicalRun
+from service.platform.errors import ProblemError, validation_problem
+from service.platform.settings import Settings
 from service.schemas.runs import (
     MAX_READING,
     MAX_SECONDS,
@@ -22,8 +22,8 @@ from service.schemas.runs import (
     MIN_TEMPERATURE_C,
     RunUpload,
 )
-from service.settings import Settings
-from service.upload_json import UploadJsonParser
+from service.upload.json_parser import UploadJsonParser
+from service.upload.run_data import AXES, CanonicalRun
 
 _HASH_VERSION = b"driftcomp-run-v1\0"
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 from sqlalchemy.orm import Session
 
-from service.cache import LoadedModel, ModelCache
-from service.errors import ProblemError
+from service.platform.errors import ProblemError
 from service.queries import versions as queries
+from service.serving.cache import LoadedModel, ModelCache
 
 #: Status of "the device has no active model version" (API.md is silent): 409 Conflict,
 #: the device exists but is not in a state to compensate; 404 stays for unknown things.

@@ -7,7 +7,7 @@ settings.model_cache_size; a miss loads the artifact from the database in a shor
 "watch", and whether the keys behind them were revoked. Changes arrive three ways:
 
 - an activation through this process is noted at once (`note_activation`);
-- on PostgreSQL, `service.listener` notes the notices every committed activation and
+- on PostgreSQL, `service.serving.listener` notes the notices every committed activation and
   revocation sends (`note_activation`, `note_revocation`), within milliseconds;
 - a poller task reads `devices.active_version` of the watched serials and the revocation
   of the watched keys: every settings.activation_poll_s while no listener is connected
@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import anyio
 
 from models.drift import DriftModel
-from service.db import SessionFactory, session_scope
+from service.platform.db import SessionFactory, session_scope
 from service.queries import versions as queries
 
 log = logging.getLogger(__name__)
@@ -72,7 +72,7 @@ def _revoked_keys(session, key_ids: list[int]) -> set[int]:
     """The ids among `key_ids` of keys that are revoked."""
     from sqlalchemy import select
 
-    from service.tables import ApiKey
+    from service.platform.tables import ApiKey
 
     stmt = select(ApiKey.id).where(ApiKey.id.in_(key_ids), ApiKey.revoked_at.is_not(None))
     return set(session.scalars(stmt))
@@ -303,7 +303,7 @@ class ModelCache:
             try:
                 await anyio.to_thread.run_sync(self.refresh_active)
             except Exception as exc:  # the poller outlives database outages
-                from service.errors import is_outage
+                from service.platform.errors import is_outage
 
                 if is_outage(exc):
                     log.warning(

@@ -13,7 +13,7 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 
-logger = logging.getLogger("service.errors")
+logger = logging.getLogger("service.platform.errors")
 
 PROBLEM_JSON = "application/problem+json"
 PROBLEM_BASE = "https://driftcomp.dev/problems/"
