@@ -86,13 +86,29 @@ def problem_response(
     )
 
 
+#: Our words for pydantic's error types where its own read oddly here (a float field given
+#: the string "NaN" is parsed, then refused as not finite).
+_MESSAGES = {"finite_number": "not a finite number"}
+
+
 def validation_errors(errors: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
     """Pydantic/FastAPI error dicts reduced to `[{loc, msg}]` (JSON-safe)."""
     out = []
     for e in errors:
         loc = [x if isinstance(x, int) else str(x) for x in e.get("loc", ())]
-        out.append({"loc": loc, "msg": str(e.get("msg", "invalid"))})
+        msg = _MESSAGES.get(str(e.get("type")), str(e.get("msg", "invalid")))
+        out.append({"loc": loc, "msg": msg})
     return out
+
+
+def format_loc(loc: Sequence[Any]) -> str:
+    """A place in a request as a reader writes it: `axes.x[17]`, `query.limit` (the
+    body's own fields without the leading `body`)."""
+    parts = list(loc[1:] if loc and loc[0] == "body" else loc)
+    text = ""
+    for part in parts:
+        text += f"[{part}]" if isinstance(part, int) else (f".{part}" if text else str(part))
+    return text or "body"
 
 
 def validation_problem(
@@ -101,7 +117,7 @@ def validation_problem(
     """A 422 `ProblemError` listing `errors` ([{loc, msg}])."""
     errs = validation_errors(errors)
     if detail is None:
-        detail = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in errs[:5])
+        detail = "; ".join(f"{format_loc(e['loc'])}: {e['msg']}" for e in errs[:5])
     return ProblemError(
         422,
         "Validation failed",

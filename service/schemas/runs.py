@@ -17,9 +17,11 @@ MIN_TEMPERATURE_C, MAX_TEMPERATURE_C = -273.15, 1000.0
 LSB_PER_G = (1e-3, 1e9)
 SAMPLE_RATE_HZ = (1e-3, 1e5)
 
-Reading = Annotated[float, Field(ge=-MAX_READING, le=MAX_READING)]
-Seconds = Annotated[float, Field(ge=-MAX_SECONDS, le=MAX_SECONDS)]
-Celsius = Annotated[float, Field(ge=MIN_TEMPERATURE_C, le=MAX_TEMPERATURE_C)]
+# allow_inf_nan=False: the string "NaN" (which pydantic would read as a float) is refused as
+# not finite, before the bounds are checked
+Reading = Annotated[float, Field(ge=-MAX_READING, le=MAX_READING, allow_inf_nan=False)]
+Seconds = Annotated[float, Field(ge=-MAX_SECONDS, le=MAX_SECONDS, allow_inf_nan=False)]
+Celsius = Annotated[float, Field(ge=MIN_TEMPERATURE_C, le=MAX_TEMPERATURE_C, allow_inf_nan=False)]
 Samples = Annotated[list[Reading], Field(min_length=1)]
 
 #: What the schema states beyond each field (API.md "Runs"): one time base, `sample_rate_hz`

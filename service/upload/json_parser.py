@@ -37,9 +37,51 @@ _MISSING = object()
 _YAJL = ijson.get_backend("yajl2_c")
 
 
-def _invalid_json(msg: str) -> Exception:
-    error = {"loc": ["body"], "msg": f"Invalid JSON: {msg}", "type": "json_invalid"}
+def _invalid_json(msg: str, loc: list[Any] | None = None) -> Exception:
+    error = {"loc": ["body", *(loc or [])], "msg": msg, "type": "json_invalid"}
     return validation_problem([error])
+
+
+#: How JavaScript and Python write the non-finite numbers that JSON does not have.
+_NON_FINITE = {"nan", "infinity", "inf"}
+
+
+def _bad_token(message: str, before: str) -> str | None:
+    """The token yajl stopped at, from its error message, or None when the message has no
+    context. yajl quotes the text around the error (of the chunk being parsed) and puts an
+    arrow under the character it could not read; `before` is the end of the previous chunk,
+    for a token that began there. A token cut off by the end of the chunk is returned as
+    far as it goes."""
+    lines = message.split("\n")
+    if len(lines) < 3 or "^" not in lines[2]:
+        return None
+    col = lines[2].index("^")
+    text = lines[1]
+    if col > len(text):
+        return None
+    quoted = text.lstrip(" ")
+    if len(text) - len(quoted) > 10:  # padded: the quote starts at the chunk's start
+        text, col = before + quoted, col - (len(text) - len(quoted)) + len(before)
+    start, end = col, col
+    while start > 0 and _in_token(text[start - 1]):
+        start -= 1
+    while end < len(text) and _in_token(text[end]):
+        end += 1
+    return text[start:end] or None
+
+
+def _in_token(char: str) -> bool:
+    return char.isalnum() or char in "+-."
+
+
+def _non_finite(token: str) -> bool:
+    """NaN, Infinity, -Infinity, inf…, or the start of one cut off by the chunk's end."""
+    bare = token.lstrip("+-")
+    if not any(spelling.startswith(bare.lower()) for spelling in _NON_FINITE):
+        return False
+    # one letter is enough where no JSON value starts with it (yajl stops at "I", "N",
+    # "i", or a sign's next letter); a lone "n" may be the start of null
+    return len(bare) >= 2 or len(bare) < len(token) or bare in ("I", "N", "i")
 
 
 class UploadJsonParser:
@@ -56,6 +98,7 @@ class UploadJsonParser:
         self._keys: list[Any] = []  # per open container: its pending key (maps) or None
         self._numbers: array | None = None  # the innermost container while all-numeric
         self._root: Any = _MISSING
+        self._tail = ""  # the end of the last chunk (a token may span two)
 
     def feed(self, chunk: bytes) -> None:
         """Parse `chunk`, the next bytes of the body (422 problem when not JSON)."""
@@ -64,8 +107,9 @@ class UploadJsonParser:
         try:
             self._coro.send(chunk)
         except ijson.JSONError as exc:
-            raise _invalid_json(str(exc).split("\n", 1)[0]) from None
+            raise self._syntax_error(exc) from None
         self._consume()
+        self._tail = (self._tail + chunk[-32:].decode("utf-8", errors="replace"))[-32:]
 
     def finish(self) -> RunUpload:
         """The whole body as a `RunUpload` whose `t_s`, `axes` and per-sample
@@ -73,11 +117,41 @@ class UploadJsonParser:
         try:
             self._coro.close()
         except ijson.JSONError as exc:
-            raise _invalid_json(str(exc).split("\n", 1)[0]) from None
+            raise self._syntax_error(exc) from None
         self._consume()
         if self._root is _MISSING:
-            raise _invalid_json("premature EOF")
+            raise _invalid_json("Invalid JSON: the body ends before its first value")
         return _validate(self._root)
+
+    def _syntax_error(self, exc: ijson.JSONError) -> Exception:
+        """A 422 naming where the body stops being JSON, in our words: the place
+        (`axes.x[17]`) and what is there (a non-finite number, or not a JSON value)."""
+        self._consume()  # the events before the error give the place (or a depth error)
+        loc = self._location()
+        message = str(exc)
+        if "premature EOF" in message:
+            inside = self._stack or self._root is not _MISSING
+            return _invalid_json(
+                f"Invalid JSON: the body {'ends inside a value' if inside else 'is empty'}", loc
+            )
+        token = _bad_token(message, self._tail)
+        if token is not None and _non_finite(token):
+            return _invalid_json("not a finite number (NaN and Infinity are not JSON)", loc)
+        found = f": {token!r} is not a JSON value" if token else ""
+        return _invalid_json(f"Invalid JSON{found}", loc)
+
+    def _location(self) -> list[Any]:
+        """The place the parser had reached: the key of every open map, the index of the
+        next item in every open array."""
+        loc: list[Any] = []
+        for container, key in zip(self._stack, self._keys, strict=True):
+            if isinstance(container, dict):
+                if key is None:
+                    break
+                loc.append(key)
+            else:
+                loc.append(len(container))
+        return loc
 
     # ---------------------------------------------------------------------- events
 
@@ -124,6 +198,7 @@ class UploadJsonParser:
         top = self._stack[-1]
         if isinstance(top, dict):
             top[self._keys[-1]] = value
+            self._keys[-1] = None  # between a value and the next key: the map's own place
         else:
             top.append(value)
 

@@ -188,6 +188,41 @@ def test_non_finite_and_malformed_json(client, admin_headers, row_counts, raw):
     assert row_counts() == before
 
 
+@pytest.mark.parametrize(
+    ("field", "token", "place"),
+    [
+        ("axes", "NaN", "axes.x[17]"),
+        ("axes", '"NaN"', "axes.x[17]"),
+        ("axes", "-Infinity", "axes.x[17]"),
+        ("axes", '"Infinity"', "axes.x[17]"),
+        ("t_s", "NaN", "t_s[17]"),
+        ("t_s", '"NaN"', "t_s[17]"),
+    ],
+)
+def test_a_non_finite_number_is_named_with_its_place(
+    client, admin_headers, row_counts, field, token, place
+):
+    """A user's NaN, as a JSON literal or as a string, is named where it is, in our words:
+    never the parser's ("lexical error…") nor a bound it happens to break."""
+    values = ", ".join(["1.5"] * 17 + [token, "2.5"])
+    times = ", ".join(str(i) for i in range(19))
+    body = (
+        f'{{"t_s": [{values if field == "t_s" else times}], '
+        f'"axes": {{"x": [{values if field == "axes" else times}]}}}}'
+    )
+    before = row_counts()
+    for path in ("/v1/devices/DEV-1/runs", "/v1/devices/DEV-1/compensate"):
+        r = client.post(
+            path, content=body, headers={**admin_headers, "Content-Type": "application/json"}
+        )
+        assert r.status_code == 422, r.text
+        assert r.headers["content-type"].startswith("application/problem+json")
+        problem = r.json()
+        assert problem["detail"].startswith(f"{place}: not a finite number"), problem
+        assert "lexical" not in r.text and "less than or equal" not in r.text
+    assert row_counts() == before
+
+
 BAD_CSV = [
     ("no header", "0,1\n1,2\n"),
     ("unknown axis", "t_s,w\n0,1\n"),

@@ -62,19 +62,38 @@ def test_schema_errors_are_pydantics_at_the_same_places():
 
 
 @pytest.mark.parametrize(
-    "raw",
+    ("raw", "loc", "msg"),
     [
-        b"",
-        b"not json",
-        b'{"axes": {"x": [1, 2]',
-        b'{"axes": {"x": [1, NaN]}}',
-        b"{} {}",
-        b"[1e999]",
+        (b"", [], "Invalid JSON: the body is empty"),
+        (b"not json", [], "Invalid JSON: 'not' is not a JSON value"),
+        (b'{"axes": {"x": [1, 2]', ["axes"], "Invalid JSON: the body ends inside a value"),
+        (b'{"axes": {"x": [1, tru]}}', ["axes", "x", 1], "Invalid JSON: 'tru' is not a JSON"),
+        (b"{} {}", [], "Invalid JSON"),
+        (b"[1e999]", [0], "Invalid JSON"),
     ],
 )
-def test_not_json_is_422_at_the_body(raw):
+def test_not_json_is_422_at_its_place_in_our_words(raw, loc, msg):
     found = errors(raw)
-    assert found[0]["loc"] == ["body"] and found[0]["msg"].startswith("Invalid JSON")
+    assert found[0]["loc"] == ["body", *loc] and found[0]["msg"].startswith(msg)
+    assert "lexical" not in found[0]["msg"] and "parse error" not in found[0]["msg"]
+
+
+NON_FINITE = ["NaN", "Infinity", "-Infinity", "nan", "inf", "-inf", '"NaN"', '"Infinity"']
+
+
+@pytest.mark.parametrize("token", NON_FINITE)
+@pytest.mark.parametrize("step", [None, 1, 5, 64])
+def test_a_non_finite_number_is_named_at_its_place(token, step):
+    """A literal (JSON has none) or a string that pydantic would read as a float: the
+    error names the place, `axes.x[17]`, whatever the chunks the body arrives in."""
+    values = ", ".join(["1.5"] * 17 + [token, "2.5"])
+    raw = f'{{"sample_rate_hz": 1, "axes": {{"x": [{values}]}}}}'.encode()
+    with pytest.raises(ProblemError) as caught:
+        parse(raw, step)
+    problem = caught.value
+    assert problem.status == 422
+    assert problem.errors[0]["loc"] == ["body", "axes", "x", 17]
+    assert problem.detail.startswith("axes.x[17]: not a finite number"), problem.detail
 
 
 def test_nesting_is_bounded():
