@@ -58,6 +58,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version="1.0.0",
         description=DESCRIPTION,
         lifespan=lifespan,
+        docs_url=None,  # served by install_openapi from the vendored Swagger UI
+        redoc_url=None,
     )
     app.state.settings = settings
     app.state.metrics = make_metrics()

@@ -16,7 +16,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from fastapi import APIRouter, Request
-from fastapi.responses import FileResponse
+from fastapi.responses import FileResponse, RedirectResponse
 from pydantic import BaseModel, Field
 
 from service.api.params import Serial, Version
@@ -51,6 +51,12 @@ _MEDIA_TYPES = {
 
 def _not_found(what: str) -> ProblemError:
     return ProblemError(404, "Not Found", f"no dashboard file {what!r}")
+
+
+@router.api_route("/", methods=["GET", "HEAD"], include_in_schema=False)
+def root() -> RedirectResponse:
+    """The service's root is the dashboard."""
+    return RedirectResponse("/dashboard", status_code=307)
 
 
 @router.api_route("/dashboard", methods=["GET", "HEAD"], include_in_schema=False)

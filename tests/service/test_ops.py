@@ -95,3 +95,29 @@ def test_gc_hook_is_installed_once():
     make_metrics()
     make_metrics()  # one hook per process, however many apps
     assert sum(1 for cb in gc.callbacks if cb == gc_pauses().callback) == 1
+
+
+def test_root_redirects_to_the_dashboard(client):
+    r = client.get("/", follow_redirects=False)
+    assert r.status_code == 307 and r.headers["location"] == "/dashboard"
+    assert client.get("/").url.path == "/dashboard"
+
+
+def test_docs_work_offline(client):
+    """/docs loads Swagger UI from the app itself: every script and stylesheet it names is
+    served here (no CDN), and what it loads is the app's own OpenAPI document."""
+    import re
+
+    page = client.get("/docs")
+    assert page.status_code == 200
+    assets = re.findall(r'(?:src|href)="([^"]+)"', page.text)
+    assert any(a.endswith("swagger-ui-bundle.js") for a in assets)
+    assert any(a.endswith("swagger-ui.css") for a in assets)
+    for asset in assets:
+        if asset.startswith("data:"):
+            continue
+        assert asset.startswith("/"), f"{asset} is not served by the app"
+        r = client.get(asset)
+        assert r.status_code == 200 and len(r.content) > 1000, asset
+    assert "'/openapi.json'" in page.text or '"/openapi.json"' in page.text
+    assert client.get("/redoc").status_code == 404
