@@ -6,13 +6,12 @@ from __future__ import annotations
 import os
 import shutil
 import socket
-import sys
 from pathlib import Path
 
 import httpx
-import pytest
 
 from tests.processes import LoggedProcess, free_port, wait_until
+from tests.skips import unavailable
 
 ROOT = Path(__file__).parents[1]
 HAPROXY_CONFIG = ROOT / "deploy" / "haproxy.cfg"
@@ -29,11 +28,7 @@ def haproxy_executable() -> str:
     found = shutil.which("haproxy") or (debian if os.access(debian, os.X_OK) else None)
     if found:
         return found
-    reason = "haproxy is not installed (apt-get install haproxy)"
-    if os.environ.get("CI"):
-        pytest.fail(f"HAProxy required in CI: {reason}")
-    print(f"\nskipping HAProxy tests: {reason}", file=sys.stderr)
-    pytest.skip(f"HAProxy unavailable: {reason}")
+    unavailable("HAProxy", "haproxy is not installed (apt-get install haproxy)")
 
 
 def balancer_env(bind: str, api_a: str, api_b: str, admin: str) -> dict[str, str]:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import sys
 import uuid
 from collections.abc import Callable, Iterator
 
@@ -12,15 +11,9 @@ from sqlalchemy import Engine, create_engine, func, select, text
 from sqlalchemy.engine import make_url
 
 from tests.processes import ADMIN_TOKEN, drift_serve_process
+from tests.skips import unavailable
 
 DEFAULT_PG_URL = "postgresql+psycopg://postgres@127.0.0.1:5432/test"
-
-
-def _pg_unavailable(reason: str) -> None:
-    if os.environ.get("CI"):
-        pytest.fail(f"PostgreSQL required in CI: {reason}")
-    print(f"\nskipping PostgreSQL tests: {reason}", file=sys.stderr)
-    pytest.skip(f"PostgreSQL unavailable: {reason}")
 
 
 @pytest.fixture(scope="session")
@@ -35,7 +28,7 @@ def _pg_database() -> Iterator[str]:
         with admin.connect() as connection:
             connection.execute(text(f'CREATE DATABASE "{name}"'))
     except Exception as exc:
-        _pg_unavailable(f"{type(exc).__name__}: {exc}".splitlines()[0])
+        unavailable("PostgreSQL", f"{type(exc).__name__}: {exc}".splitlines()[0])
     try:
         yield base.set(database=name).render_as_string(hide_password=False)
     finally:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import os
 import subprocess
-import sys
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,6 +18,7 @@ import httpx
 import pytest
 
 from tests.processes import ADMIN_TOKEN, drift_command, drift_serve_process
+from tests.skips import unavailable
 
 CHROMIUM = Path(os.environ.get("DRIFT_TEST_CHROMIUM", "/usr/bin/chromium"))
 CHROMIUM_ARGS = [
@@ -34,22 +34,15 @@ OTHER_SERIALS = ("SIM-0002", "ABC-1")
 SCREENSHOTS = Path(__file__).resolve().parents[2] / "test-output" / "browser"
 
 
-def _unavailable(reason: str) -> None:
-    if os.environ.get("CI"):
-        pytest.fail(f"the browser test needs Chromium in CI: {reason}")
-    print(f"\nskipping the dashboard browser test: {reason}", file=sys.stderr)
-    pytest.skip(reason)
-
-
 @pytest.fixture(scope="session")
 def chromium_path() -> str:
     """The Chromium executable (skip locally / fail in CI when it is missing)."""
     if not CHROMIUM.exists():
-        _unavailable(f"{CHROMIUM} does not exist (apt-get install chromium)")
+        unavailable("Chromium", f"{CHROMIUM} does not exist (apt-get install chromium)")
     try:
         import playwright.sync_api  # noqa: F401
     except ImportError as exc:  # pragma: no cover - it is a dev dependency
-        _unavailable(f"the playwright package is not installed ({exc})")
+        unavailable("Chromium", f"the playwright package is not installed ({exc})")
     return str(CHROMIUM)
 
 

@@ -25,6 +25,7 @@ from sqlalchemy.engine import make_url
 
 from tests.conftest import DEFAULT_PG_URL
 from tests.processes import ADMIN_TOKEN, Proc, free_port
+from tests.skips import unavailable
 
 ADMIN = {"Authorization": f"Bearer {ADMIN_TOKEN}"}
 PG_BIN = Path(os.environ.get("DRIFT_TEST_PG_BIN", "/usr/lib/postgresql/15/bin"))
@@ -113,10 +114,7 @@ def fresh_pg_database() -> Iterator[str]:
         with admin.connect() as connection:
             connection.execute(text(f'CREATE DATABASE "{name}"'))
     except Exception as exc:
-        if os.environ.get("CI"):
-            pytest.fail(f"PostgreSQL required in CI: {exc}")
-        print(f"\nskipping: PostgreSQL unavailable: {exc}", file=sys.stderr)
-        pytest.skip(f"PostgreSQL unavailable: {type(exc).__name__}")
+        unavailable("PostgreSQL", f"{type(exc).__name__}: {exc}".splitlines()[0])
     url = base.set(database=name).render_as_string(hide_password=False)
     upgrade(url)
     try:
