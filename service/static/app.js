@@ -1,5 +1,5 @@
 /* driftcomp dashboard — vanilla JS, no build step. Talks only to this origin:
- * the HTTP API of /work/shared/spec/API.md (Bearer token) and its WebSocket stream
+ * the service's HTTP API (docs/api.md; Bearer token) and its WebSocket stream
  * (token inside the start message, since browsers cannot set headers on a WebSocket).
  * Charts: uPlot (vendored, global `uPlot`); the reductions bar chart is drawn on a canvas.
  * Everything user-provided is put into the DOM with textContent (never innerHTML).
@@ -72,7 +72,7 @@
     return Number.isNaN(d.getTime()) ? iso : d.toISOString().slice(0, 16).replace("T", " ") + " UTC";
   }
 
-  /** mg per unit of a run (API.md units), to put a run's reference into mg. */
+  /** mg per unit of a run (the API's units), to put a run's reference into mg. */
   function mgPerUnit(unit, lsbPerG) {
     if (unit === "g") return 1000;
     if (unit === "m/s2") return 1000 / 9.80665;
@@ -863,10 +863,11 @@
     const serial = state.serial;
     let replay = null;
     if ($("live-source").value === "replay") {
-      const run = state.run;
       const ax = $("live-axis").value;
-      if (!run || !run.axes.includes(ax)) {
-        showError(new Error(`plot a run with axis ${ax} first`), "Live stream");
+      // the plotted run, else the device's newest run with this axis
+      const run = state.run && state.run.axes.includes(ax) ? state.run : state.runs.find((r) => r.axes.includes(ax));
+      if (!run) {
+        showError(new Error(`this device has no run with axis ${ax} to replay`), "Live stream");
         return;
       }
       if (run.n_samples > 200000) {
@@ -876,7 +877,8 @@
       try {
         // every sample of the run (max_points = its length, so no envelope), in mg
         const s = await api(`${devPath(serial)}/runs/${enc(run.id)}/samples`, { query: { axis: ax, max_points: Math.max(2, run.n_samples) } });
-        replay = { t: s.t_s, x: s.values, i: 0, run: run.label || run.id };
+        const ref = (run.reference[ax] || 0) * mgPerUnit(run.unit, run.lsb_per_g);
+        replay = { t: s.t_s, x: s.values, i: 0, run: run.label || run.id, ref };
       } catch (e) {
         showError(e, "Live stream");
         return;
@@ -985,14 +987,17 @@
   function renderLiveStats(live) {
     const done = live.comp.slice(0, live.compIdx).filter((v) => Number.isFinite(v));
     const rawDone = live.raw.slice(0, live.compIdx);
-    const mean = (a) => (a.length ? a.reduce((s, v) => s + v, 0) / a.length : NaN);
+    // the drift still in the signal: its RMS about the input (the run's reference; 0 g for
+    // the simulated device)
+    const ref = live.replay ? live.replay.ref : 0;
+    const rms = (a) => (a.length ? Math.sqrt(a.reduce((s, v) => s + (v - ref) * (v - ref), 0) / a.length) : NaN);
     const parts = [
       live.replay ? `Replaying ${live.replay.run} (${live.replay.i}/${live.replay.t.length}).` : "Simulated device.",
       live.closed ? `Closed (${live.closed.code}${live.closed.reason ? " " + live.closed.reason : ""}).` : live.timer ? "Streaming." : "Connecting…",
       `model v${live.modelVersion ?? "?"}`,
       `sent ${live.sent}`,
       `compensated samples received ${live.received}`,
-      `mean raw ${fmt(mean(rawDone), 2)} mg → mean compensated ${fmt(mean(done), 2)} mg`,
+      `RMS error raw ${fmt(rms(rawDone), 2)} mg → compensated ${fmt(rms(done), 2)} mg`,
     ];
     if (live.lag) parts.push(`lag ${live.lag} samples`);
     if (live.nonFinite) parts.push(`${live.nonFinite} non-finite values!`);

@@ -174,7 +174,9 @@ def test_dashboard_end_to_end(page, server: Server, seeded: dict, shot) -> None:
     assert page.get_by_role("button", name="Activate version 1").is_visible()
     shot(page, "07-activated")
 
-    # 8. live: simulated samples go out over the WebSocket, compensated ones come back
+    # 8. live: by default a run of this device is replayed over the WebSocket, and what
+    # comes back holds less drift than what went out
+    assert page.locator("#live-source").input_value() == "replay"
     page.get_by_role("button", name="Start").click()
     page.wait_for_function(
         "() => window.driftDashboard.live && window.driftDashboard.live.received >= 100"
@@ -182,11 +184,18 @@ def test_dashboard_end_to_end(page, server: Server, seeded: dict, shot) -> None:
     live = page.evaluate(
         """() => { const l = window.driftDashboard.live;
                    return {received: l.received, nonFinite: l.nonFinite, version: l.modelVersion,
-                           values: l.comp.slice(0, l.compIdx)}; }"""
+                           replay: l.replay && l.replay.run, ref: l.replay && l.replay.ref,
+                           raw: l.raw.slice(0, l.compIdx), values: l.comp.slice(0, l.compIdx)}; }"""
     )
     assert live["received"] >= 100 and live["nonFinite"] == 0
-    assert live["version"] == 2
+    assert live["version"] == 2 and live["replay"]
     assert live["values"] and all(math.isfinite(v) for v in live["values"])
+
+    def rms(values):
+        return math.sqrt(sum((v - live["ref"]) ** 2 for v in values) / len(values))
+
+    assert rms(live["values"]) < rms(live["raw"]), (rms(live["values"]), rms(live["raw"]))
+    assert "RMS error raw" in page.text_content("#live-stats")
     page.get_by_role("button", name="Stop").click()
     page.wait_for_function("() => window.driftDashboard.live.closed !== null")
     assert page.evaluate("() => window.driftDashboard.live.closed.code") == 1000
@@ -302,3 +311,19 @@ def test_page_files_are_open_and_helpers_answer(server: Server) -> None:
     params = server.get(f"/v1/devices/{SERIAL}/models/1").json()["params"]
     assert x["sigma_chosen"] == pytest.approx(params["sigma_per_axis"]["x"])
     assert server.get(f"/v1/devices/{SERIAL}/models/99/sigma-curve").status_code == 404
+
+
+def test_the_api_docs_render_without_internet(page, server: Server, shot):
+    """/docs is Swagger UI from the app's own copy: it renders the OpenAPI document with
+    no request leaving this origin."""
+    outside: list[str] = []
+    page.on(
+        "request",
+        lambda req: outside.append(req.url) if not req.url.startswith(server.url) else None,
+    )
+    page.goto(server.url + "/docs")
+    title = page.wait_for_selector(".swagger-ui .info .title")
+    assert "driftcomp" in title.text_content()
+    page.wait_for_selector(".swagger-ui .opblock-tag")  # the operations, by tag
+    assert not [u for u in outside if not u.startswith("data:")], outside
+    shot(page, "10-api-docs")
