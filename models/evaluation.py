@@ -214,6 +214,8 @@ def _table(engine: AxisEngine, unit: int, level: int | None, auto: str) -> dict:
         "duration_s": float(t[-1] - t[0]),
         "mean_rate_hz": rate,
         "anchor_s": engine.window_s,
+        "anchor_requested": engine.config.anchor_s is not None,
+        "scheme": engine.scheme,
         "rows": rows,
     }
 
@@ -377,10 +379,18 @@ def format_table(table: Mapping, title: str | None = None) -> str:
             "auto chose: " + ", ".join(f"{c['fold']}: {c['choice']}" for c in table["choices"])
         )
     else:
+        trained = len(table["training_runs"])
+        by_runs = table.get("scheme", "leave-one-run-out") == "leave-one-run-out"
+        what = "runs" if by_runs else "blocks"
+        window = (
+            f"anchor window W = {table['anchor_s']:g} s"
+            if table.get("anchor_requested", True)
+            else f"no anchor asked; the anchored rows use W = {table['anchor_s']:g} s"
+        )
         lines.append(
             f"axis {table['axis']}: validation {table['validation_run']} "
             f"({table['n_samples']} samples, {table['duration_s']:.1f} s), trained on "
-            f"{len(table['training_runs'])} units; anchor window W = {table['anchor_s']:g} s"
+            f"{trained} {what}; {window}"
         )
     head = (
         f"{'row':<28}{'max /mg':>9}{'mean /mg':>10}{'std /mg':>9}{'RMS /mg':>9}"

@@ -25,11 +25,9 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import numpy as np
-
 from models.jsonable import jsonable
 from models.units import to_mg
-from service.cli.recordings import read_recording
+from service.cli.recordings import nominal_input_mg, read_recording
 
 if TYPE_CHECKING:
     from models.drift import Run
@@ -58,7 +56,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="override a DeviceSpec field of the simulated device, e.g. sigma_b0_mg=3",
     )
     p.add_argument("--axes", help="comma-separated axes (default: x simulated, all in CSV)")
-    p.add_argument("--unit", help="unit of axis columns without a suffix (g, mg, m/s2, lsb)")
+    p.add_argument(
+        "--unit", help="unit of axis columns without a suffix (g, mg, m/s2, lsb; default mg)"
+    )
     p.add_argument("--lsb-per-g", type=float, help="LSB per g for --unit lsb")
     p.add_argument(
         "--validate-on",
@@ -87,10 +87,9 @@ def read_csv_run(path: str | Path, unit: str | None = None, lsb_per_g: float | N
     """One run from a CSV file. Returns (Run, info) with the nominal reference per axis."""
     from models.drift import Run
 
-    rec = read_recording(path, unit)
+    rec = read_recording(path, unit, default_unit="mg")
     axes = {axis: to_mg(v, rec.units[axis], lsb_per_g) for axis, v in rec.axes.items()}
-    # The nominal input of a level rig: the mean rounded to the nearest whole g.
-    ref = {axis: float(np.round(np.mean(mg) / 1000.0) * 1000.0) + 0.0 for axis, mg in axes.items()}
+    ref = {axis: nominal_input_mg(mg) for axis, mg in axes.items()}
     t = rec.t_s
     run = Run(
         t_s=t, axes=axes, reference_mg=ref, temperature_c=rec.temperature_c, run_id=rec.path.stem
@@ -230,7 +229,16 @@ def format_choice(axis: str, entry: dict) -> str:
             lines.append(
                 f"{mark}{name:<27}{r['mean_error_mg']:>13.4f}{r['excess_over_best_mg']:>12.4f}"
                 f"  {'yes' if r['within_one_se'] else 'no ':>6}  "
-                f"{r['sigma'] if r['sigma'] is not None else '—'}"
+                f"{format_sigma(r['sigma'])}"
             )
     lines.extend(f"note: {n}" for n in entry.get("notes", []))
     return "\n".join(lines)
+
+
+def format_sigma(sigma: float | list[float] | None) -> str:
+    """A GRNN's σ to four significant digits (one per feature), or — for no GRNN."""
+    if sigma is None:
+        return "—"
+    if isinstance(sigma, list):
+        return "(" + ", ".join(f"{s:.4g}" for s in sigma) + ")"
+    return f"{sigma:.4g}"

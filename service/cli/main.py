@@ -6,11 +6,13 @@ import argparse
 import contextlib
 import gc
 import logging
+import os
 import signal
 import sys
 import threading
 import time
 from collections.abc import Sequence
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 from service.platform.settings import Settings, get_settings
@@ -28,14 +30,23 @@ logger = logging.getLogger("service.cli")
 UVICORN_OPTIONS: dict = {"ws": "websockets-sansio", "ws_per_message_deflate": False}
 
 
-def setup_logging(level: str) -> None:
-    """One line per record on stderr: time, level, logger, message."""
+#: The one line a quiet `drift serve` (or `drift worker`) logs: where it serves.
+announce = logging.getLogger("service.cli.announce")
+
+
+def setup_logging(level: str | None) -> None:
+    """One line per record on stderr: time, level, logger, message.
+
+    level None (no DRIFT_LOG_LEVEL, no -v) is quiet: warnings and errors, and the
+    `announce` line; a level shows everything at it (the libraries' lines included)."""
     logging.basicConfig(
-        level=level.upper(),
+        level=(level or "WARNING").upper(),
         format="%(asctime)s %(levelname)s %(name)s %(message)s",
         stream=sys.stderr,
         force=True,
     )
+    if level is None:
+        announce.setLevel(logging.INFO)
 
 
 def _url_for_log(url: str) -> str:
@@ -101,14 +112,21 @@ def cmd_serve(args: argparse.Namespace) -> int:
     host = args.host or settings.host
     port = args.port or settings.port
     processes = args.processes if args.processes is not None else settings.processes
-    logger.info("serving on http://%s:%s with %d process(es)", host, port, processes)
+    announce.info(
+        "serving on http://%s:%s (dashboard /dashboard, API docs /docs) with %d process%s%s",
+        host,
+        port,
+        processes,
+        "" if processes == 1 else "es",
+        "" if settings.log_level else "; -v or DRIFT_LOG_LEVEL=INFO for the request log",
+    )
     uvicorn.run(
         "service.cli.main:serve_app",
         factory=True,
         host=host,
         port=port,
         workers=processes if processes > 1 else None,
-        log_level=settings.log_level.lower(),
+        log_level=(settings.log_level or "warning").lower(),
         access_log=False,  # service.access logs one line per request
         log_config=None,
         **UVICORN_OPTIONS,
@@ -129,7 +147,7 @@ def cmd_worker(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
-    logger.info("worker started on %s", _url_for_log(settings.database_url))
+    announce.info("worker started on %s", _url_for_log(settings.database_url))
     run_worker(settings, stop)
     logger.info("worker stopped")
     return 0
@@ -206,15 +224,48 @@ def cmd_keys_revoke(args: argparse.Namespace) -> int:
     return 0
 
 
+def write_run_csv(path: Path, run) -> None:
+    """A run as the API's CSV body (`t_s,<axes>[,temp_c]`, mg): POST it as it is, with
+    `Content-Type: text/csv`, or replay it with `drift stream --csv`."""
+    import numpy as np
+
+    columns = [np.asarray(run.t_s), *(np.asarray(v) for v in run.axes.values())]
+    header = ["t_s", *run.axes]
+    if run.temperature_c is not None:
+        columns.append(np.asarray(run.temperature_c))
+        header.append("temp_c")
+    table = np.column_stack(columns)
+    np.savetxt(path, table, fmt="%.10g", delimiter=",", header=",".join(header), comments="")
+
+
+def cmd_simulate_csv(args: argparse.Namespace, axes: tuple[str, ...]) -> int:
+    """Write simulated runs as CSV files, one folder per device (no server needed)."""
+    from models.simulate import simulate_runs
+
+    out = Path(args.csv)
+    for d in range(args.devices):
+        serial = f"{args.serial_prefix}{d + 1:04d}"
+        folder = out / serial
+        folder.mkdir(parents=True, exist_ok=True)
+        runs = simulate_runs(args.runs, seed=args.seed + d, n_samples=args.samples, axes=axes)
+        for i, run in enumerate(runs):
+            write_run_csv(folder / f"run-{i + 1:02d}.csv", run)
+        print(f"wrote {len(runs)} runs of {serial} to {folder}", file=sys.stderr)
+    return 0
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
-    """Upload simulated runs of N devices to a server over HTTP (optionally train them)."""
+    """Upload simulated runs of N devices to a server over HTTP (optionally train them),
+    or with --csv write them as files."""
+    axes = tuple(a for a in args.axes.split(",") if a)
+    if args.csv:
+        return cmd_simulate_csv(args, axes)
     import httpx
     from tqdm import tqdm
 
     from models.simulate import simulate_runs
 
     headers = {"Authorization": f"Bearer {args.token}"} if args.token else {}
-    axes = tuple(a for a in args.axes.split(",") if a)
     total = args.devices * args.runs
     failures = []
     start = time.monotonic()
@@ -259,8 +310,8 @@ def _positive_int(text: str) -> int:
     return value
 
 
-#: Commands that are the service: they log at DRIFT_LOG_LEVEL. The others are tools for a
-#: person, quiet unless -v.
+#: Commands that are the service: quiet but for the line saying where they serve, unless
+#: DRIFT_LOG_LEVEL or -v asks for more. The others are tools for a person: warnings only.
 SERVICE_COMMANDS = ("serve", "worker", "migrate")
 
 
@@ -323,6 +374,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--serial-prefix", default="SIM-", help="serials are PREFIX0001, PREFIX0002, …")
     p.add_argument("--seed", type=int, default=0, help="seed of the first device")
     p.add_argument("--train", action="store_true", help="request training after the upload")
+    p.add_argument(
+        "--csv",
+        metavar="DIR",
+        default=None,
+        help="write the runs as CSV files under DIR/<serial>/ instead of uploading them",
+    )
     p.set_defaults(func=cmd_simulate)
 
     from service.cli import evaluate, stream
@@ -336,11 +393,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of `drift`."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    if getattr(args, "verbose", False) and not os.environ.get("DRIFT_LOG_LEVEL"):
+        # -v: INFO, in this process and in the server processes uvicorn spawns
+        os.environ["DRIFT_LOG_LEVEL"] = "INFO"
+        get_settings.cache_clear()
     settings = get_settings()
-    if args.command in SERVICE_COMMANDS or getattr(args, "verbose", False):
+    if args.command in SERVICE_COMMANDS:
         setup_logging(settings.log_level)
-    else:  # a person's tool: warnings only (no migration or HTTP chatter)
-        setup_logging("WARNING")
+    else:  # a person's tool: warnings only (no migration or HTTP chatter) unless asked
+        setup_logging(settings.log_level or "WARNING")
     func = getattr(args, "func", None)
     if func is None:
         parser.print_help()

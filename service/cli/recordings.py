@@ -97,3 +97,9 @@ def read_recording(
         temperature_c=None if temp_col is None else data[keep, temp_col],
         dropped=int((~keep).sum()),
     )
+
+
+def nominal_input_mg(values_mg: np.ndarray) -> float:
+    """The input a level rig applies to an axis, when a recording does not say: the mean
+    rounded to the nearest whole g (0 or ±1 g), in mg."""
+    return float(np.round(np.mean(values_mg) / 1000.0) * 1000.0) + 0.0

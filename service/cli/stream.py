@@ -27,7 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from service.cli.recordings import read_recording
+from models.units import to_mg
+from service.cli.recordings import nominal_input_mg, read_recording
 from service.streaming import wire
 
 
@@ -281,14 +282,30 @@ def summary(data: Replay, result: Result, unit: str) -> str:
             f"round trip: p50 {np.percentile(rtt, 50):.2f} ms  p99 {np.percentile(rtt, 99):.2f} ms"
         )
     lines.append(
-        f"{'axis':<5} {'raw mean':>12} {'raw std':>12} {'comp mean':>12} {'comp std':>12}  ({unit})"
+        f"error: the RMS about the axis's input (the nominal one, its mean rounded to a whole g), "
+        f"in {unit}"
     )
+    lines.append(
+        f"{'axis':<5} {'input':>9} {'raw mean':>12} {'raw std':>12} {'comp mean':>12} "
+        f"{'comp std':>12} {'raw error':>12} {'comp error':>12}"
+    )
+    per_mg = float(to_mg(1.0, unit)) if unit != "lsb" else None
     for a, raw in data.axes.items():
         comp = np.concatenate(result.out.get(a, [np.empty(0)]))
-        cm = f"{comp.mean():12.6g}" if comp.size else f"{'-':>12}"
-        cs = f"{comp.std():12.6g}" if comp.size else f"{'-':>12}"
-        lines.append(f"{a:<5} {raw.mean():12.6g} {raw.std():12.6g} {cm} {cs}")
+        ref = 0.0 if per_mg is None else nominal_input_mg(raw * per_mg) / per_mg
+        cells = [f"{raw.mean():12.6g}", f"{raw.std():12.6g}"]
+        if comp.size:
+            cells += [f"{comp.mean():12.6g}", f"{comp.std():12.6g}"]
+        else:
+            cells += [f"{'-':>12}", f"{'-':>12}"]
+        cells.append(f"{_rms(raw - ref):12.6g}")
+        cells.append(f"{_rms(comp - ref):12.6g}" if comp.size else f"{'-':>12}")
+        lines.append(f"{a:<5} {ref:9.6g} " + " ".join(cells))
     return "\n".join(lines)
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(x))))
 
 
 def run(args: argparse.Namespace) -> int:

@@ -42,7 +42,9 @@ class Settings(BaseSettings):
     worker_poll_s: float = 0.2
     in_process_worker: bool | None = None
     wait_timeout_s: float = 60.0
-    log_level: str = "INFO"
+    #: None: quiet (warnings, and the line saying where `drift serve` listens); a level
+    #: such as INFO logs everything at it (requests, migrations, training jobs).
+    log_level: str | None = None
     #: Origins allowed by CORS; empty (the default) means no CORS headers at all (closed).
     cors_origins: list[str] = []
     #: Requests per minute per API key (token bucket, per process); 0 turns the limit off.

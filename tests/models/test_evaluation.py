@@ -366,5 +366,7 @@ def test_read_csv_run_plain_axis_columns(tmp_path):
     assert run.run_id == "run-a" and run.temperature_c is None
     assert info["reference_mg"] == {"x": 0.0, "y": -1000.0}
     np.testing.assert_allclose(run.drift("y"), 2.0)
-    with pytest.raises(ValueError, match="--unit"):
-        cli_evaluate.read_csv_run(f)
+    # without --unit, columns without a suffix are mg, as in the API's CSV body
+    assert cli_evaluate.read_csv_run(f)[1]["units"] == {"x": "mg", "y": "mg"}
+    g_run, _ = cli_evaluate.read_csv_run(f, unit="g")
+    np.testing.assert_allclose(g_run.axes["y"], -998_000.0)

@@ -140,3 +140,21 @@ def test_serve_processes_option():
     for bad in ("0", "-1", "two"):
         with pytest.raises(SystemExit):
             parser.parse_args(["serve", "--processes", bad])
+
+
+def test_evaluate_reads_like_a_report(capsys):
+    """`drift evaluate` on the shipped simulated device: runs called runs, σ to four
+    significant digits, and no anchor window claimed when none was asked."""
+    import re
+    from pathlib import Path
+
+    folder = Path(__file__).resolve().parents[2] / "examples" / "simulated" / "SIM-0001"
+    files = sorted(str(p) for p in folder.glob("run-*.csv"))
+    assert cli.main(["evaluate", "--csv", *files, "--axes", "x"]) == 0
+    out = capsys.readouterr().out
+    assert "trained on 8 runs" in out and "units" not in out
+    assert "no anchor asked" in out and "anchor window W =" not in out
+    for line in out.splitlines():
+        if re.match(r"^[ *]\w+\s+-?\d+\.\d{4}\s", line):  # a row of the candidates' table
+            sigma = line.split()[-1]
+            assert sigma == "—" or len(sigma.replace(".", "").lstrip("0")) <= 4, line
