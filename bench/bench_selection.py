@@ -1,12 +1,14 @@
-"""The automatic choice against the baselines, case by case (ALGORITHM.md §7, §9).
+"""The automatic choice against the baselines, case by case (docs/method.md §7, §9).
 
 Per case and axis: every candidate's leave-one-run-out median and worst-fold RMS, the
 "auto" row (the choice made inside each fold on its training runs alone), the baseline
 (offset-only anchoring with an anchor window, raw without) and the oracle (the single
 candidate best in hindsight, one for all folds). The cases:
 
-- the shared MPU6050 recordings (../shared/data/mpu6050-static, 100 Hz, one to eleven
-  minutes per power-on), set 1 and set 2, with and without an anchor window;
+- real MPU6050 recordings (100 Hz): the one shipped in examples/mpu6050 (one power-on of
+  64 s, folds are blocks of it), and, when DRIFT_RECORDINGS_DIR names the larger set
+  (bench/data.py), its set 1 and set 2 (three and four power-ons of one to eleven minutes),
+  with and without an anchor window;
 - simulated devices (models.simulate) whose turn-on offset does not repeat
   (σ_b0 = 3 mg against 0.15 mg for the paper's), whose bias wanders (random walk
   0.1 mg/√s), and whose drift is thermal with a lagging element and a hysteresis loop over
@@ -20,18 +22,18 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from bench.data import MPU6050_SAMPLE, larger_set
 from models.drift import DriftModel
 from models.evaluation import fit_and_evaluate, row
 from models.simulate import DeviceSpec, simulate_runs
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "mpu6050-static"
 AXES = ("x", "y", "z")
 
 
-def mpu_runs(pattern: str):
+def mpu_runs(files):
     from service.cli.evaluate import read_csv_run
 
-    return [read_csv_run(p)[0] for p in sorted(DATA.glob(pattern))]
+    return [read_csv_run(p)[0] for p in files]
 
 
 def simulated(case: str, quick: bool):
@@ -74,12 +76,18 @@ def simulated(case: str, quick: bool):
 def cases(quick: bool):
     """(name, how, runs, params) of every case."""
     out = []
-    if DATA.exists():
-        for pattern, label in (("set1-*.csv", "set 1, 3 power-ons"), ("set2-*.csv", "set 2, 4")):
-            runs = mpu_runs(pattern)
-            how = f"MPU6050 {label} (real recordings, 100 Hz)"
-            out.append((f"MPU6050 {pattern[:4]}", how, runs, {}))
-            out.append((f"MPU6050 {pattern[:4]}, anchored 5 s", how, runs, {"anchor_s": 5.0}))
+    runs = mpu_runs([MPU6050_SAMPLE])
+    how = "MPU6050, the shipped recording (one power-on of 64 s, 100 Hz; blocks of it)"
+    out.append(("MPU6050 shipped", how, runs, {}))
+    for pattern, label in (("set1-*.csv", "set 1, 3 power-ons"), ("set2-*.csv", "set 2, 4")):
+        files, why = larger_set(pattern)
+        if why:
+            print(f"bench_selection: no MPU6050 {pattern[:4]} case: {why}", file=sys.stderr)
+            continue
+        runs = mpu_runs(files)
+        how = f"MPU6050 {label} (real recordings, 100 Hz)"
+        out.append((f"MPU6050 {pattern[:4]}", how, runs, {}))
+        out.append((f"MPU6050 {pattern[:4]}, anchored 5 s", how, runs, {"anchor_s": 5.0}))
     for case in ("offset", "random-walk"):
         runs, how = simulated(case, quick)
         out.append((f"simulated: {case}", how, runs, {"anchor_s": 60.0}))

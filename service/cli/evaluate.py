@@ -9,7 +9,8 @@ Per axis it prints which model the automatic choice serves and why (every candid
 leave-one-run-out errors), then Table 1 of the validation run and, with --loro, the
 medians over the leave-one-run-out folds. --simulate: a paper-like device
 (models.simulate defaults): 9 runs, train on the first 8, validate on the 9th.
---csv: one run per file, columns `t_s,<axes>[,temp_c]`; axis columns
+--csv: one run per file (a single file is evaluated on contiguous blocks of it, and its
+table is the blocks' medians), columns `t_s,<axes>[,temp_c]`; axis columns
 named `x,y,z` (unit from --unit) or e.g. `ax_g,ay_g,az_g` (unit from the suffix: _g, _mg,
 _ms2, _lsb). The reference per axis is not in the files: the nominal input is used, i.e.
 the run's mean rounded to the nearest whole g (0 or ±1 g on a level rig); it is printed.
@@ -165,10 +166,8 @@ def run(args: argparse.Namespace) -> int:
                 r, info = read_csv_run(f, args.unit, args.lsb_per_g)
                 runs.append(r)
                 infos.append(info)
-                refs = ", ".join(f"{a}={v:+g} mg" for a, v in info["reference_mg"].items())
                 progress(
-                    f"{info['run_id']}: {info['n_samples']} samples, {info['duration_s']:.1f} s, "
-                    f"reference (nominal: mean rounded to whole g) {refs}"
+                    f"{info['run_id']}: {info['n_samples']} samples, {info['duration_s']:.1f} s"
                 )
             common = set(AXES)
             for r in runs:
@@ -180,12 +179,16 @@ def run(args: argparse.Namespace) -> int:
         missing = [a for a in axes if any(a not in r.axes for r in runs)]
         if missing:
             raise ValueError(f"axis {missing[0]!r} is missing from at least one run")
-        if len(runs) < 2:
-            raise ValueError("need at least 2 runs (train on the others, validate on one)")
-        iv = _pick(runs, args.validate_on)
-        validation = runs[iv]
-        train = [r for i, r in enumerate(runs) if i != iv]
-        progress(f"validation run {validation.run_id}, trained on {len(train)} runs")
+        if len(runs) == 1:  # one power-on: contiguous blocks of it are the folds
+            if args.validate_on is not None:
+                raise ValueError("--validate-on needs at least 2 runs")
+            validation, train = None, runs
+            progress(f"one run ({runs[0].run_id}): evaluated on contiguous blocks of it")
+        else:
+            iv = _pick(runs, args.validate_on)
+            validation = runs[iv]
+            train = [r for i, r in enumerate(runs) if i != iv]
+            progress(f"validation run {validation.run_id}, trained on {len(train)} runs")
         result = evaluation.evaluate_model_version(train, params, axes, validation)
     except (ValueError, OSError, TypeError) as exc:
         print(f"drift evaluate: error: {exc}", file=sys.stderr)
@@ -196,17 +199,25 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(result, allow_nan=False, indent=1))
         return 0
     if "csv" in source:
-        for info in source["csv"]:
-            refs = ", ".join(f"{a}={v:+g}" for a, v in info["reference_mg"].items())
-            print(f"reference used for {info['run_id']} (mean rounded to whole g, mg): {refs}")
+        refs = {
+            info["run_id"]: ", ".join(f"{a}={v:+g}" for a, v in info["reference_mg"].items())
+            for info in source["csv"]
+        }
+        if len(set(refs.values())) == 1 and len(refs) > 1:
+            refs = {"every run": next(iter(refs.values()))}
+        for run_id, text in refs.items():
+            print(f"reference used for {run_id} (mean rounded to whole g, mg): {text}")
         print()
     for axis, entry in result["axes"].items():
         print(format_choice(axis, entry))
         print()
-        print(evaluation.format_table(entry["validation"], title="Table 1"))
-        print()
-        if args.loro and entry["loro"]:
-            print(evaluation.format_table(entry["loro"], title="Leave-one-run-out"))
+        if entry["validation"] is not None:
+            print(evaluation.format_table(entry["validation"], title="Table 1"))
+            print()
+        if (args.loro or entry["validation"] is None) and entry["loro"]:
+            by_runs = entry["scheme"] == "leave-one-run-out"
+            title = "Leave-one-run-out" if by_runs else "Contiguous blocks of the one run"
+            print(evaluation.format_table(entry["loro"], title=title))
             print()
     return 0
 

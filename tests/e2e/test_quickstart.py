@@ -11,12 +11,9 @@ import re
 import subprocess
 from pathlib import Path
 
-import pytest
-
 from tests.conftest import drift_serve_process
 
 ROOT = Path(__file__).resolve().parents[2]
-DATA = ROOT.parent / "shared" / "data" / "mpu6050-static"
 
 
 def quickstart_blocks() -> list[tuple[str, str]]:
@@ -33,8 +30,10 @@ def test_the_quickstart_has_a_server_block_then_commands():
     assert len(blocks) >= 5
 
 
-@pytest.mark.skipif(not DATA.exists(), reason="../shared/data is not beside the repo")
 def test_the_quickstart_runs_as_written(tmp_path):
+    """Every block, literally, in order; and what it shows is true: the device trains and
+    is active, and compensating its held-out power-on reduces the error on every axis, by
+    the stream and by the batch endpoint."""
     blocks = quickstart_blocks()
     server_block = blocks[0][1]
     token = re.search(r"DRIFT_ADMIN_TOKEN=(\S+)", server_block).group(1)
@@ -56,7 +55,16 @@ def test_the_quickstart_runs_as_written(tmp_path):
         )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     out = proc.stdout
-    assert re.search(r"^1 True \{'x': '\w+'\}$", out, flags=re.M), out  # trained and active
+    assert re.search(r"^1 True \{'x': '\w+', 'y': '\w+'\}$", out, flags=re.M), out
     assert re.search(r'"type": ?"ready"', out) and re.search(r'"type": ?"compensated"', out)
     assert "model version: 1" in out  # drift stream's report
-    assert "axis x: serves" in out  # drift evaluate
+    # drift stream: per axis ... raw error, comp error (the last two columns)
+    streamed = re.findall(r"^([xy]) .* (\S+) +(\S+)$", out, flags=re.M)
+    assert {axis for axis, _, _ in streamed} == {"x", "y"}, out
+    for axis, raw, comp in streamed:
+        assert float(comp) < float(raw), (axis, raw, comp)
+    batch = re.findall(r"^([xy]): error (\S+) mg raw, (\S+) mg compensated$", out, flags=re.M)
+    assert {axis for axis, _, _ in batch} == {"x", "y"}, out
+    for axis, raw, comp in batch:
+        assert float(comp) < float(raw), (axis, raw, comp)
+    assert out.count("axis x: serves") == 2  # drift evaluate, simulated and real

@@ -1,16 +1,17 @@
-"""Table 1 and friends (ALGORITHM.md §9)."""
+"""Table 1 and friends (docs/method.md §9)."""
 
 import argparse
 import contextlib
 import io
 import json
 import math
-from pathlib import Path
+import re
 
 import allantools
 import numpy as np
 import pytest
 
+from bench.data import MPU6050_SAMPLE, larger_set
 from models import evaluation as ev
 from models.drift import DriftModel, Run
 from models.selection import AxisEngine, choose
@@ -18,7 +19,6 @@ from models.simulate import DeviceSpec, simulate_runs
 from models.wavelet import wp_denoise
 from service.cli import evaluate as cli_evaluate
 
-DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "mpu6050-static"
 BASE_ROWS = (
     "raw",
     "wp_denoised",
@@ -330,26 +330,36 @@ def test_cli_simulate_json():
     assert res["axes"]["x"]["served"]["choice"] == "paper"
 
 
-@pytest.mark.skipif(not DATA.exists(), reason="MPU6050 recordings not available")
-def test_cli_csv_real_files():
-    files = sorted(str(p) for p in DATA.glob("set1-*.csv"))[:3]
+def test_cli_csv_the_shipped_real_recording():
+    """One real power-on (shipped): evaluated on contiguous blocks of it, every row finite;
+    its Z axis (up) has a nominal input of +1 g."""
     fast = ["--sigma", "5"]  # one σ: no search on 100 Hz data
-    rc, out, err = _cli(["evaluate", "--csv", *files, "--axes", "z", *fast])
+    rc, out, err = _cli(["evaluate", "--csv", str(MPU6050_SAMPLE), "--axes", "z", *fast])
     assert rc == 0, err
     assert "reference used for set1-unmoved-x-pointing-forward" in out
     assert "z=+1000" in out  # Z up: the nominal input is +1 g
-    assert "axis z: serves " in out
-    for name in (*BASE_ROWS, "auto"):
-        lines = [ln for ln in out.splitlines() if ln.startswith(name + " ")]
+    assert "axis z: serves " in out and "Contiguous blocks of the one run" in out
+    for name in ("raw", "wp_denoised", "grnn_only", "least_squares", "paper", "auto"):
+        lines = [ln for ln in out.splitlines() if re.match(rf"{name} +-?\d", ln)]
         assert len(lines) == 1, name
-        for ln in lines:
-            nums = [float(v) for v in ln.split()[1:4]]
-            assert all(math.isfinite(v) for v in nums)
-    rc, out, err = _cli(["evaluate", "--csv", *files, "--axes", "y", "--json", *fast])
+        assert all(math.isfinite(float(v)) for v in lines[0].split()[1:4])
+    rc, out, err = _cli(["evaluate", "--csv", str(MPU6050_SAMPLE), "--axes", "y", "--json", *fast])
     assert rc == 0, err
     res = json.loads(out)
     assert res["source"]["csv"][0]["units"] == {"x": "g", "y": "g", "z": "g"}
-    _finite_rows(res["axes"]["y"]["validation"]["rows"])
+    assert res["axes"]["y"]["scheme"] == "blocked-5"
+    _finite_rows(res["axes"]["y"]["loro"]["median"])
+
+
+def test_cli_csv_the_larger_set_of_real_recordings():
+    """Three real power-ons of the larger set (optional: DRIFT_RECORDINGS_DIR)."""
+    files, why = larger_set("set1-*.csv")
+    if why:
+        pytest.skip(why)
+    fast = ["--sigma", "5"]
+    rc, out, err = _cli(["evaluate", "--csv", *map(str, files[:3]), "--axes", "y", *fast])
+    assert rc == 0, err
+    assert "axis y: serves " in out and "trained on 2 runs" in out
 
 
 def test_cli_errors_are_reported():

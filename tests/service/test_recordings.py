@@ -7,9 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from bench.data import MPU6050_SAMPLE
 from service.cli.recordings import read_recording
-
-DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "mpu6050-static"
 
 
 def _write(tmp_path, text: str) -> Path:
@@ -57,10 +56,7 @@ def test_bad_recordings_are_value_errors(tmp_path, text, match):
 
 
 def test_reads_a_real_mpu6050_file():
-    path = DATA / "set1-unmoved-x-pointing-forward.csv"
-    if not path.exists():
-        pytest.skip(f"shared data not found at {path}")
-    rec = read_recording(path)
+    rec = read_recording(MPU6050_SAMPLE)
     assert rec.units == {"x": "g", "y": "g", "z": "g"}
     assert len(rec.t_s) + rec.dropped == 6383  # the README's sample count
     assert 1.0 < float(np.mean(rec.axes["z"])) < 1.1  # Z up, +1.0374 g
