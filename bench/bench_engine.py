@@ -1,4 +1,4 @@
-"""Engine benchmarks: streaming per mode, drift-model training (ALGORITHM.md §8).
+"""Engine benchmarks: streaming per mode, drift-model training (docs/method.md §8).
 
 python -m bench.bench_engine [--quick]
 """

@@ -51,7 +51,7 @@ def _upload_rows(client: httpx.Client, db: Path, n: int) -> list[dict]:
     rng = np.random.default_rng(0)
     t = np.arange(n) / 100.0
     axes = {a: np.round(rng.normal(0, 5, n), 3) for a in ("x", "y", "z")}
-    # A 100 Hz run given by its rate (API.md); per-sample t_s at full precision would push a
+    # A 100 Hz run given by its rate (docs/api.md); per-sample t_s at full precision would push a
     # 1 M × 3-axis body past the 64 MiB default limit.
     body = json.dumps(
         {

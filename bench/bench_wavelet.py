@@ -21,7 +21,7 @@ LEVEL = 6
 
 
 def _signal(n: int, seed: int = 0) -> np.ndarray:
-    """Drift-like test signal in mg: warm-up exponential plus white noise (ALGORITHM.md §10)."""
+    """Drift-like test signal in mg: warm-up exponential plus white noise (docs/method.md §10)."""
     t = np.arange(n, dtype=float)
     rng = np.random.default_rng(seed)
     return -3.0 + 6.0 * (1.0 - np.exp(-t / 250.0)) + rng.normal(0.0, 1.5, n)

@@ -1,4 +1,4 @@
-"""The per-device drift model (ALGORITHM.md §7).
+"""The per-device drift model (docs/method.md §7).
 
 `Run` is one static recording in mg. `DriftModel` fits, per axis, the candidate that
 `models.selection` chooses from the device's runs (or the one a request names) on the BM
@@ -77,7 +77,7 @@ class DriftModel:
         The denoiser applied to each training run's drift (`models.wavelet.wp_denoise`).
     sigma
         GRNN spread in scaled units (1 s, 1 °C), or "auto": one-standard-error selection
-        by leave-one-run-out (contiguous blocks in time with a single run), ALGORITHM.md §6.
+        by leave-one-run-out (contiguous blocks in time with a single run), docs/method.md §6.
     features
         For method "paper": a non-empty subset of ("t", "temperature"), the GRNN's inputs.
     anchor_s

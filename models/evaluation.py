@@ -1,4 +1,4 @@
-"""The paper's Table 1 for every model version, honestly (ALGORITHM.md §9).
+"""The paper's Table 1 for every model version, honestly (docs/method.md §9).
 
 Public API
 ----------

@@ -1,4 +1,4 @@
-"""Tabulated evaluation of a fitted 1-D GRNN: the streaming hot path (ALGORITHM.md §8).
+"""Tabulated evaluation of a fitted 1-D GRNN: the streaming hot path (docs/method.md §8).
 
 `FastPredictor` replaces the GRNN sum by a cubic Hermite table of ŷ and dŷ, within `tol`
 (1e-7 in the input's units of y) of the exact sum wherever the table is used, and falls

@@ -1,4 +1,4 @@
-"""General regression neural network (Specht 1991), ALGORITHM.md §6.
+"""General regression neural network (Specht 1991), docs/method.md §6.
 
 ``GRNN`` is the Nadaraya–Watson estimator with a Gaussian kernel::
 

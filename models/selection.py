@@ -1,4 +1,4 @@
-"""Each axis's drift model, chosen from the device's own runs (ALGORITHM.md §7, §9).
+"""Each axis's drift model, chosen from the device's own runs (docs/method.md §7, §9).
 
 Candidates
 ----------

@@ -1,4 +1,4 @@
-"""Simulated MEMS accelerometers for tests, demos and load (ALGORITHM.md §10).
+"""Simulated MEMS accelerometers for tests, demos and load (docs/method.md §10).
 
 Per axis and run, in mg:
 

@@ -1,4 +1,4 @@
-"""Per-stream compensation (ALGORITHM.md §8).
+"""Per-stream compensation (docs/method.md §8).
 
 A `StreamCompensator` holds one device stream's state: the time of the last sample, the
 turn-on anchor window, and, when the stream is denoised, a bounded buffer of raw samples.

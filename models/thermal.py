@@ -1,4 +1,4 @@
-"""The per-axis cubic in temperature that users would otherwise pick (ALGORITHM.md §7).
+"""The per-axis cubic in temperature that users would otherwise pick (docs/method.md §7).
 
 PX4's thermal calibration: offset = X0 + X1·Δ + X2·Δ² + X3·Δ³ with Δ = T − TREF and T
 clipped to [TMIN, TMAX], the training range (ArduPilot's TCAL is the same cubic without

@@ -1,4 +1,4 @@
-"""Units of acceleration. Everything inside the engine is in mg (ALGORITHM.md §0)."""
+"""Units of acceleration. Everything inside the engine is in mg (docs/method.md §0)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Wavelet-packet denoising with Birgé–Massart thresholds (ALGORITHM.md §2–5).
+"""Wavelet-packet denoising with Birgé–Massart thresholds (docs/method.md §2–5).
 
 The decomposition follows ``pywt.WaveletPacket(x, wavelet, mode="symmetric", maxlevel=L)``
 node for node, but is computed level by level: all nodes of one level have the same length,
@@ -96,7 +96,7 @@ def bm_threshold(
     alpha: float = 2.0,
     n: int | None = None,
 ) -> float:
-    """Birgé–Massart penalised threshold (MATLAB ``wpbmpen``, ALGORITHM.md §4).
+    """Birgé–Massart penalised threshold (MATLAB ``wpbmpen``, docs/method.md §4).
 
     With c = |details| sorted in decreasing order, minimise over t = 1 … len(c)
 
@@ -164,7 +164,7 @@ def bm_level_thresholds(
     alpha: float = 3.0,
     m: float | None = None,
 ) -> np.ndarray:
-    """Level-dependent Birgé–Massart thresholds (MATLAB ``wdcbm``, ALGORITHM.md §4).
+    """Level-dependent Birgé–Massart thresholds (MATLAB ``wdcbm``, docs/method.md §4).
 
     On the J-level DWT of ``x`` (``pywt.wavedec``, symmetric extension), for j = 1 … J
     (1 = finest): n_j = min(round(M / (J + 2 − j)^α), len(d_j)) and thr_j = the
@@ -214,7 +214,7 @@ def _bm_level_from_details(
 
 
 def node_cost(coeffs: np.ndarray | Sequence[float], cost: str, param: float | None = None) -> float:
-    """Additive cost of one packet node's coefficients s (ALGORITHM.md §3; 0·ln 0 = 0).
+    """Additive cost of one packet node's coefficients s (docs/method.md §3; 0·ln 0 = 0).
 
     - ``shannon``: −Σ s²·ln(s²) over s ≠ 0
     - ``log_energy``: Σ ln(s²) over s ≠ 0
@@ -234,7 +234,7 @@ def best_basis(
     cost: str | None = "shannon",
     param: float | None = None,
 ) -> list[str]:
-    """Coifman–Wickerhauser best basis (MATLAB ``besttree``, ALGORITHM.md §3).
+    """Coifman–Wickerhauser best basis (MATLAB ``besttree``, docs/method.md §3).
 
     Bottom-up from depth ``level − 1`` to 0, a node stays split when the (best) costs of
     its two children add up to strictly less than its own cost, and that sum becomes its
@@ -312,7 +312,7 @@ def wp_denoise(
     threshold_value: float | np.ndarray | Sequence[float] | None = None,
     cost_param: float | None = None,
 ) -> WPDenoiseResult:
-    """Wavelet-packet denoising with Birgé–Massart thresholds (ALGORITHM.md §2–5).
+    """Wavelet-packet denoising with Birgé–Massart thresholds (docs/method.md §2–5).
 
     Decompose ``x`` as ``pywt.WaveletPacket(x, wavelet, "symmetric", maxlevel=L)``, choose
     the best basis, threshold every leaf but the approximation (the leftmost, all-"a"

@@ -106,7 +106,7 @@ def _document() -> dict[str, Any]:
         "address": ADDRESS,
         "title": "Compensation stream",
         "description": (
-            "Frame-by-frame compensation for one device (API.md, Compensation). The client "
+            "Frame-by-frame compensation for one device (docs/api.md, Compensation). The client "
             "sends `start`, the server answers `ready`; then every data frame (JSON "
             "`samples`, or binary when `start.format` is binary) is answered in order. The "
             "key goes in the `Authorization: Bearer` header of the upgrade request or, for "

@@ -1,7 +1,7 @@
 """The dashboard: `GET /dashboard` (the page), its static files, and two small read-only
 endpoints the page needs that the rest of the API does not offer.
 
-- `GET /dashboard` and `GET /dashboard/static/{path}`: open, no authentication (API.md: the
+- `GET /dashboard` and `GET /dashboard/static/{path}`: open, no authentication (docs/api.md: the
   dashboard's static files are open). Files come from `service/static/` only; a path that
   leaves that folder is a 404.
 - `GET /v1/whoami` (any valid key): the caller's key name, scopes and serial pattern, so the

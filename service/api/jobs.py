@@ -1,4 +1,4 @@
-"""Training jobs: `GET /v1/jobs/{id}` (API.md "Models")."""
+"""Training jobs: `GET /v1/jobs/{id}` (docs/api.md "Models")."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""`WS /v1/devices/{serial}/stream`: frame-by-frame compensation (API.md "Compensation").
+"""`WS /v1/devices/{serial}/stream`: frame-by-frame compensation (docs/api.md "Compensation").
 
 Protocol: the client's text `start` message → `ready`; then data frames, each answered in
 order: JSON `samples` → `compensated`, or binary (service.streaming.wire) → binary; `flush` answers

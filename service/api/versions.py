@@ -1,4 +1,4 @@
-"""Model versions: train (`POST …/models`), list, read, activate (API.md "Models")."""
+"""Model versions: train (`POST …/models`), list, read, activate (docs/api.md "Models")."""
 
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ from service.training.jobs import count_job, enqueue_training
 log = logging.getLogger(__name__)
 router = APIRouter(tags=["models"])
 
-#: ?wait=true never waits longer than this, whatever the settings say (API.md: up to 60 s).
+#: ?wait=true never waits longer than this, whatever the settings say (docs/api.md: up to 60 s).
 MAX_WAIT_S = 60.0
 
 

@@ -255,14 +255,14 @@ def document_problems(schema: dict[str, Any]) -> dict[str, Any]:
     schema["components"].setdefault("securitySchemes", {})["bearer"] = {
         "type": "http",
         "scheme": "bearer",
-        "description": "An API key: `Authorization: Bearer <token>` (API.md, Rules).",
+        "description": "An API key: `Authorization: Bearer <token>` (docs/api.md, Rules).",
     }
     for path, path_item in schema.get("paths", {}).items():
         for operation in path_item.values():
             if not isinstance(operation, dict) or "responses" not in operation:
                 continue
             responses = operation["responses"]
-            if path.startswith("/v1/"):  # every /v1 route needs a key (API.md, Rules)
+            if path.startswith("/v1/"):  # every /v1 route needs a key (docs/api.md, Rules)
                 operation.setdefault("security", [{"bearer": []}])
                 for status, description in _AUTH_RESPONSES.items():
                     responses.setdefault(status, {"description": description})

@@ -40,7 +40,7 @@ Limit = Annotated[
 
 #: A device serial number (also: a prefix of one, and the devices' cursor).
 SERIAL_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"
-#: Largest model version (API.md: versions are integers 1 … 2³¹−1).
+#: Largest model version (docs/api.md: versions are integers 1 … 2³¹−1).
 MAX_VERSION = 2**31 - 1
 #: A model version, in a body or a message.
 ModelVersion = Annotated[int, Field(ge=1, le=MAX_VERSION)]

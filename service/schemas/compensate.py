@@ -1,4 +1,4 @@
-"""Body and answer of `POST /v1/devices/{serial}/compensate` (API.md "Compensation")."""
+"""Body and answer of `POST /v1/devices/{serial}/compensate` (docs/api.md "Compensation")."""
 
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ class CompensateRequest(RunUpload):
     anchor_s: Annotated[float, Field(gt=0, le=MAX_SECONDS)] | None = Field(
         None,
         description="The body's first anchor_s seconds are static: they give the device's "
-        "turn-on offset (ALGORITHM.md §7).",
+        "turn-on offset (docs/method.md §7).",
     )
 
 

@@ -1,4 +1,4 @@
-"""Answers of the training-job endpoints (API.md "Models")."""
+"""Answers of the training-job endpoints (docs/api.md "Models")."""
 
 from __future__ import annotations
 

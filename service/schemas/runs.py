@@ -1,4 +1,4 @@
-"""Run upload body (exactly as API.md "Runs") and the run answers."""
+"""Run upload body (exactly as docs/api.md "Runs") and the run answers."""
 
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ Seconds = Annotated[float, Field(ge=-MAX_SECONDS, le=MAX_SECONDS, allow_inf_nan=
 Celsius = Annotated[float, Field(ge=MIN_TEMPERATURE_C, le=MAX_TEMPERATURE_C, allow_inf_nan=False)]
 Samples = Annotated[list[Reading], Field(min_length=1)]
 
-#: What the schema states beyond each field (API.md "Runs"): one time base, `sample_rate_hz`
+#: What the schema states beyond each field (docs/api.md "Runs"): one time base, `sample_rate_hz`
 #: (with `t0_s`) or `t_s`; `lsb_per_g` with unit lsb and only then. (That every axis, `t_s`
 #: and `temperature_c` have one value per sample, that `t_s` increases and that `reference`
 #: names axes of `axes`, JSON Schema cannot state: 422.)

@@ -1,4 +1,4 @@
-"""Messages of `WS /v1/devices/{serial}/stream` (API.md "Compensation"): the models the
+"""Messages of `WS /v1/devices/{serial}/stream` (docs/api.md "Compensation"): the models the
 AsyncAPI document (`/asyncapi.json`) is generated from, the binary frame layout and the
 close codes.
 

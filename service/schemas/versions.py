@@ -1,4 +1,4 @@
-"""Bodies and answers of the model-version endpoints (API.md "Models")."""
+"""Bodies and answers of the model-version endpoints (docs/api.md "Models")."""
 
 from __future__ import annotations
 
@@ -71,7 +71,7 @@ class TrainingParams(BaseModel):
         "auto",
         description=(
             "auto: per axis, the candidate that generalises best across the device's runs "
-            "(ALGORITHM.md §7); paper: a GRNN on `features`; cubic: the PX4-style cubic in "
+            "(docs/method.md §7); paper: a GRNN on `features`; cubic: the PX4-style cubic in "
             "temperature; offset: offset-only anchoring (needs anchor_s); identity: none. "
             "With anchor_s the named model is anchored."
         ),
@@ -99,7 +99,7 @@ class TrainingParams(BaseModel):
         json_schema_extra={"uniqueItems": True},
     )
     anchor_s: Annotated[float, Field(gt=0, le=MAX_SECONDS)] | None = Field(
-        None, description="Turn-on anchoring window W in seconds (ALGORITHM.md §7)."
+        None, description="Turn-on anchoring window W in seconds (docs/method.md §7)."
     )
 
     @model_validator(mode="after")
@@ -192,7 +192,7 @@ class ModelVersionOut(BaseModel):
     axes: list[str]
     training_runs: list[TrainingRunRef]
     validation_run_id: str | None
-    metrics: dict[str, Any] = Field(description="The evaluation of ALGORITHM.md §9.")
+    metrics: dict[str, Any] = Field(description="The evaluation of docs/method.md §9.")
     gate: dict[str, Any] | None = Field(
         None,
         description=(

@@ -9,7 +9,7 @@ from service.platform.errors import ProblemError
 from service.queries import versions as queries
 from service.serving.cache import LoadedModel, ModelCache
 
-#: Status of "the device has no active model version" (API.md is silent): 409 Conflict,
+#: Status of "the device has no active model version" (docs/api.md is silent): 409 Conflict,
 #: the device exists but is not in a state to compensate; 404 stays for unknown things.
 NO_MODEL_STATUS = 409
 

@@ -236,7 +236,7 @@ def load_input(session: Session, job_id: str) -> TrainingInput:
 
 
 def version_gate(metrics: dict[str, Any]) -> dict[str, Any]:
-    """The version's quality gate: it passes when every axis's does (ALGORITHM.md §7)."""
+    """The version's quality gate: it passes when every axis's does (docs/method.md §7)."""
     axes = {axis: entry["gate"] for axis, entry in metrics["axes"].items()}
     failed = [axis for axis, gate in axes.items() if not gate["passed"]]
     if failed:
@@ -249,7 +249,7 @@ def version_gate(metrics: dict[str, Any]) -> dict[str, Any]:
 def fit_and_evaluate(
     inp: TrainingInput, progress: Callable[[str, float], None] | None = None
 ) -> TrainingOutput:
-    """Choose, fit and evaluate (ALGORITHM.md §7, §9): one engine per axis serves both the
+    """Choose, fit and evaluate (docs/method.md §7, §9): one engine per axis serves both the
     fit and the nested evaluation, so every run is denoised and searched once."""
     model = DriftModel(**inp.params, axes=inp.axes)
     metrics = evaluate_fit(model, inp.runs, inp.validation, progress)

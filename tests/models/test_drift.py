@@ -208,7 +208,7 @@ def test_unit_factors():
 
 
 def test_single_run_with_auto_sigma_uses_blocked_folds_in_time():
-    # ALGORITHM.md §6: with one run, sigma="auto" validates on contiguous blocks in time.
+    # docs/method.md §6: with one run, sigma="auto" validates on contiguous blocks in time.
     run = simulate_runs(n_runs=1, seed=9, n_samples=1024)[0]
     model = DriftModel(method="paper").fit([run])
     assert model.selection_["x"]["scheme"] == "blocked-5"

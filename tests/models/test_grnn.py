@@ -1,4 +1,4 @@
-"""Tests of models.grnn (ALGORITHM.md §6)."""
+"""Tests of models.grnn (docs/method.md §6)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Simulated devices (ALGORITHM.md §10)."""
+"""Simulated devices (docs/method.md §10)."""
 
 import dataclasses
 

@@ -1,7 +1,7 @@
 """Bad input on the WebSocket: every malformed thing a device could send, over a real server.
 
 Each case opens its own stream on a real `drift serve`, sends its bad input and must get
-its error message and close code (API.md "Compensation" 5). A canary stream stays open on
+its error message and close code (docs/api.md "Compensation" 5). A canary stream stays open on
 the same server the whole time and must be answered after every case.
 """
 
