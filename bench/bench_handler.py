@@ -48,6 +48,8 @@ class _Socket:
                 model_cache=_Cache(),
                 streams=None,
                 metrics=make_metrics(),
+                rate_limiter=None,
+                session_factory=None,
             )
         )
         self.sent = 0

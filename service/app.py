@@ -19,6 +19,7 @@ from service.platform.ratelimit import RateLimiter
 from service.platform.settings import Settings, get_settings
 from service.serving import background as serving
 from service.training import worker
+from service.upload.body import UploadLimits
 
 logger = logging.getLogger("service.app")
 
@@ -43,6 +44,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         engine = make_engine(settings.database_url, settings.db_connect_timeout_s)
         app.state.engine = engine
         app.state.session_factory = make_session_factory(engine)
+        app.state.upload_limits = UploadLimits.for_settings(settings)
         await serving.start(app)
         worker.start(app)
         logger.info("app started (database %s)", engine.url.render_as_string(hide_password=True))

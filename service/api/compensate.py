@@ -5,13 +5,12 @@ from __future__ import annotations
 import logging
 import time
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter
 from fastapi.responses import JSONResponse
 
 from models.units import from_mg
+from service.api.deps import MetricsDep, ModelCacheDep, SessionDep, SettingsDep, StreamKey
 from service.api.params import Serial
-from service.platform.auth import StreamKey
-from service.platform.db import SessionDep
 from service.platform.errors import ProblemError
 from service.schemas.compensate import CompensateOut, CompensateRequest
 from service.serving.resolve import check_compatible, resolve_model
@@ -38,17 +37,18 @@ router = APIRouter(tags=["compensation"])
 def compensate(
     serial: Serial,
     body: CompensateRequest,
-    request: Request,
-    session: SessionDep,
     _key: StreamKey,
+    session: SessionDep,
+    settings: SettingsDep,
+    cache: ModelCacheDep,
+    metrics: MetricsDep,
 ):
     """x − ĝ(t[, T]) per axis, in the body's unit, with the active (or the named) version.
 
     With `anchor_s` the body's first seconds are static and give the device's own turn-on
     offset, exactly as a stream does; `denoise: batch` denoises the whole body.
     """
-    settings = request.app.state.settings
-    loaded, _active = resolve_model(session, request.app.state.model_cache, serial, body.version)
+    loaded, _active = resolve_model(session, cache, serial, body.version)
     canon = canonicalize(body, settings)
     axes = list(canon.axes_mg)
     check_compatible(loaded, axes, canon.temperature_c is not None)
@@ -64,9 +64,7 @@ def compensate(
     except ValueError as exc:
         raise ProblemError(422, "Validation failed", str(exc)) from exc
     elapsed = time.perf_counter() - started
-    metrics = getattr(request.app.state, "metrics", None)
-    if metrics is not None:
-        metrics.compensation.observe(elapsed)
+    metrics.compensation.observe(elapsed)
     log.debug(
         "compensated %d samples: serial=%s model_version=%d in %.1f ms",
         len(canon.t_s),

@@ -15,14 +15,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter
 from fastapi.responses import FileResponse, RedirectResponse
 from pydantic import BaseModel, Field
 
+from service.api.deps import CurrentKey, DeviceDep, ModelCacheDep, ReadKey, SessionDep
 from service.api.params import Serial, Version
-from service.platform.auth import SCOPES, CurrentKey, ReadKey
-from service.platform.db import SessionDep
-from service.platform.errors import ProblemError
+from service.platform.auth import SCOPES
+from service.platform.errors import ProblemError, version_not_found
 from service.queries import versions as version_queries
 
 router = APIRouter()
@@ -142,18 +142,20 @@ class SigmaCurves(BaseModel):
     summary="The GRNN σ search curve per axis of a model version (for plots)",
 )
 def sigma_curve(
-    serial: Serial, version: Version, request: Request, session: SessionDep, key: ReadKey
+    serial: Serial,
+    version: Version,
+    key: ReadKey,
+    device: DeviceDep,
+    session: SessionDep,
+    cache: ModelCacheDep,
 ) -> SigmaCurves:
     """CV error against σ per axis, as searched at training (from the stored artifact)."""
-    device = version_queries.device_by_serial(session, serial)
-    if device is None:
-        raise ProblemError(404, "Not Found", f"device {serial!r} does not exist")
     if version_queries.get_version(session, device.id, version) is None:
-        raise ProblemError(404, "Not Found", f"device {serial!r} has no model version {version}")
+        raise version_not_found(serial, version)
     session.commit()  # give the connection back before a possible artifact load
-    loaded = request.app.state.model_cache.get_sync(serial, version)
+    loaded = cache.get_sync(serial, version)
     if loaded is None:
-        raise ProblemError(404, "Not Found", f"device {serial!r} has no model version {version}")
+        raise version_not_found(serial, version)
     model = loaded.model
     axes = {}
     for axis in model.axes_:

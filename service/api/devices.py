@@ -6,11 +6,10 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query
 
+from service.api.deps import ReadKey, SessionDep
 from service.api.links import to_device
 from service.api.params import Serial
-from service.platform.auth import ReadKey
-from service.platform.db import SessionDep
-from service.platform.errors import ProblemError
+from service.platform.errors import device_not_found
 from service.queries import devices as q
 from service.schemas.common import DEFAULT_LIMIT, SERIAL_PATTERN, DeviceCursor, Limit, Page
 from service.schemas.devices import DeviceOut
@@ -68,5 +67,5 @@ def get_device(serial: Serial, session: SessionDep, key: ReadKey) -> DeviceOut:
     """The device `serial` (404 when it has never uploaded)."""
     summary = q.device_summary(session, serial)
     if summary is None:
-        raise ProblemError(404, "Not Found", f"no device {serial!r}")
+        raise device_not_found(serial)
     return DeviceOut.model_validate(summary, from_attributes=True)

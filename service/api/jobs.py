@@ -4,10 +4,9 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
+from service.api.deps import ReadKey, SessionDep, check_serial
 from service.api.links import to_version
 from service.api.params import JobId
-from service.platform.auth import ReadKey, check_serial
-from service.platform.db import SessionDep
 from service.platform.errors import ProblemError
 from service.queries import jobs as queries
 from service.queries import versions as version_queries

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from functools import lru_cache
 
-from fastapi import APIRouter, Request, Response
-from sqlalchemy import text
+from fastapi import APIRouter, Response
 
+from service.api.deps import EngineDep, MetricsDep
 from service.platform import db
 from service.platform.errors import ProblemError
 from service.platform.metrics import CONTENT_TYPE_LATEST
@@ -31,13 +31,10 @@ def healthz() -> dict[str, str]:
     summary="Readiness: database reachable and migrations current",
     responses={503: {"description": "not ready (problem+json)"}},
 )
-def readyz(request: Request) -> dict[str, str | None]:
+def readyz(engine: EngineDep) -> dict[str, str | None]:
     """200 when the database answers and is at the newest migration, else 503."""
-    engine = request.app.state.engine
     try:
-        with engine.connect() as connection:
-            connection.execute(text("SELECT 1"))
-        current = db.current_revision(engine)
+        current = db.current_revision(engine)  # a connection and a read: it answers
     except Exception as exc:  # any driver error means "not ready"
         raise ProblemError(503, "Not ready", f"database unreachable: {type(exc).__name__}") from exc
     head = _head()
@@ -60,6 +57,6 @@ def readyz(request: Request) -> dict[str, str | None]:
         }
     },
 )
-def metrics(request: Request) -> Response:
+def metrics(metrics: MetricsDep) -> Response:
     """The Prometheus text format of this process's metrics."""
-    return Response(request.app.state.metrics.render(), media_type=CONTENT_TYPE_LATEST)
+    return Response(metrics.render(), media_type=CONTENT_TYPE_LATEST)

@@ -9,10 +9,18 @@ import numpy as np
 from fastapi import APIRouter, Query, Request, Response
 
 from models.units import to_mg
+from service.api.deps import (
+    AdminKey,
+    DeviceDep,
+    MetricsDep,
+    ReadKey,
+    RunsWriteKey,
+    SessionDep,
+    SettingsDep,
+    UploadLimitsDep,
+)
 from service.api.links import SERIAL, link, to_device
 from service.api.params import RunId, Serial
-from service.platform.auth import AdminKey, ReadKey, RunsWriteKey
-from service.platform.db import SessionDep
 from service.platform.errors import ProblemError
 from service.queries import runs as q
 from service.schemas.common import (
@@ -25,7 +33,7 @@ from service.schemas.common import (
 )
 from service.schemas.runs import LSB_PER_G, Reading, RunOut, RunUpload, SamplesOut, Unit
 from service.upload import ingest
-from service.upload.body import read_json_upload, store_limiter, upload_limiter
+from service.upload.body import read_json_upload
 from service.upload.run_data import decode_run_data
 
 router = APIRouter(tags=["runs"])
@@ -106,8 +114,11 @@ async def upload_run(
     serial: Serial,
     request: Request,
     response: Response,
-    session: SessionDep,
     key: RunsWriteKey,
+    session: SessionDep,
+    settings: SettingsDep,
+    metrics: MetricsDep,
+    limits: UploadLimitsDep,
     unit: Annotated[Unit, Query(description="CSV only: unit of the values")] = "mg",
     lsb_per_g: Annotated[
         float | None,
@@ -135,9 +146,8 @@ async def upload_run(
             "Unsupported Media Type",
             f"Content-Type must be application/json or text/csv, not {media_type or 'none'!r}",
         )
-    settings = request.app.state.settings
     refs = {"x": reference_x, "y": reference_y, "z": reference_z}
-    async with upload_limiter(request.app):
+    async with limits.reading:
         if media_type == "text/csv":
             raw = await request.body()
 
@@ -158,11 +168,10 @@ async def upload_run(
             return q.store_run(session, serial, run), run.n_samples
 
         (record, created), n_samples = await anyio.to_thread.run_sync(
-            parse_and_store, limiter=store_limiter(request.app)
+            parse_and_store, limiter=limits.storing
         )
     response.headers["Location"] = f"/v1/devices/{serial}/runs/{record.id}"
     if created:
-        metrics = request.app.state.metrics
         metrics.runs_ingested.inc()
         metrics.samples_ingested.inc(n_samples)
     else:
@@ -178,15 +187,13 @@ async def upload_run(
 )
 def list_runs(
     serial: Serial,
-    session: SessionDep,
     key: ReadKey,
+    device: DeviceDep,
+    session: SessionDep,
     limit: Limit = DEFAULT_LIMIT,
     cursor: RunCursor = None,
 ) -> Page[RunOut]:
     """Runs of a device, oldest first (metadata only)."""
-    device = q.device_or_none(session, serial)
-    if device is None:
-        raise ProblemError(404, "Not Found", f"no device {serial!r}")
     items, last = q.list_runs(session, device, limit=limit, after=parse_run_cursor(cursor))
     return Page[RunOut](
         items=[run_out(r, serial) for r in items],

@@ -31,10 +31,19 @@ from pydantic import ValidationError
 from starlette.websockets import WebSocketDisconnect, WebSocketState
 
 from service.api.asyncapi import asyncapi_document
-from service.platform.auth import SERIAL_RE, Principal, authenticate, bearer_token
+from service.api.deps import (
+    metrics_of,
+    model_cache_of,
+    rate_limiter_of,
+    session_factory_of,
+    settings_of,
+    streams_of,
+)
+from service.platform.auth import SERIAL_RE, Principal, bearer_token
 from service.platform.db import session_scope
 from service.platform.errors import ProblemError, is_outage
 from service.platform.ratelimit import limit_key
+from service.queries.keys import authenticate
 from service.schemas.stream import CloseCode, ErrorMessage, ReadyMessage, StartMessage
 from service.serving.cache import LoadedModel
 from service.serving.resolve import resolve_model
@@ -57,11 +66,12 @@ class _Connection:
     def __init__(self, websocket: WebSocket, serial: str) -> None:
         self.ws = websocket
         self.serial = serial
-        self.app = websocket.app
-        self.settings = self.app.state.settings
-        self.cache = self.app.state.model_cache
-        self.registry: StreamRegistry = self.app.state.streams
-        self.metrics = getattr(self.app.state, "metrics", None)
+        self.settings = settings_of(websocket)
+        self.cache = model_cache_of(websocket)
+        self.registry: StreamRegistry = streams_of(websocket)
+        self.limiter = rate_limiter_of(websocket)
+        self.session_factory = session_factory_of(websocket)
+        self.metrics = metrics_of(websocket)
         self.max_frame = int(self.settings.max_ws_frame_bytes)
         self.key_name: str | None = None
         self.key_id: int | None = None
@@ -218,7 +228,7 @@ class _Connection:
         if not SERIAL_RE.fullmatch(self.serial):
             raise Close(CloseCode.POLICY, 404, "invalid serial number")
         admin = self.settings.admin_token
-        with session_scope(self.app.state.session_factory) as session:
+        with session_scope(self.session_factory) as session:
             principal = authenticate(
                 session, token, admin.get_secret_value() if admin is not None else None
             )
@@ -245,13 +255,12 @@ class _Connection:
     def _check_rate(self, principal: Principal) -> None:
         """Close 1013 with 429 when the key used up its rate limit: a start takes a token
         from the key's bucket, the one its HTTP requests take from (service.platform.ratelimit)."""
-        limiter = getattr(self.app.state, "rate_limiter", None)
-        retry_after_s = None if limiter is None else limiter.refuse(principal)
+        retry_after_s = self.limiter.refuse(principal)
         if retry_after_s is not None:
             raise Close(
                 CloseCode.OVERLOADED,
                 429,
-                f"{limiter.detail()} (a stream start is one); retry after {retry_after_s} s",
+                f"{self.limiter.detail()} (a stream start is one); retry after {retry_after_s} s",
                 retry_after_s=retry_after_s,
             )
 

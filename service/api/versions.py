@@ -6,15 +6,26 @@ import logging
 import time
 from typing import Annotated
 
-from fastapi import APIRouter, Body, Query, Request, Response
+from fastapi import APIRouter, Body, Query
 from fastapi.responses import JSONResponse
 
+from service.api.deps import (
+    DeviceDep,
+    JobWaitersDep,
+    MetricsDep,
+    ModelCacheDep,
+    ModelsWriteKey,
+    ReadKey,
+    SessionDep,
+    SessionFactoryDep,
+    SettingsDep,
+)
 from service.api.links import SERIAL, link, to_version
 from service.api.params import Serial, Version
-from service.platform.auth import ModelsWriteKey, ReadKey
-from service.platform.db import SessionDep, session_scope
-from service.platform.errors import ProblemError
-from service.platform.tables import Device, Job, ModelVersion
+from service.platform.db import session_scope
+from service.platform.errors import ProblemError, device_not_found, version_not_found
+from service.platform.tables import Job, ModelVersion
+from service.queries import devices as device_queries
 from service.queries import jobs as job_queries
 from service.queries import versions as queries
 from service.schemas.common import MAX_VERSION, Limit, VersionCursor
@@ -23,6 +34,7 @@ from service.schemas.versions import ModelVersionOut, ModelVersionPage, Training
 from service.serving.notify import Activation, publish
 from service.training.fit import check_request
 from service.training.jobs import count_job, enqueue_training
+from service.training.waiters import JobWaiters
 
 log = logging.getLogger(__name__)
 router = APIRouter(tags=["models"])
@@ -56,31 +68,27 @@ def version_out(mv: ModelVersion, serial: str, active_version: int | None) -> Mo
     )
 
 
-def get_device(session, serial: str) -> Device:
-    """The device `serial`, or a 404 problem."""
-    device = queries.device_by_serial(session, serial)
-    if device is None:
-        raise ProblemError(404, "Not Found", f"device {serial!r} does not exist")
-    return device
-
-
 def _job_ref(job: Job) -> JobRef:
     return JobRef(id=job.id, status=job.status, url=job_url(job.id), error=job.error)
 
 
-def _wait_for(request: Request, job_id: str, timeout_s: float) -> Job:
-    """Poll the job (fresh sessions) until it is finished or `timeout_s` has passed."""
+#: A waiting request reads its job again this often, in case no notice reaches this
+#: process (a job claimed by another process on SQLite).
+RECHECK_S = 1.0
+
+
+def _wait_for(factory, waiters: JobWaiters, job_id: str, timeout_s: float) -> Job:
+    """The job once it has finished, or as it is after `timeout_s`: woken by its worker
+    (or its notice, `service.training.waiters`), not by polling."""
     deadline = time.monotonic() + timeout_s
-    factory = request.app.state.session_factory
-    delay = 0.05
-    while True:
-        with session_scope(factory) as session:
-            found = job_queries.get_job(session, job_id)
-        job = found[0]
-        if job.status in ("succeeded", "failed") or time.monotonic() >= deadline:
-            return job
-        time.sleep(min(delay, max(0.0, deadline - time.monotonic())))
-        delay = min(delay * 1.5, 0.5)
+    with waiters.watching(job_id) as finished:
+        while True:
+            with session_scope(factory) as session:
+                job = job_queries.get_job(session, job_id)[0]
+            left = deadline - time.monotonic()
+            if job.status in ("succeeded", "failed") or left <= 0:
+                return job
+            finished.wait(min(left, RECHECK_S))
 
 
 @router.post(
@@ -108,9 +116,13 @@ def _wait_for(request: Request, job_id: str, timeout_s: float) -> Job:
 )
 def train(
     serial: Serial,
-    request: Request,
-    session: SessionDep,
     _key: ModelsWriteKey,
+    device: DeviceDep,
+    session: SessionDep,
+    settings: SettingsDep,
+    factory: SessionFactoryDep,
+    waiters: JobWaitersDep,
+    metrics: MetricsDep,
     body: Annotated[TrainingRequest | None, Body()] = None,
     wait: Annotated[
         bool, Query(description="Wait (up to 60 s) and answer 201 with the version.")
@@ -122,21 +134,20 @@ def train(
     in time (a failed job is answered 202 with status `failed` and its `error`).
     """
     body = body or TrainingRequest()
-    device = get_device(session, serial)
     check_request(session, device, body)
     job, created = enqueue_training(session, device, body)
     job_id = job.id
     session.commit()
     if created:
-        count_job(getattr(request.app.state, "metrics", None), "queued")
+        count_job(metrics, "queued")
     else:
         log.info("training request joined job %s: serial=%s", job_id, serial)
     if wait:
-        timeout = min(float(request.app.state.settings.wait_timeout_s), MAX_WAIT_S)
-        job = _wait_for(request, job_id, timeout)
+        timeout = min(float(settings.wait_timeout_s), MAX_WAIT_S)
+        job = _wait_for(factory, waiters, job_id, timeout)
         if job.status == "succeeded" and job.model_version is not None:
-            with session_scope(request.app.state.session_factory) as s:
-                dev = queries.device_by_serial(s, serial)
+            with session_scope(factory) as s:
+                dev = device_queries.get_device(s, serial)
                 mv = queries.get_version(s, dev.id, job.model_version)
                 out = version_out(mv, serial, dev.active_version)
             return JSONResponse(
@@ -159,13 +170,13 @@ def train(
 )
 def list_models(
     serial: Serial,
-    session: SessionDep,
     _key: ReadKey,
+    device: DeviceDep,
+    session: SessionDep,
     limit: Limit = 50,
     cursor: VersionCursor = None,
 ) -> ModelVersionPage:
     """Versions of a device (the artifact is never loaded for a list)."""
-    device = get_device(session, serial)
     # (a cursor past the largest version a database holds names the start of the list)
     before = int(cursor) if cursor is not None and int(cursor) <= MAX_VERSION else None
     rows = queries.list_versions(session, device.id, limit=limit + 1, before=before)
@@ -190,13 +201,12 @@ def list_models(
     },
 )
 def get_model(
-    serial: Serial, version: Version, session: SessionDep, _key: ReadKey
+    serial: Serial, version: Version, _key: ReadKey, device: DeviceDep, session: SessionDep
 ) -> ModelVersionOut:
     """A model version with its params, lineage and evaluation."""
-    device = get_device(session, serial)
     mv = queries.get_version(session, device.id, version)
     if mv is None:
-        raise ProblemError(404, "Not Found", f"device {serial!r} has no model version {version}")
+        raise version_not_found(serial, version)
     return version_out(mv, serial, device.active_version)
 
 
@@ -209,22 +219,21 @@ def get_model(
 def activate(
     serial: Serial,
     version: Version,
-    request: Request,
-    response: Response,
-    session: SessionDep,
     _key: ModelsWriteKey,
+    session: SessionDep,
+    cache: ModelCacheDep,
     force: Annotated[
         bool, Query(description="Activate a version the quality gate held back.")
     ] = False,
 ) -> ModelVersionOut:
     """Activate `version`; open streams switch to it at their next frame. A version the
     quality gate held back (worse than raw on its own leave-one-run-out) needs `force`."""
-    device = queries.device_by_serial(session, serial, for_update=True)
+    device = device_queries.get_device(session, serial, for_update=True)
     if device is None:
-        raise ProblemError(404, "Not Found", f"device {serial!r} does not exist")
+        raise device_not_found(serial)
     mv = queries.get_version(session, device.id, version)
     if mv is None:
-        raise ProblemError(404, "Not Found", f"device {serial!r} has no model version {version}")
+        raise version_not_found(serial, version)
     if mv.gate is not None and not mv.gate.get("passed", True) and not force:
         raise ProblemError(
             409,
@@ -235,8 +244,6 @@ def activate(
     device.active_version = version
     publish(session, Activation(serial, version))  # to every replica, on commit
     session.commit()
-    cache = getattr(request.app.state, "model_cache", None)
-    if cache is not None:
-        cache.note_activation(serial, version)
+    cache.note_activation(serial, version)
     log.info("activated: serial=%s model_version=%d forced=%s", serial, version, force)
     return version_out(mv, serial, version)

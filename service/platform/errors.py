@@ -127,6 +127,16 @@ def validation_problem(
     )
 
 
+def device_not_found(serial: str) -> ProblemError:
+    """The one 404 of a device that does not exist (never uploaded a run)."""
+    return ProblemError(404, "Not Found", f"device {serial!r} does not exist")
+
+
+def version_not_found(serial: str, version: int) -> ProblemError:
+    """The one 404 of a model version that does not exist."""
+    return ProblemError(404, "Not Found", f"device {serial!r} has no model version {version}")
+
+
 async def _problem_error(_request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, ProblemError)
     return problem_response(

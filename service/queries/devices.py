@@ -10,6 +10,7 @@ from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session
 
+from service.platform.db import is_postgres
 from service.platform.tables import Device, ModelVersion, RunRecord, utcnow
 
 
@@ -25,9 +26,20 @@ class DeviceSummary:
     n_models: int
 
 
-def get_device(session: Session, serial: str) -> Device | None:
-    """The device with `serial`, or None."""
-    return session.scalar(select(Device).where(Device.serial == serial))
+def get_device(session: Session, serial: str, *, for_update: bool = False) -> Device | None:
+    """The device with `serial`, or None; `for_update` locks its row (PostgreSQL)."""
+    stmt = select(Device).where(Device.serial == serial)
+    if for_update and is_postgres(session.get_bind()):
+        stmt = stmt.with_for_update()
+    return session.scalar(stmt)
+
+
+def device_by_id(session: Session, device_id: int, *, for_update: bool = False) -> Device:
+    """The device `device_id` (it exists); `for_update` locks its row (PostgreSQL)."""
+    stmt = select(Device).where(Device.id == device_id)
+    if for_update and is_postgres(session.get_bind()):
+        stmt = stmt.with_for_update()
+    return session.scalars(stmt).one()
 
 
 def get_or_create_device(session: Session, serial: str) -> Device:

@@ -8,6 +8,7 @@ from sqlalchemy import and_, or_, select, update
 from sqlalchemy.orm import Session
 
 from service.platform.tables import Device, Job
+from service.serving.notify import JobFinished, publish
 
 ACTIVE_STATUSES = ("queued", "running")
 
@@ -57,7 +58,10 @@ def take(session: Session, job_id: str, now: datetime, worker_id: str, lease_unt
         )
         .execution_options(synchronize_session=False)
     )
-    return result.rowcount == 1
+    if result.rowcount != 1:
+        return False
+    publish(session, JobFinished(job_id))  # wakes ?wait=true requests, on commit
+    return True
 
 
 def _update_held(session: Session, job_id: str, worker_id: str, **values) -> bool:

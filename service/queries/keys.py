@@ -1,4 +1,4 @@
-"""API key queries: create (returns the token once), list, revoke."""
+"""API key queries: who a token is, create (returns the token once), list, revoke."""
 
 from __future__ import annotations
 
@@ -6,13 +6,34 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from service.platform.auth import (
+    Principal,
+    admin_principal,
     generate_token,
     hash_token,
+    is_admin_token,
     validate_scopes,
     validate_serial_pattern,
 )
 from service.platform.tables import ApiKey, utcnow
 from service.serving.notify import Revocation, publish
+
+
+def authenticate(session: Session, token: str, admin_token: str | None = None) -> Principal | None:
+    """The principal of `token`, or None when unknown or revoked; `admin_token`
+    (DRIFT_ADMIN_TOKEN) gives every scope."""
+    if not token:
+        return None
+    if is_admin_token(token, admin_token):
+        return admin_principal()
+    key = session.scalar(select(ApiKey).where(ApiKey.token_hash == hash_token(token)))
+    if key is None or key.revoked_at is not None:
+        return None
+    return Principal(
+        key_id=key.id,
+        name=key.name,
+        scopes=frozenset(key.scopes),
+        serial_pattern=key.serial_pattern,
+    )
 
 
 def create_key(
@@ -48,3 +69,9 @@ def revoke_key(session: Session, key_id: int) -> ApiKey | None:
         key.revoked_at = utcnow()
         publish(session, Revocation(key_id))  # open streams on every replica end, on commit
     return key
+
+
+def revoked_keys(session: Session, key_ids: list[int]) -> set[int]:
+    """The ids among `key_ids` of keys that are revoked."""
+    stmt = select(ApiKey.id).where(ApiKey.id.in_(key_ids), ApiKey.revoked_at.is_not(None))
+    return set(session.scalars(stmt))

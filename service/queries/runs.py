@@ -9,7 +9,7 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from service.platform.tables import Device, RunData, RunRecord, utcnow
-from service.queries.devices import get_device, get_or_create_device
+from service.queries.devices import get_or_create_device
 from service.upload.run_data import ENCODING, CanonicalRun, encode_run_data
 
 
@@ -114,6 +114,20 @@ def delete_run(session: Session, record: RunRecord) -> None:
     session.commit()
 
 
-def device_or_none(session: Session, serial: str) -> Device | None:
-    """The device `serial` (re-exported for the runs router)."""
-    return get_device(session, serial)
+def run_summaries(session: Session, device_id: int):
+    """(id, axes, has_temperature, n_samples) of every run of a device, without samples."""
+    return session.execute(
+        select(RunRecord.id, RunRecord.axes, RunRecord.has_temperature, RunRecord.n_samples).where(
+            RunRecord.device_id == device_id
+        )
+    )
+
+
+def runs_with_data(session: Session, ids: list[str]) -> list[tuple[RunRecord, RunData]]:
+    """The runs `ids` with their samples."""
+    rows = session.execute(
+        select(RunRecord, RunData)
+        .join(RunData, RunData.run_id == RunRecord.id)
+        .where(RunRecord.id.in_(ids))
+    )
+    return [(record, data) for record, data in rows]

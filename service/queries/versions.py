@@ -5,16 +5,16 @@ from __future__ import annotations
 from sqlalchemy import select
 from sqlalchemy.orm import Session, defer
 
-from service.platform.db import is_postgres
 from service.platform.tables import Device, ModelVersion
 
 
-def device_by_serial(session: Session, serial: str, *, for_update: bool = False) -> Device | None:
-    """The device with `serial`, or None; `for_update` locks its row (PostgreSQL)."""
-    stmt = select(Device).where(Device.serial == serial)
-    if for_update and is_postgres(session.get_bind()):
-        stmt = stmt.with_for_update()
-    return session.scalars(stmt).first()
+def add_version(session: Session, device: Device, **columns) -> int:
+    """Insert the device's next model version (its row locked by the caller) with
+    `columns`; returns its number (1, 2, … per device, never reused)."""
+    version = int(device.next_version)
+    device.next_version = version + 1
+    session.add(ModelVersion(device_id=device.id, version=version, status="ready", **columns))
+    return version
 
 
 def list_versions(

@@ -1,6 +1,6 @@
 """A serving process's background tasks: the model cache's activation poller and, on
-PostgreSQL, its change listener (`service.serving.listener`); and the registry of its open
-streams."""
+PostgreSQL, its change listener (`service.serving.listener`); the registry of its open
+streams and the requests waiting for training jobs."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from service.platform.db import is_postgres
 from service.serving.cache import ModelCache
 from service.serving.listener import ChangeListener, connect_params
 from service.streaming.registry import StreamRegistry
+from service.training.waiters import JobWaiters
 
 log = logging.getLogger(__name__)
 
@@ -28,11 +29,14 @@ async def start(app: FastAPI) -> None:
     )
     app.state.model_cache = cache
     app.state.streams = StreamRegistry()
+    app.state.job_waiters = JobWaiters()
     await cache.start()
     app.state.change_listener = None
     if settings.activation_listen and is_postgres(app.state.engine):
         listener = ChangeListener(
-            cache, connect_params(app.state.engine, settings.db_connect_timeout_s)
+            cache,
+            connect_params(app.state.engine, settings.db_connect_timeout_s),
+            app.state.job_waiters,
         )
         await listener.start()
         app.state.change_listener = listener

@@ -34,6 +34,7 @@ import anyio
 
 from models.drift import DriftModel
 from service.platform.db import SessionFactory, session_scope
+from service.queries import keys as key_queries
 from service.queries import versions as queries
 
 log = logging.getLogger(__name__)
@@ -66,16 +67,6 @@ class LoadedModel:
     @property
     def uses_temperature(self) -> bool:
         return bool(self.model.has_temperature_)
-
-
-def _revoked_keys(session, key_ids: list[int]) -> set[int]:
-    """The ids among `key_ids` of keys that are revoked."""
-    from sqlalchemy import select
-
-    from service.platform.tables import ApiKey
-
-    stmt = select(ApiKey.id).where(ApiKey.id.in_(key_ids), ApiKey.revoked_at.is_not(None))
-    return set(session.scalars(stmt))
 
 
 class ModelCache:
@@ -256,7 +247,7 @@ class ModelCache:
             return
         with session_scope(self.factory) as session:
             found = queries.active_versions(session, serials) if serials else {}
-            revoked = _revoked_keys(session, keys) if keys else set()
+            revoked = key_queries.revoked_keys(session, keys) if keys else set()
         self.refreshes += 1
         if revoked:
             with self._lock:

@@ -23,7 +23,8 @@ import psycopg
 from sqlalchemy import Engine
 
 from service.serving.cache import ModelCache, cancel_task
-from service.serving.notify import CHANNEL, Activation, Revocation, decode
+from service.serving.notify import CHANNEL, Activation, JobFinished, Revocation, decode
+from service.training.waiters import JobWaiters
 
 log = logging.getLogger(__name__)
 
@@ -49,11 +50,15 @@ def connect_params(engine: Engine, connect_timeout_s: float) -> dict[str, Any]:
 
 
 class ChangeListener:
-    """LISTEN for activations and revocations and note them in `cache`."""
+    """LISTEN for activations and revocations and note them in `cache`; wake the requests
+    waiting for a finished job (`jobs`)."""
 
-    def __init__(self, cache: ModelCache, params: dict[str, Any]) -> None:
+    def __init__(
+        self, cache: ModelCache, params: dict[str, Any], jobs: JobWaiters | None = None
+    ) -> None:
         self.cache = cache
         self.params = params
+        self.jobs = jobs
         self.connections = 0  # successful (re)connections (for tests and logs)
         self.notices = 0  # notices received
         self.backend_pid: int | None = None  # the listening backend (tests terminate it)
@@ -124,5 +129,8 @@ class ChangeListener:
             self.cache.note_activation(change.serial, change.version)
         elif isinstance(change, Revocation):
             self.cache.note_revocation(change.key_id)
+        elif isinstance(change, JobFinished):
+            if self.jobs is not None:
+                self.jobs.finished(change.job_id)
         else:
             log.warning("change notice ignored (unknown payload): %.200s", payload)

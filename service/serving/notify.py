@@ -1,14 +1,16 @@
 """Change notices pushed by PostgreSQL: the one channel, the payload codec, and `publish`.
 
-A transaction that activates a model version or revokes a key also sends a notice on
+A transaction that activates a model version, revokes a key or finishes a training job also
+sends a notice on
 `CHANNEL` (`pg_notify`); PostgreSQL delivers it to every listening process when, and only
 when, that transaction commits, in commit order. Each API process listens
 (`service.serving.listener`) and updates its model cache as notices arrive, so an activation or a
 revocation reaches open streams on every replica without waiting for a poll.
 
 The payload is a small JSON object: `{"serial": ..., "version": ...}` for an activation,
-`{"key_id": ...}` for a revocation. `encode` and `decode` are its only writer and reader.
-On SQLite `publish` does nothing: there, the cache's poll is the only way.
+`{"key_id": ...}` for a revocation, `{"job_id": ...}` for a finished job (it wakes the
+requests that wait for it, `service.training.waiters`). `encode` and `decode` are its only
+writer and reader. On SQLite `publish` does nothing: there, the cache's poll is the only way.
 """
 
 from __future__ import annotations
@@ -43,15 +45,24 @@ class Revocation:
     key_id: int
 
 
-Change = Activation | Revocation
+@dataclass(frozen=True)
+class JobFinished:
+    """The training job `job_id` succeeded or failed."""
+
+    job_id: str
+
+
+Change = Activation | Revocation | JobFinished
 
 
 def encode(change: Change) -> str:
     """The notice payload of a change (compact JSON; PostgreSQL allows up to 8000 bytes)."""
     if isinstance(change, Activation):
         body: dict = {"serial": change.serial, "version": int(change.version)}
-    else:
+    elif isinstance(change, Revocation):
         body = {"key_id": int(change.key_id)}
+    else:
+        body = {"job_id": change.job_id}
     return json.dumps(body, separators=(",", ":"))
 
 
@@ -69,6 +80,9 @@ def decode(payload: str) -> Change | None:
         return Activation(serial, version)
     if _is_int(key_id):
         return Revocation(key_id)
+    job_id = body.get("job_id")
+    if isinstance(job_id, str):
+        return JobFinished(job_id)
     return None
 
 

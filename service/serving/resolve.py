@@ -5,8 +5,8 @@ from __future__ import annotations
 
 from sqlalchemy.orm import Session
 
-from service.platform.errors import ProblemError
-from service.queries import versions as queries
+from service.platform.errors import ProblemError, device_not_found, version_not_found
+from service.queries.devices import get_device
 from service.serving.cache import LoadedModel, ModelCache
 
 #: Status of "the device has no active model version" (docs/api.md is silent): 409 Conflict,
@@ -21,9 +21,9 @@ def resolve_model(
 
     `version` None means the active version. Blocking (loads the artifact on a cache miss).
     """
-    device = queries.device_by_serial(session, serial)
+    device = get_device(session, serial)
     if device is None:
-        raise ProblemError(404, "Not Found", f"device {serial!r} does not exist")
+        raise device_not_found(serial)
     active = device.active_version
     wanted = version if version is not None else active
     if wanted is None:
@@ -33,7 +33,7 @@ def resolve_model(
     session.commit()  # nothing else is read: give the connection back before loading
     loaded = cache.get_sync(serial, wanted)
     if loaded is None:
-        raise ProblemError(404, "Not Found", f"device {serial!r} has no model version {wanted}")
+        raise version_not_found(serial, wanted)
     return loaded, active
 
 

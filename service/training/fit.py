@@ -24,15 +24,17 @@ import numpy as np
 import pywt
 import scipy
 import sklearn
-from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
 from models.drift import DriftModel, Run
 from models.evaluation import fit_and_evaluate as evaluate_fit
 from service.platform.db import session_scope
 from service.platform.errors import ProblemError
-from service.platform.tables import Device, Job, ModelVersion, RunData, RunRecord
+from service.platform.tables import Device
+from service.queries import devices as device_queries
 from service.queries import jobs as job_queries
+from service.queries import runs as run_queries
+from service.queries import versions as version_queries
 from service.schemas.versions import DEFAULT_PARAMS, TrainingRequest
 from service.serving.notify import Activation, publish
 from service.upload.run_data import to_engine_run
@@ -76,11 +78,7 @@ class _RunInfo:
 
 
 def _device_runs(session: Session, device_id: int) -> dict[str, _RunInfo]:
-    rows = session.execute(
-        select(RunRecord.id, RunRecord.axes, RunRecord.has_temperature, RunRecord.n_samples).where(
-            RunRecord.device_id == device_id
-        )
-    )
+    rows = run_queries.run_summaries(session, device_id)
     return {r.id: _RunInfo(r.id, list(r.axes), bool(r.has_temperature), r.n_samples) for r in rows}
 
 
@@ -201,20 +199,17 @@ class TrainingOutput:
 
 
 def _load_runs(session: Session, ids: list[str]) -> dict[str, tuple[Run, str]]:
-    rows = session.execute(
-        select(RunRecord, RunData)
-        .join(RunData, RunData.run_id == RunRecord.id)
-        .where(RunRecord.id.in_(ids))
-    )
+    rows = run_queries.runs_with_data(session, ids)
     return {rec.id: (to_engine_run(rec, data), rec.sha256) for rec, data in rows}
 
 
 def load_input(session: Session, job_id: str) -> TrainingInput:
     """Read the job's request and its runs (validated again: data may have changed)."""
-    job = session.get(Job, job_id)
-    if job is None:
+    found = job_queries.get_job(session, job_id)
+    if found is None:
         raise LookupError(f"job {job_id} does not exist")
-    device = session.get(Device, job.device_id)
+    job = found[0]
+    device = device_queries.device_by_id(session, job.device_id)
     request = TrainingRequest.model_validate(job.request)
     try:
         train_ids, validation_id, axes = resolve_plan(session, device, request)
@@ -275,29 +270,22 @@ def persist(session: Session, inp: TrainingInput, out: TrainingOutput, worker_id
 
     Raises LeaseLost (the caller rolls back) when the job is no longer this worker's.
     """
-    device = session.scalars(
-        select(Device).where(Device.id == inp.device_id).with_for_update()
-    ).one()
-    version = int(device.next_version)
-    device.next_version = version + 1
+    device = device_queries.device_by_id(session, inp.device_id, for_update=True)
     now = datetime.now(UTC)
-    session.add(
-        ModelVersion(
-            device_id=device.id,
-            version=version,
-            status="ready",
-            params=out.params,
-            axes=out.axes,
-            training_runs=inp.run_refs,
-            validation_run_id=inp.validation_run_id,
-            metrics=out.metrics,
-            artifact=out.artifact,
-            artifact_sha256=out.artifact_sha256,
-            library_versions=out.library_versions,
-            job_id=inp.job_id,
-            created_at=now,
-            gate=out.gate,
-        )
+    version = version_queries.add_version(
+        session,
+        device,
+        params=out.params,
+        axes=out.axes,
+        training_runs=inp.run_refs,
+        validation_run_id=inp.validation_run_id,
+        metrics=out.metrics,
+        artifact=out.artifact,
+        artifact_sha256=out.artifact_sha256,
+        library_versions=out.library_versions,
+        job_id=inp.job_id,
+        created_at=now,
+        gate=out.gate,
     )
     if inp.activate and out.gate["passed"]:
         device.active_version = version

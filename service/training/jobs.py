@@ -20,6 +20,7 @@ import os
 import socket
 import threading
 import uuid
+from collections.abc import Callable
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
@@ -204,8 +205,10 @@ def run_worker(
     session_factory: sessionmaker | None = None,
     worker_id: str | None = None,
     metrics: Any = None,
+    on_finished: Callable[[str], None] | None = None,
 ) -> None:
-    """Claim and train jobs until `stop_event` is set (polls every settings.worker_poll_s)."""
+    """Claim and train jobs until `stop_event` is set (polls every settings.worker_poll_s).
+    `on_finished(job_id)` is told of every job this worker finishes."""
     engine = None
     if session_factory is None:
         from service.platform.db import make_engine, make_session_factory
@@ -221,6 +224,8 @@ def run_worker(
             except Exception:
                 log.exception("worker %s: claiming a job failed", worker_id)
                 done = None
+            if done is not None and on_finished is not None:
+                on_finished(done)
             if done is None:
                 stop_event.wait(settings.worker_poll_s)
     finally:

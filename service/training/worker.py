@@ -35,6 +35,7 @@ def start(app: FastAPI) -> None:
         kwargs={
             "session_factory": app.state.session_factory,
             "metrics": getattr(app.state, "metrics", None),
+            "on_finished": app.state.job_waiters.finished,
         },
         name="drift-worker",
         daemon=True,

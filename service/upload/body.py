@@ -9,11 +9,11 @@ so an upload holds its arrays, a batch and that buffer, never its whole body.
 After parsing, an upload's canonical form, its encoding and its insert take transient
 copies of its samples (mg values, the npz, the driver's buffer): a few times its arrays.
 They are CPU-bound, so running more of them at once than there are cores gains nothing
-but memory; `store_limiter` bounds them per process.
+but memory; `UploadLimits.storing` bounds them per process.
 
 Parsed arrays are the floor of an upload's memory (8 bytes a number, 4 MB for a
 100,000-sample run with t_s, three axes and temperature), so fifty at once still took
-620 MB: `upload_limiter` lets `settings.max_concurrent_uploads` uploads read their bodies
+620 MB: `UploadLimits.reading` lets `settings.max_concurrent_uploads` uploads read their bodies
 at once; the others wait before reading a byte, holding no more than their sockets'
 buffers. A client that sends its body slowly holds its slot meanwhile (a buffering proxy
 in front, as most are by default, hands the service whole bodies).
@@ -22,10 +22,12 @@ in front, as most are by default, hands the service whole bodies).
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 
 import anyio
-from fastapi import FastAPI, Request
+from fastapi import Request
 
+from service.platform.settings import Settings
 from service.upload.json_parser import UploadJsonParser
 
 #: Bytes of body parsed per thread hop: large enough that the hop (~0.1 ms) is noise next
@@ -50,22 +52,19 @@ async def read_json_upload(request: Request) -> UploadJsonParser:
     return parser
 
 
-def store_limiter(app: FastAPI) -> anyio.CapacityLimiter:
-    """The process's bound on uploads validating, encoding and storing at once (one per
-    core, at least 2 so that one upload waiting on the database does not idle a core).
-    Created on first use, inside the event loop that uses it."""
-    limiter = getattr(app.state, "upload_store_limiter", None)
-    if limiter is None:
-        limiter = anyio.CapacityLimiter(max(2, os.cpu_count() or 1))
-        app.state.upload_store_limiter = limiter
-    return limiter
+@dataclass(frozen=True)
+class UploadLimits:
+    """A process's bounds on uploads: `reading` their bodies and parsing them at once
+    (`settings.max_concurrent_uploads`), and `storing` (validating, encoding, inserting) at
+    once: one per core, at least 2 so that one upload waiting on the database does not
+    idle a core. Made in the app's lifespan, inside the event loop that uses them."""
 
+    reading: anyio.CapacityLimiter
+    storing: anyio.CapacityLimiter
 
-def upload_limiter(app: FastAPI) -> anyio.CapacityLimiter:
-    """The process's bound on uploads reading and parsing their bodies at once
-    (`settings.max_concurrent_uploads`). Created on first use, inside the event loop."""
-    limiter = getattr(app.state, "upload_limiter", None)
-    if limiter is None:
-        limiter = anyio.CapacityLimiter(app.state.settings.max_concurrent_uploads)
-        app.state.upload_limiter = limiter
-    return limiter
+    @classmethod
+    def for_settings(cls, settings: Settings) -> UploadLimits:
+        return cls(
+            reading=anyio.CapacityLimiter(settings.max_concurrent_uploads),
+            storing=anyio.CapacityLimiter(max(2, os.cpu_count() or 1)),
+        )

@@ -36,7 +36,7 @@ def _serving_processes(port: int) -> list[psutil.Process]:
 
 
 def test_two_processes_serve_one_port(tmp_path):
-    with drift_serve_process(tmp_path, processes=2) as server:
+    with drift_serve_process(tmp_path, processes=2, log_level="INFO") as server:
         url = server["url"]
         workers = _serving_processes(urlsplit(url).port)
         assert len(workers) == 2, [p.cmdline() for p in workers]
@@ -49,7 +49,7 @@ def test_two_processes_serve_one_port(tmp_path):
                 break
             time.sleep(0.2)
         assert log.count("startup objects frozen") == 2, log
-        assert "with 2 process(es)" in log
+        assert "with 2 processes" in log
 
         with httpx.Client(base_url=url, headers=HEADERS, timeout=60) as http:
             for run in sim_runs(3, n_samples=256, seed=4):

@@ -51,9 +51,10 @@ def test_migrate(drift):
 
 
 def test_keys_lifecycle(drift, capsys):
-    from service.platform.auth import authenticate, hash_token
+    from service.platform.auth import hash_token
     from service.platform.db import make_engine, make_session_factory, session_scope
     from service.platform.tables import ApiKey
+    from service.queries.keys import authenticate
 
     run, url = drift
     assert (

@@ -51,3 +51,26 @@ def test_list_empty(client, admin_headers):
         "items": [],
         "next_cursor": None,
     }
+
+
+def test_an_unknown_device_is_one_404_everywhere(client, admin_headers):
+    """Every route about a device answers a device it has never seen with the same words."""
+    paths = [
+        "/v1/devices/NOPE-1",
+        "/v1/devices/NOPE-1/runs",
+        "/v1/devices/NOPE-1/models",
+        "/v1/devices/NOPE-1/models/1",
+        "/v1/devices/NOPE-1/models/1/sigma-curve",
+    ]
+    for path in paths:
+        r = client.get(path, headers=admin_headers)
+        assert r.status_code == 404, path
+        assert r.json()["detail"] == "device 'NOPE-1' does not exist", path
+    for path, body in (
+        ("/v1/devices/NOPE-1/models", {}),
+        ("/v1/devices/NOPE-1/models/1/activate", None),
+        ("/v1/devices/NOPE-1/compensate", {"sample_rate_hz": 1, "axes": {"x": [1.0]}}),
+    ):
+        r = client.post(path, json=body, headers=admin_headers)
+        assert r.status_code == 404, path
+        assert r.json()["detail"] == "device 'NOPE-1' does not exist", path

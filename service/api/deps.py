@@ -1,0 +1,172 @@
+"""The routers' dependencies, defined once: the process's objects (kept on `app.state` by
+the lifespan), typed; one database session per request; the caller's key and its scope;
+a device by its serial.
+
+A router never reaches `app.state` itself: it declares what it needs, e.g.
+`settings: SettingsDep, key: ReadKey, device: DeviceDep`. The functions that give them work
+for HTTP requests and WebSockets alike (`HTTPConnection`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from typing import Annotated
+
+from fastapi import Depends
+from sqlalchemy import Engine
+from sqlalchemy.orm import Session, sessionmaker
+from starlette.requests import HTTPConnection
+
+from service.api.params import Serial
+from service.platform.auth import SCOPES, Principal, bearer_token
+from service.platform.db import session_scope
+from service.platform.errors import ProblemError, device_not_found
+from service.platform.metrics import Metrics
+from service.platform.ratelimit import RateLimiter
+from service.platform.settings import Settings
+from service.platform.tables import Device
+from service.queries import devices as device_queries
+from service.queries.keys import authenticate
+from service.serving.cache import ModelCache
+from service.streaming.registry import StreamRegistry
+from service.training.waiters import JobWaiters
+from service.upload.body import UploadLimits
+
+# ------------------------------------------------------------ the process's objects
+
+
+def settings_of(conn: HTTPConnection) -> Settings:
+    return conn.app.state.settings
+
+
+def metrics_of(conn: HTTPConnection) -> Metrics:
+    return conn.app.state.metrics
+
+
+def model_cache_of(conn: HTTPConnection) -> ModelCache:
+    return conn.app.state.model_cache
+
+
+def rate_limiter_of(conn: HTTPConnection) -> RateLimiter:
+    return conn.app.state.rate_limiter
+
+
+def session_factory_of(conn: HTTPConnection) -> sessionmaker:
+    return conn.app.state.session_factory
+
+
+def engine_of(conn: HTTPConnection) -> Engine:
+    return conn.app.state.engine
+
+
+def job_waiters_of(conn: HTTPConnection) -> JobWaiters:
+    return conn.app.state.job_waiters
+
+
+def streams_of(conn: HTTPConnection) -> StreamRegistry:
+    return conn.app.state.streams
+
+
+def upload_limits_of(conn: HTTPConnection) -> UploadLimits:
+    return conn.app.state.upload_limits
+
+
+SettingsDep = Annotated[Settings, Depends(settings_of)]
+MetricsDep = Annotated[Metrics, Depends(metrics_of)]
+ModelCacheDep = Annotated[ModelCache, Depends(model_cache_of)]
+RateLimiterDep = Annotated[RateLimiter, Depends(rate_limiter_of)]
+SessionFactoryDep = Annotated[sessionmaker, Depends(session_factory_of)]
+EngineDep = Annotated[Engine, Depends(engine_of)]
+JobWaitersDep = Annotated[JobWaiters, Depends(job_waiters_of)]
+UploadLimitsDep = Annotated[UploadLimits, Depends(upload_limits_of)]
+
+
+def get_session(factory: SessionFactoryDep) -> Iterator[Session]:
+    """One session per request (commit on success, rollback on error)."""
+    with session_scope(factory) as session:
+        yield session
+
+
+SessionDep = Annotated[Session, Depends(get_session)]
+
+# --------------------------------------------------------------------------- keys
+
+_BEARER = {"WWW-Authenticate": "Bearer"}
+
+
+def current_key(
+    conn: HTTPConnection, session: SessionDep, settings: SettingsDep, limiter: RateLimiterDep
+) -> Principal:
+    """The caller's key: 401 when the token is missing or unknown, 429 (with `Retry-After`)
+    when the key has used up its rate limit."""
+    token = bearer_token(conn.headers.get("authorization"))
+    if token is None:
+        raise ProblemError(401, "Unauthorized", "missing bearer token", headers=_BEARER)
+    admin = settings.admin_token
+    principal = authenticate(session, token, admin.get_secret_value() if admin else None)
+    if principal is None:
+        raise ProblemError(401, "Unauthorized", "unknown or revoked token", headers=_BEARER)
+    retry_after_s = limiter.refuse(principal)
+    if retry_after_s is not None:
+        raise ProblemError(
+            429,
+            "Too Many Requests",
+            limiter.detail(),
+            type="https://driftcomp.dev/problems/rate-limited",
+            headers={"Retry-After": str(retry_after_s)},
+        )
+    conn.state.principal = principal
+    return principal
+
+
+CurrentKey = Annotated[Principal, Depends(current_key)]
+
+
+def check_scope(principal: Principal, scope: str) -> None:
+    """403 problem unless the principal carries `scope`."""
+    if not principal.has_scope(scope):
+        raise ProblemError(403, "Forbidden", f"this key lacks the scope {scope!r}")
+
+
+def check_serial(principal: Principal, serial: str) -> None:
+    """403 problem when the key is bound to a serial pattern that `serial` does not match."""
+    if not principal.allows_serial(serial):
+        raise ProblemError(403, "Forbidden", "this key may not access this device")
+
+
+def require_scope(scope: str) -> Callable[..., Principal]:
+    """A dependency giving the caller's key if it has `scope` (403 otherwise); when the
+    route has a `{serial}` path parameter, the key's serial pattern is checked too."""
+    if scope not in SCOPES:
+        raise ValueError(f"unknown scope {scope!r}")
+
+    def dependency(conn: HTTPConnection, principal: CurrentKey) -> Principal:
+        check_scope(principal, scope)
+        serial = conn.path_params.get("serial")
+        if serial is not None:
+            check_serial(principal, serial)
+        return principal
+
+    dependency.__name__ = f"require_scope_{scope.replace(':', '_')}"
+    return dependency
+
+
+ReadKey = Annotated[Principal, Depends(require_scope("read"))]
+RunsWriteKey = Annotated[Principal, Depends(require_scope("runs:write"))]
+ModelsWriteKey = Annotated[Principal, Depends(require_scope("models:write"))]
+StreamKey = Annotated[Principal, Depends(require_scope("stream"))]
+AdminKey = Annotated[Principal, Depends(require_scope("admin"))]
+
+# ------------------------------------------------------------------------ devices
+
+
+def existing_device(serial: Serial, session: SessionDep) -> Device:
+    """The device `serial` (404 when it has never uploaded). Declare it after the route's
+    key, so that a caller without the right key learns nothing of which devices exist."""
+    device = device_queries.get_device(session, serial)
+    if device is None:
+        raise device_not_found(serial)
+    return device
+
+
+DeviceDep = Annotated[Device, Depends(existing_device)]
