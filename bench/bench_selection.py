@@ -11,8 +11,10 @@ candidate best in hindsight, one for all folds). The cases:
   with and without an anchor window;
 - simulated devices (models.simulate) whose turn-on offset does not repeat
   (σ_b0 = 3 mg against 0.15 mg for the paper's), whose bias wanders (random walk
-  0.1 mg/√s), and whose drift is thermal with a lagging element and a hysteresis loop over
-  a 5–24 °C day, trained on four power-ons and on a single one.
+  0.1 mg/√s), whose warm-up repeats beside turn-on offsets that do not and a random walk
+  that makes whole power-ons differ (three times in RMS from one to the next), and whose
+  drift is thermal with a lagging element and a hysteresis loop over a 5–24 °C day, trained
+  on four power-ons and on a single one.
 
     python -m bench.bench_selection [--quick] [--markdown FILE]
 """
@@ -45,6 +47,22 @@ def simulated(case: str, quick: bool):
     elif case == "random-walk":
         spec = DeviceSpec(rw_mg_per_sqrt_s=0.1)
         n, rate, how = 3000, 1.0, "paper-like warm-up plus a random-walk bias of 0.1 mg/√s"
+    elif case == "warm-up, wander":
+        spec = DeviceSpec(
+            warmup_mg=4.0,
+            tau_w_s=1500.0,
+            sigma_b0_mg=2.0,
+            rw_mg_per_sqrt_s=0.03,
+            white_mg=0.3,
+            spike_rate=0.0,
+            temp_coeff_mg_per_c=0.0,
+        )
+        n, rate = 10000, 1.0
+        how = (
+            "a warm-up that repeats (A = 4 mg, τ = 25 min) beside turn-on offsets that do not "
+            "(σ_b0 = 2 mg) and a random walk of 0.03 mg/√s: power-ons of 2.8 h whose RMS "
+            "differs 3× from one to the next"
+        )
     else:
         spec = DeviceSpec(
             warmup_mg=0.5,
@@ -88,7 +106,7 @@ def cases(quick: bool):
         how = f"MPU6050 {label} (real recordings, 100 Hz)"
         out.append((f"MPU6050 {pattern[:4]}", how, runs, {}))
         out.append((f"MPU6050 {pattern[:4]}, anchored 5 s", how, runs, {"anchor_s": 5.0}))
-    for case in ("offset", "random-walk"):
+    for case in ("offset", "random-walk", "warm-up, wander"):
         runs, how = simulated(case, quick)
         out.append((f"simulated: {case}", how, runs, {"anchor_s": 60.0}))
     runs, how = simulated("thermal", quick)

@@ -2,7 +2,8 @@
 
 `Run` is one static recording in mg. `DriftModel` fits, per axis, the candidate that
 `models.selection` chooses from the device's runs (or the one a request names) on the BM
-wavelet-packet-denoised drift of the training runs, and subtracts its prediction.
+wavelet-packet-denoised drift of the training runs, and subtracts its shape, and for an
+anchored axis the offset of `models.folds`' rule.
 """
 
 from __future__ import annotations
@@ -17,22 +18,26 @@ from dataclasses import dataclass, field
 import numpy as np
 import pywt
 
-from models.fast_predictor import FastPredictor
-from models.grnn import GRNN
+from models import params as training_params
+from models.candidates import CANDIDATES, method_candidate
+from models.folds import own_offset, sample_offsets
 from models.jsonable import jsonable
-from models.selection import (
-    CANDIDATES,
-    FEATURE_SCALES,
-    AxisEngine,
-    SelectionConfig,
-    method_candidate,
+from models.selection import AxisEngine, Choice, SelectionConfig
+from models.shapes import (
+    Evaluator,
+    FittedShape,
+    from_state,
 )
-from models.thermal import CubicInTemperature
 from models.wavelet import wp_denoise
 
-AXES = ("x", "y", "z")
-FEATURES = ("t", "temperature")
-METHODS = ("auto", "paper", "identity", "offset", "cubic")
+AXES = training_params.AXES
+FEATURES = training_params.FEATURES
+METHODS = training_params.METHODS
+
+#: How an anchored axis takes a device's own offset from its window (`models.folds`):
+#: "window_mean", the mean drift there (a shape of time, learnt relative to it);
+#: "after_shape", what the shape leaves there (a shape of temperature).
+OFFSET_RULES = ("after_shape", "window_mean")
 
 
 @dataclass(frozen=True)
@@ -62,28 +67,41 @@ class Run:
     def n_samples(self) -> int:
         return int(len(self.t_s))
 
+    @property
+    def duration_s(self) -> float:
+        return float(self.t_s[-1] - self.t_s[0])
+
+
+#: `evaluate(axis, engine)` of `DriftModel.fit`: returns the choice to serve instead of the
+#: engine's, or None.
+Evaluate = Callable[[str, AxisEngine], Choice | None]
+
 
 class DriftModel:
     """Per-device zero-drift model: one chosen candidate per axis (`models.selection`).
 
-    Parameters are stored unchanged and validated in `fit` (scikit-learn style):
+    Parameters are stored unchanged and validated in `fit` (scikit-learn style;
+    `models.params` holds their defaults and rules):
 
     method
         "auto" (default): per axis, the candidate that generalises best across the runs
-        (one-standard-error rule over leave-one-run-out errors). "paper": a GRNN on
-        `features`; "cubic": the PX4-style cubic in temperature; "offset": offset-only
-        anchoring; "identity": no compensation. Anchored variants with `anchor_s`.
+        (one-standard-error rule over nested leave-one-run-out errors, on a ladder of
+        nested candidates, `models.candidates`). "paper": a GRNN on `features`;
+        "constant": the training runs' mean offset; "cubic": the polynomial of degree 3 in
+        temperature; "offset": offset-only anchoring; "identity": no compensation.
+        Anchored variants with `anchor_s`.
     wavelet, level, alpha, mode, best_basis, threshold
         The denoiser applied to each training run's drift (`models.wavelet.wp_denoise`).
     sigma
         GRNN spread in scaled units (1 s, 1 °C), or "auto": one-standard-error selection
-        by leave-one-run-out (contiguous blocks in time with a single run), docs/method.md §6.
+        by leave-one-run-out (contiguous blocks in time with a single run), §6.
     features
         For method "paper": a non-empty subset of ("t", "temperature"), the GRNN's inputs.
     anchor_s
-        None, or W > 0: anchored candidates learn the drift relative to each run's mean over
-        its first W seconds (turn-on anchoring, §7); compensation then takes the device's
-        own offset from the first W seconds of a stream or body when it is given `anchor_s`.
+        None, or W > 0, shorter than every training run: anchored candidates take each
+        run's offset from its first W seconds (turn-on anchoring, §7); compensation then
+        takes the device's own offset from the first W seconds of a stream or body when it
+        is given `anchor_s`.
     axes
         Axes to model; None: every axis that all training runs carry.
     denoise
@@ -92,14 +110,15 @@ class DriftModel:
         Temperature candidates need the runs to span at least this much (°C).
 
     Fitted attributes (trailing underscore), per axis unless said:
-    axes_, choice_ (candidate name), shape_ ("none" | "grnn" | "cubic"), anchored_,
-    axis_features_, features_ (all axes' inputs), has_temperature_ (compensation needs
-    temperature), sigma_ (float, list per feature, or None), grnn_ {axis: GRNN}, cubic_
-    {axis: CubicInTemperature}, selection_ (the evidence of the choice), cv_curve_ (the σ
-    search of a GRNN on one feature: {"sigma": [...], "rms_mg": [...]}), threshold_ (frozen
-    for streams), noise_sigma_, reference_mg_ (training input, mean over runs),
-    anchor_offset_mg_ (training runs' mean turn-on offset; 0 when not anchored), level_
-    (wavelet level used), notes_, training_runs_, t_range_ (min, max of training times).
+    axes_, choice_ (candidate name), shape_ ("none" | "constant" | "polynomial" | "grnn"),
+    shapes_ {axis: `models.shapes.FittedShape`}, anchored_, axis_features_, features_ (all
+    axes' inputs), has_temperature_ (compensation needs temperature), sigma_ (float, list
+    per feature, or None), selection_ (the evidence of the choice), cv_curve_ (the σ search
+    of a GRNN on one feature: {"sigma": [...], "rms_mg": [...]}), threshold_ (frozen for
+    streams), noise_sigma_, reference_mg_ (training input, mean over runs),
+    anchor_offset_mg_ (training runs' mean turn-on offset; 0 when not anchored),
+    offset_rule_ (`OFFSET_RULES`), level_ (wavelet level used), notes_, training_runs_,
+    t_range_ (min, max of training times).
     """
 
     def __init__(
@@ -116,7 +135,7 @@ class DriftModel:
         anchor_s: float | None = None,
         axes: Sequence[str] | None = None,
         denoise: bool = True,
-        min_temperature_span_c: float = 10.0,
+        min_temperature_span_c: float = training_params.MIN_TEMPERATURE_SPAN_C,
     ) -> None:
         self.method = method
         self.wavelet = wavelet
@@ -136,15 +155,15 @@ class DriftModel:
 
     def selection_config(self) -> SelectionConfig:
         """How the candidates are trained and chosen (validates the parameters)."""
-        features = self._check_params()
+        p = training_params.check(self.get_params())
         named = None
-        if self.method != "auto":
-            named = method_candidate(self.method, features, self.anchor_s is not None)
+        if p["method"] != "auto":
+            named = method_candidate(p["method"], p["features"], p["anchor_s"] is not None)
         return SelectionConfig(
             denoiser=self._denoiser_params(),
             denoise=bool(self.denoise),
-            sigma=self.sigma,
-            anchor_s=self.anchor_s,
+            sigma=p["sigma"],
+            anchor_s=p["anchor_s"],
             candidate=named,
             min_temperature_span_c=float(self.min_temperature_span_c),
         )
@@ -153,7 +172,7 @@ class DriftModel:
         self,
         runs: Sequence[Run],
         validation_run: Run | None = None,
-        evaluate: Callable[[str, AxisEngine], None] | None = None,
+        evaluate: Evaluate | None = None,
         progress: Callable[[str, float], None] | None = None,
     ) -> DriftModel:
         """Fit each axis's candidate on the (denoised) drift of `runs`; returns self.
@@ -161,8 +180,10 @@ class DriftModel:
         Each axis's `models.selection.AxisEngine` denoises, searches and chooses once.
         With `evaluate`, the engine also chooses inside every leave-one-run-out fold
         (nested, and scores `validation_run`, never trained on) and is handed to
-        `evaluate(axis, engine)` before the next axis is built, so that one axis's
-        engine is in memory at a time (`models.evaluation.fit_and_evaluate`).
+        `evaluate(axis, engine)` before the axis is fitted (it may return the choice to
+        serve instead: `models.evaluation` serves identity where the choice's own
+        evaluation shows it worse than raw), so that one axis's engine is in memory at a
+        time (`models.evaluation.fit_and_evaluate`).
         progress: called with (stage, fraction of the whole fit).
         """
         runs = list(runs)
@@ -172,6 +193,8 @@ class DriftModel:
         named = CANDIDATES[config.candidate] if config.candidate else None
         for i, run in enumerate(runs):
             _check_run(run, i, need_temperature=named is not None and named.uses_temperature)
+        used = runs + ([validation_run] if validation_run is not None else [])
+        training_params.check_anchor(config.anchor_s, [r.duration_s for r in used])
         axes = self._resolve_axes(runs)
 
         self.axes_ = axes
@@ -179,11 +202,11 @@ class DriftModel:
         t_all = np.concatenate([np.asarray(r.t_s, dtype=np.float64) for r in runs])
         self.t_range_ = (float(t_all.min()), float(t_all.max()))
         self.notes_ = []
-        for name in ("choice_", "shape_", "anchored_", "axis_features_", "sigma_", "grnn_"):
+        for name in ("choice_", "shape_", "shapes_", "anchored_", "axis_features_", "sigma_"):
             setattr(self, name, {})
-        self.cubic_, self.selection_, self.cv_curve_ = {}, {}, {}
+        self.selection_, self.cv_curve_ = {}, {}
         self.threshold_, self.noise_sigma_ = {}, {}
-        self.reference_mg_, self.anchor_offset_mg_ = {}, {}
+        self.reference_mg_, self.anchor_offset_mg_, self.offset_rule_ = {}, {}, {}
         levels: list[int] = []
         for i, axis in enumerate(axes):
 
@@ -193,51 +216,39 @@ class DriftModel:
 
             nested = evaluate is not None
             engine = AxisEngine(runs, axis, config, validation_run, nested, per_axis)
-            self._fit_axis(axis, runs, engine)
+            choice = engine.choose(None)
+            if evaluate is not None:
+                choice = evaluate(axis, engine) or choice
+            self._fit_axis(axis, runs, engine, choice)
             for j, res in enumerate(engine.denoised[: len(runs)]):
                 if res is not None:
                     levels.append(int(res.level))
                     if res.note:
                         self.notes_.append(f"run {runs[j].run_id or j}, axis {axis}: {res.note}")
             self.notes_.extend(f"axis {axis}: {note}" for note in engine.notes)
-            if evaluate is not None:
-                evaluate(axis, engine)
             del engine
         self.features_ = [f for f in FEATURES if any(f in v for v in self.axis_features_.values())]
         self.has_temperature_ = "temperature" in self.features_
         self.level_ = int(min(levels)) if levels else int(self.level)
-        self._fast = {}
         return self
 
-    def _fit_axis(self, axis: str, runs: Sequence[Run], engine: AxisEngine) -> None:
-        choice = engine.choose(None)
+    def _fit_axis(self, axis: str, runs: Sequence[Run], engine: AxisEngine, choice) -> None:
         candidate = CANDIDATES[choice.name]
+        shape, offset = engine.fit(candidate.name)
         self.choice_[axis] = candidate.name
-        self.shape_[axis] = candidate.shape
+        self.shape_[axis] = shape.kind
+        self.shapes_[axis] = shape
         self.anchored_[axis] = candidate.anchored
-        self.axis_features_[axis] = list(candidate.features)
+        self.axis_features_[axis] = list(shape.features)
         self.selection_[axis] = choice.evidence
-        self.sigma_[axis] = choice.sigma
-        anchored = candidate.anchored
-        self.anchor_offset_mg_[axis] = engine.mean_offset(candidate.name, None) if anchored else 0.0
+        self.sigma_[axis] = shape.sigma
+        self.anchor_offset_mg_[axis] = offset
+        self.offset_rule_[axis] = "after_shape" if candidate.offset_after_shape else "window_mean"
         self.reference_mg_[axis] = float(
             np.mean([float(r.reference_mg.get(axis, 0.0)) for r in runs])
         )
-        units = engine.train_units(None)
         if candidate.shape == "grnn":
-            features = candidate.features
-            X = np.concatenate([engine.design(u, features) for u in units])
-            y = np.concatenate([engine.target(u, candidate.anchored) for u in units])
-            grnn = GRNN(
-                sigma=engine.sigma(candidate.name, None), feature_scales=[1.0] * len(features)
-            )
-            self.grnn_[axis] = grnn.fit(X, y)
             self.cv_curve_[axis] = engine.sigma_curve(candidate.name, None)
-        elif candidate.shape == "cubic":
-            cubic, _ = engine.cubic(candidate.anchored, units)
-            if cubic is None:
-                raise ValueError(f"axis {axis}: the runs span too little temperature for a cubic")
-            self.cubic_[axis] = cubic
         done = [res for res in engine.denoised[: len(runs)] if res is not None]
         if done:
             # Streams reuse one threshold per axis (§8): the median over training runs.
@@ -248,33 +259,6 @@ class DriftModel:
         else:
             self.threshold_[axis] = 0.0
             self.noise_sigma_[axis] = 0.0
-
-    def _check_params(self) -> tuple[str, ...]:
-        if self.method not in METHODS:
-            raise ValueError(f"method must be one of {list(METHODS)}, got {self.method!r}")
-        features = tuple(self.features)
-        if (
-            not features
-            or any(f not in FEATURES for f in features)
-            or len(set(features)) != len(features)
-        ):
-            raise ValueError(
-                f"features must be a non-empty subset of {list(FEATURES)}, got {list(features)}"
-            )
-        if isinstance(self.sigma, str):
-            if self.sigma != "auto":
-                raise ValueError(f"sigma must be a positive number or 'auto', got {self.sigma!r}")
-        elif not (np.isfinite(self.sigma) and self.sigma > 0):
-            raise ValueError(f"sigma must be a positive number or 'auto', got {self.sigma!r}")
-        if self.anchor_s is not None and not (np.isfinite(self.anchor_s) and self.anchor_s > 0):
-            raise ValueError(
-                f"anchor_s must be a positive number of seconds, got {self.anchor_s!r}"
-            )
-        if not isinstance(self.level, int | np.integer) or self.level < 1:
-            raise ValueError(f"level must be a positive integer, got {self.level!r}")
-        if self.method == "offset" and self.anchor_s is None:
-            raise ValueError("method 'offset' needs an anchor window (anchor_s)")
-        return features
 
     def _resolve_axes(self, runs: Sequence[Run]) -> list[str]:
         common = set(runs[0].axes)
@@ -294,83 +278,63 @@ class DriftModel:
             raise ValueError(f"axis {missing[0]!r} is missing from at least one training run")
         return axes
 
-    def _design(self, axis: str, t: np.ndarray, temperature_c) -> np.ndarray:
-        """The GRNN's input matrix of `axis` for samples at `t` (and temperature)."""
-        columns = []
-        for feature in self.axis_features_[axis]:
-            if feature == "t":
-                columns.append(t)
-            else:
-                temp = np.asarray(temperature_c, dtype=np.float64)
-                columns.append(np.broadcast_to(temp, t.shape))
-            columns[-1] = columns[-1] / FEATURE_SCALES[feature]
-        return np.column_stack(columns)
-
     # ------------------------------------------------------------ predict
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "choice_"):
             raise ValueError("this DriftModel is not fitted yet: call fit(runs) first")
 
-    def _fast_predictor(self, axis: str) -> FastPredictor | None:
-        """The streaming table of an axis whose shape is a GRNN on time alone (built on
-        first use), else None."""
-        if self.shape_[axis] != "grnn" or self.axis_features_[axis] != ["t"]:
-            return None
-        fast = self._fast.get(axis)
-        if fast is None:
-            fast = self._fast[axis] = self.grnn_[axis].make_fast_predictor()
-        return fast
+    def _shape(self, axis: str) -> FittedShape:
+        self._check_fitted()
+        if axis not in self.shapes_:
+            raise ValueError(f"the model has no axis {axis!r}; it has {self.axes_}")
+        return self.shapes_[axis]
 
     def drift_shape(self, axis: str, t_s, temperature_c=None, exact: bool = False) -> np.ndarray:
-        """The shape ĝ_rel (mg) of an axis: the drift relative to the turn-on offset when
-        the axis is anchored, the whole drift otherwise (0 for identity and offset-only).
-        Elementwise, so a stream cut into frames gets bit-identical values to the batch.
+        """The shape s (mg) of an axis: what it subtracts besides an anchored axis's
+        offset (0 for identity and offset-only). Elementwise, so a stream cut into frames
+        gets bit-identical values to the batch.
 
         A GRNN on time alone is evaluated by its tabulated fast predictor (within 1e-6 mg
         of the exact sum); `exact=True` computes the GRNN sum itself.
         """
+        shape = self._shape(axis)
         t = np.asarray(t_s, dtype=np.float64)
-        return self.shape_function(axis, exact=exact)(t, temperature_c)
+        self._need_temperature(shape, temperature_c)
+        return shape.exact(t, temperature_c) if exact else shape.predict(t, temperature_c)
 
-    def shape_function(
-        self, axis: str, exact: bool = False, increasing: bool = False
-    ) -> Callable[[np.ndarray, np.ndarray | None], np.ndarray]:
+    def shape_function(self, axis: str, exact: bool = False, increasing: bool = False) -> Evaluator:
         """`drift_shape` of one axis as a function of (t, temperature_c), resolved once: a
-        stream calls it per frame, where the lookups drift_shape repeats would cost as much
-        as a ten-sample frame's table reads. `increasing=True`: the caller passes finite,
-        strictly increasing float64 times (a validated stream frame), so the fast predictor
-        reads the range from the two ends."""
-        self._check_fitted()
-        if axis not in self.choice_:
-            raise ValueError(f"the model has no axis {axis!r}; it has {self.axes_}")
-        shape = self.shape_[axis]
-        if shape == "none":
-            return _zero_shape
-        fast = None if exact else self._fast_predictor(axis)
-        if fast is not None:
-            return lambda t, temperature_c=None: fast(t, increasing)
-        uses_temperature = "temperature" in self.axis_features_[axis]
+        stream calls it per frame. `increasing=True`: the caller passes finite, strictly
+        increasing float64 times (a validated stream frame), so a table reads the range
+        from the two ends."""
+        shape = self._shape(axis)
+        evaluate = shape.exact if exact else shape.evaluator(increasing)
+        if not shape.uses_temperature:
+            return evaluate
 
-        def evaluate(t: np.ndarray, temperature_c=None) -> np.ndarray:
-            if uses_temperature and temperature_c is None:
-                raise ValueError("this model uses temperature: give temperature_c")
-            if shape == "cubic":
-                return self.cubic_[axis].predict(np.broadcast_to(temperature_c, t.shape))
-            return self.grnn_[axis].predict(self._design(axis, t, temperature_c))
+        def with_temperature(t: np.ndarray, temperature_c=None) -> np.ndarray:
+            self._need_temperature(shape, temperature_c)
+            return evaluate(t, temperature_c)
 
-        return evaluate
+        return with_temperature
+
+    @staticmethod
+    def _need_temperature(shape: FittedShape, temperature_c) -> None:
+        if shape.uses_temperature and temperature_c is None:
+            raise ValueError("this model uses temperature: give temperature_c")
 
     def prepare(self) -> DriftModel:
-        """Build the per-axis fast predictors now (they are otherwise built on first use,
+        """Build the per-axis streaming tables now (they are otherwise built on first use,
         which can take a second for a long, flat model); returns self."""
         self._check_fitted()
-        for axis in self.axes_:
-            self._fast_predictor(axis)
+        for shape in self.shapes_.values():
+            shape.prepare()
         return self
 
     def predict_drift(self, axis: str, t_s, temperature_c=None) -> np.ndarray:
-        """The modelled drift ĝ (mg) of `axis` at `t_s`, including the mean turn-on offset."""
+        """The modelled drift (mg) of `axis` at `t_s`: its shape plus the training runs'
+        mean turn-on offset."""
         return self.drift_shape(axis, t_s, temperature_c) + self.anchor_offset_mg_[axis]
 
     def compensate(
@@ -382,14 +346,15 @@ class DriftModel:
         denoise: str = "off",
         exact: bool = False,
     ) -> dict[str, np.ndarray]:
-        """Compensated samples (mg) per axis: x − ĝ(t[, T]), optionally denoised ("batch").
+        """Compensated samples (mg) per axis: x − s(t[, T]) − offset, optionally denoised
+        ("batch").
 
         With `anchor_s`, the body's first `anchor_s` seconds (t − t[0] < anchor_s) are
         declared static at the training input: on an anchored axis they are compensated
         with the training runs' mean offset, and every later sample with the device's own
-        offset measured there (`device_offset`). An axis that is
-        not anchored has no offset to take from it. A stream gives the same numbers (with
-        the default `exact=False`; see `drift_shape`).
+        offset measured there (`device_offset`). An axis that is not anchored has no offset
+        to take from it. A stream gives the same numbers (with the default `exact=False`;
+        see `drift_shape`).
         """
         self._check_fitted()
         t = _check_times(t_s)
@@ -419,23 +384,16 @@ class DriftModel:
     def sample_offsets(
         self, axis: str, inside: np.ndarray | None, own: float | None
     ) -> np.ndarray | float:
-        """The one offset rule, of the batch and of a stream: the training runs' mean
-        turn-on offset inside the anchor window (`inside`, per sample) and wherever the
-        device's own (`own`) is not known; the device's own after the window."""
-        mean_offset = self.anchor_offset_mg_[axis]
-        if inside is None or own is None:
-            return mean_offset
-        return np.where(inside, mean_offset, own)
+        """The one offset rule, of the batch and of a stream (`models.folds`): the training
+        runs' mean turn-on offset inside the anchor window (`inside`, per sample) and
+        wherever the device's own (`own`) is not known; the device's own after it."""
+        return sample_offsets(inside, self.anchor_offset_mg_[axis], own)
 
     def device_offset(self, axis: str, x_window: np.ndarray, shape_window: np.ndarray) -> float:
-        """A device's own turn-on offset from its static anchor window, taken as each
-        training run's was (`models.selection.Candidate.offset_after_shape`): the mean drift
-        there for a shape of time (learnt relative to it), the mean drift the shape leaves
-        there for a shape of temperature."""
+        """A device's own turn-on offset from its static anchor window, as each training
+        run's was taken (`models.folds.own_offset`)."""
         drift = x_window - self.reference_mg_[axis]
-        if CANDIDATES[self.choice_[axis]].offset_after_shape:
-            drift = drift - shape_window
-        return float(np.mean(drift))
+        return own_offset(drift, shape_window, self.offset_rule_[axis] == "after_shape")
 
     def denoise_window(self, axis: str, x: np.ndarray) -> np.ndarray:
         """BM wavelet-packet denoise `x` with the threshold frozen at training (§8).
@@ -463,16 +421,9 @@ class DriftModel:
 
     def extrapolating(self, axis: str, t_s, temperature_c=None) -> np.ndarray:
         """True where a query lies outside the training range of the axis's inputs (a
-        GRNN tends to the nearest patterns' value there, a cubic is held at its ends)."""
-        self._check_fitted()
-        t = np.asarray(t_s, dtype=np.float64)
-        if self.shape_[axis] == "grnn":
-            return self.grnn_[axis].extrapolating(self._design(axis, t, temperature_c))
-        if self.shape_[axis] == "cubic":
-            temp = np.broadcast_to(np.asarray(temperature_c, dtype=np.float64), t.shape)
-            cubic = self.cubic_[axis]
-            return (temp < cubic.t_min) | (temp > cubic.t_max)
-        return np.zeros(t.shape, dtype=bool)
+        GRNN tends to the nearest patterns' value there, a polynomial is held at its
+        ends)."""
+        return self._shape(axis).extrapolating(np.asarray(t_s, dtype=np.float64), temperature_c)
 
     # ----------------------------------------------------------- artifact
 
@@ -501,7 +452,7 @@ class DriftModel:
             "features_per_axis": {a: list(f) for a, f in self.axis_features_.items()},
             "anchored_per_axis": dict(self.anchored_),
             "sigma_per_axis": dict(self.sigma_),
-            "cubic_per_axis": {a: c.to_dict() for a, c in self.cubic_.items()},
+            "shape_per_axis": {a: s.summary() for a, s in self.shapes_.items()},
             "threshold_per_axis": dict(self.threshold_),
             "noise_sigma_per_axis": dict(self.noise_sigma_),
             "reference_mg": dict(self.reference_mg_),
@@ -526,6 +477,7 @@ class DriftModel:
         "noise_sigma_",
         "reference_mg_",
         "anchor_offset_mg_",
+        "offset_rule_",
         "cv_curve_",
         "training_runs_",
     )
@@ -535,26 +487,19 @@ class DriftModel:
         arrays); loaded with allow_pickle=False, so it never runs code."""
         self._check_fitted()
         arrays: dict[str, np.ndarray] = {}
-        grnn_state: dict[str, dict] = {}
-        for axis, grnn in self.grnn_.items():
-            scalars = {}
-            for name, value in vars(grnn).items():
-                if not name.endswith("_") or name.startswith("_"):
-                    continue
-                if isinstance(value, np.ndarray):
-                    arrays[f"{axis}.{name}"] = value
-                else:
-                    scalars[name] = jsonable(value)
-            grnn_state[axis] = {"params": jsonable(grnn.get_params()), "fitted": scalars}
+        shapes: dict[str, dict] = {}
+        for axis, shape in self.shapes_.items():
+            state, shape_arrays = shape.to_state()
+            shapes[axis] = state
+            arrays.update({f"{axis}.{name}": value for name, value in shape_arrays.items()})
         fitted = {name: jsonable(getattr(self, name)) for name in self._HEADER_FIELDS}
         fitted["t_range_"] = list(self.t_range_)
-        fitted["cubic_"] = {a: c.to_dict() for a, c in self.cubic_.items()}
         header = {
             "schema": ARTIFACT_SCHEMA,
             "schema_version": ARTIFACT_SCHEMA_VERSION,
             "params": jsonable(self.get_params()),
             "fitted": fitted,
-            "grnn": grnn_state,
+            "shapes": shapes,
             "arrays_sha256": _arrays_digest(arrays),
         }
         buffer = io.BytesIO()
@@ -564,7 +509,7 @@ class DriftModel:
 
     @classmethod
     def from_bytes(cls, data: bytes) -> DriftModel:
-        """Load an artifact written by `to_bytes` (this schema version or the first one);
+        """Load an artifact written by `to_bytes` (this schema version or an earlier one);
         checks its schema and array digest."""
         try:
             with np.load(io.BytesIO(data), allow_pickle=False) as npz:
@@ -575,37 +520,31 @@ class DriftModel:
         if header.get("schema") != ARTIFACT_SCHEMA:
             raise ValueError(f"not a drift-model artifact (schema {header.get('schema')!r})")
         version = header.get("schema_version")
-        if version not in (1, ARTIFACT_SCHEMA_VERSION):
+        if version not in (1, 2, ARTIFACT_SCHEMA_VERSION):
             raise ValueError(
                 f"artifact schema version {version} is not supported "
-                f"(this build reads 1 and {ARTIFACT_SCHEMA_VERSION})"
+                f"(this build reads 1 to {ARTIFACT_SCHEMA_VERSION})"
             )
         if _arrays_digest(arrays) != header["arrays_sha256"]:
             raise ValueError("artifact arrays do not match their sha256: the artifact is corrupt")
         if version == 1:
             header = _upgrade_v1(header)
+        if version in (1, 2):
+            header = _upgrade_v2(header)
         model = cls(**header["params"])
-        fitted = dict(header["fitted"])
-        model.cubic_ = {a: CubicInTemperature.from_dict(c) for a, c in fitted.pop("cubic_").items()}
-        for name, value in fitted.items():
+        for name, value in header["fitted"].items():
             setattr(model, name, value)
         model.t_range_ = tuple(model.t_range_)
-        model.grnn_ = {}
-        for axis, state in header["grnn"].items():
-            grnn = GRNN(**state["params"])
-            for name, value in state["fitted"].items():
-                setattr(grnn, name, value)
+        model.shapes_ = {}
+        for axis, state in header["shapes"].items():
             prefix = f"{axis}."
-            for name, value in arrays.items():
-                if name.startswith(prefix):
-                    setattr(grnn, name[len(prefix) :], value)
-            model.grnn_[axis] = grnn
-        model._fast = {}
+            own = {k[len(prefix) :]: v for k, v in arrays.items() if k.startswith(prefix)}
+            model.shapes_[axis] = from_state(state, own)
         return model
 
 
 ARTIFACT_SCHEMA = "driftcomp.drift-model"
-ARTIFACT_SCHEMA_VERSION = 2
+ARTIFACT_SCHEMA_VERSION = 3
 
 
 def _upgrade_v1(header: dict) -> dict:
@@ -636,6 +575,35 @@ def _upgrade_v1(header: dict) -> dict:
         for axis, state in header["grnn"].items()
     }
     return {**header, "params": params, "fitted": fitted, "grnn": grnn}
+
+
+def _upgrade_v2(header: dict) -> dict:
+    """A second-schema artifact (a GRNN per axis as `grnn`, cubics as `fitted.cubic_`) in
+    this schema: each axis's shape by its kind, and the offset rule it was trained with (a
+    GRNN on time took a device's own offset as its window's mean drift)."""
+    fitted = dict(header["fitted"])
+    cubics = fitted.pop("cubic_", {})
+    shapes: dict[str, dict] = {}
+    rules: dict[str, str] = {}
+    for axis in fitted["axes_"]:
+        kind = fitted["shape_"][axis]
+        if kind == "grnn":
+            state = header["grnn"][axis]
+            shapes[axis] = {
+                "kind": "grnn",
+                "features": list(fitted["axis_features_"][axis]),
+                "params": state["params"],
+                "fitted": state["fitted"],
+            }
+        elif kind == "cubic":
+            shapes[axis] = {"kind": "polynomial", **cubics[axis]}
+        else:
+            shapes[axis] = {"kind": "none"}
+        rules[axis] = "window_mean" if kind in ("grnn", "none") else "after_shape"
+    fitted["shape_"] = {axis: state["kind"] for axis, state in shapes.items()}
+    fitted["offset_rule_"] = rules
+    out = {k: v for k, v in header.items() if k != "grnn"}
+    return {**out, "fitted": fitted, "shapes": shapes}
 
 
 def _arrays_digest(arrays: Mapping[str, np.ndarray]) -> str:
@@ -720,8 +688,3 @@ def _check_run(run: Run, index: int, need_temperature: bool) -> None:
             _check_temperature(run.temperature_c, len(t), required=False)
     except ValueError as exc:
         raise ValueError(f"training run {name}: {exc}") from exc
-
-
-def _zero_shape(t: np.ndarray, temperature_c=None) -> np.ndarray:
-    """The shape of identity and offset-only: none."""
-    return np.zeros(t.shape)

@@ -14,7 +14,9 @@ Public API
   `DriftModel` and evaluates it from the same engines, one axis at a time;
   `evaluate_model_version(runs, params, axes, validation_run=None)` for given params.
 - `quality_gate(axis_entry, served)`: whether the served candidate is worse than raw on its
-  own leave-one-run-out median.
+  own leave-one-run-out median. Under the automatic choice an axis whose choice its own
+  evaluation shows worse than raw serves identity instead (`serve`); only a named method
+  can fail the gate.
 - `format_table(table)`: plain-text Table 1 (a LORO result prints its medians).
 
 Rows of a table (`name` is the stable key; `ROW_ORDER`)
@@ -25,9 +27,9 @@ v is the validation unit's drift (measured − reference, mg), trained on the ot
 - grnn_only: v minus a GRNN on the raw training drift (no denoising anywhere), σ of "paper".
 - least_squares: v minus a degree-3 polynomial of drift against t on the training samples.
 - paper_no_output_denoise: v minus the paper's GRNN.
-- every candidate of `models.selection.CANDIDATES` that applies (identity is wp_denoised):
-  denoised v minus its prediction; anchored ones minus the training units' mean offset in
-  the first W s and the unit's own offset after, as a stream is compensated.
+- the paper's method, every candidate on the axis's ladder and a named one
+  (`models.candidates`; identity is wp_denoised): denoised v compensated as serving would
+  compensate it (`models.folds.residual`).
 - auto: the candidate the automatic choice picks on this fold's training units alone.
 Allan deviation is given for raw, wp_denoised and auto.
 """
@@ -40,8 +42,9 @@ from collections.abc import Callable, Mapping, Sequence
 import allantools
 import numpy as np
 
+from models.candidates import CANDIDATES
 from models.jsonable import jsonable
-from models.selection import CANDIDATES, AxisEngine
+from models.selection import AxisEngine, Choice
 
 __all__ = [
     "ROW_ORDER",
@@ -56,18 +59,17 @@ __all__ = [
     "row",
 ]
 
-SCHEMA = "driftcomp.evaluation/2"
+SCHEMA = "driftcomp.evaluation/3"
 ALLAN_TAUS = (1.0, 10.0, 100.0)
 METRIC_KEYS = ("max_abs", "mean", "std", "rms")
 REDUCTION_KEYS = tuple(f"{k.replace('max_abs', 'max')}_reduction_pct" for k in METRIC_KEYS)
-LS_DEGREE = 3
 _ALLAN_ROWS = ("raw", "wp_denoised", "auto")
 
 _EXTRA_ROWS = {
     "raw": "validation drift as recorded",
     "wp_denoised": "BM wavelet-packet denoising of the validation drift only (= identity)",
     "grnn_only": "GRNN on raw training drift (no denoising), raw validation minus it",
-    "least_squares": f"degree-{LS_DEGREE} polynomial of drift vs t on the training runs",
+    "least_squares": "degree-3 polynomial of drift vs t on the training runs",
     "paper_no_output_denoise": "the paper's model; raw validation minus it",
     "auto": "the candidate chosen on this fold's training runs alone (nested)",
 }
@@ -163,38 +165,29 @@ def _description(name: str) -> str:
     return _EXTRA_ROWS.get(name) or CANDIDATES[name].description
 
 
-def _series(engine: AxisEngine, name: str, unit: int, level: int | None) -> np.ndarray:
-    """The unit's output as a stream would be compensated by candidate `name` trained at
-    `level`: denoised drift minus the shape, minus, for anchored candidates, the training
-    units' mean offset in the first W s and the unit's own offset taken there after."""
-    u = engine.units[unit]
-    pred = engine.predict(name, unit, level)
-    if not CANDIDATES[name].anchored:
-        return u.dn - pred
-    own = engine.own_offset(name, unit, pred)
-    return u.dn - pred - np.where(u.window, engine.mean_offset(name, level), own)
-
-
-def _table(engine: AxisEngine, unit: int, level: int | None, auto: str) -> dict:
+def _table(engine: AxisEngine, unit: int, level, auto: str) -> dict:
     """Table 1 of `unit`, its candidates trained on the training units of `level`."""
     u = engine.units[unit]
     rate = mean_rate_hz(u.t)
-    train = engine.train_units(level)
+    train = [g for g in engine.train_units(level) if g != unit]
     series: dict[str, np.ndarray] = {"raw": u.raw, "wp_denoised": u.dn}
     extra: dict[str, dict] = {}
-    series["grnn_only"] = u.raw - engine.predict_raw(unit, level)
-    extra["grnn_only"] = {"sigma": _sigma(engine.sigma("paper", level))}
-    series["least_squares"] = u.raw - engine.predict_least_squares(unit, level)
+    series["grnn_only"] = engine.raw_series(unit, level)
+    extra["grnn_only"] = {"sigma": engine.sigma("paper", level)}
+    series["least_squares"] = engine.least_squares_series(unit, level)
     for name in engine.rows:
         if name == "identity":
             continue
-        series[name] = _series(engine, name, unit, level)
-        extra[name] = {"sigma": _sigma(engine.sigma(name, level))}
+        out = engine.series(name, unit, level)
+        if out is None:  # it cannot be fitted on this fold's training runs
+            continue
+        series[name] = out
+        extra[name] = {"sigma": engine.sigma(name, level)}
         if name == "paper":
-            series["paper_no_output_denoise"] = u.raw - engine.predict("paper", unit, level)
+            series["paper_no_output_denoise"] = u.raw - engine.values("paper", unit, level)
             extra["paper_no_output_denoise"] = extra["paper"]
-    series["auto"] = u.dn if auto == "identity" else series[auto]
-    extra["auto"] = {"choice": auto, "sigma": _sigma(engine.sigma(auto, level))}
+    series["auto"] = u.dn if auto == "identity" else engine.series(auto, unit, level)
+    extra["auto"] = {"choice": auto, "sigma": engine.sigma(auto, level)}
     raw_m = metrics(u.raw)
     rows = []
     for name in ROW_ORDER:
@@ -213,21 +206,10 @@ def _table(engine: AxisEngine, unit: int, level: int | None, auto: str) -> dict:
         "n_samples": int(len(t)),
         "duration_s": float(t[-1] - t[0]),
         "mean_rate_hz": rate,
-        "anchor_s": engine.window_s,
-        "anchor_requested": engine.config.anchor_s is not None,
+        "anchor_s": engine.anchor_s,
         "scheme": engine.scheme,
         "rows": rows,
     }
-
-
-def _sigma(s) -> float | list[float] | None:
-    if s is None:
-        return None
-    s = np.atleast_1d(np.asarray(s, dtype=np.float64))
-    return float(s[0]) if s.shape[0] == 1 else [float(v) for v in s]
-
-
-# --------------------------------------------------------------------------- LORO
 
 
 def _median(values: list) -> float | None:
@@ -260,8 +242,7 @@ def evaluate_engine(engine: AxisEngine) -> dict:
     served = engine.choose(None)
     entry: dict = {
         "scheme": engine.scheme,
-        "anchor_s": engine.window_s,
-        "anchor_s_source": "given" if engine.anchor_s is not None else "min(30 s, 10 % of a run)",
+        "anchor_s": engine.anchor_s,
         "candidates": list(engine.rows),
         "eligible": list(engine.eligible),
         "served": {"choice": served.name, "sigma": served.sigma, **served.evidence},
@@ -286,6 +267,25 @@ def evaluate_engine(engine: AxisEngine) -> dict:
     if engine.validation is not None:
         entry["validation"] = _table(engine, engine.validation, None, served.name)
     return entry
+
+
+def serve(engine: AxisEngine, entry: dict) -> Choice | None:
+    """Under the automatic choice, identity in place of a choice that its own evaluation
+    shows worse than raw: the gate's test (`quality_gate`), which would hold back a named
+    method, makes the automatic choice serve identity on that axis instead; the entry then
+    says why. None: serve the engine's choice."""
+    served = entry["served"]["choice"]
+    if engine.config.candidate is not None or served == "identity":
+        return None
+    gate = quality_gate(entry, served)
+    if gate["passed"]:
+        return None
+    reason = f"identity, not {gate['reason']}; the axis is not made worse"
+    evidence = {**entry["served"], "chosen": "identity", "reason": reason, "instead_of": served}
+    evidence.pop("choice", None)
+    evidence.pop("sigma", None)
+    entry["served"] = {"choice": "identity", "sigma": None, **evidence}
+    return Choice("identity", None, evidence)
 
 
 def quality_gate(axis_entry: Mapping, served: str) -> dict:
@@ -318,11 +318,13 @@ def quality_gate(axis_entry: Mapping, served: str) -> dict:
 # --------------------------------------------------------------------------- service entry
 
 
-def axis_entry(engine: AxisEngine) -> dict:
-    """One axis's evaluation with its quality gate."""
+def axis_entry(engine: AxisEngine) -> tuple[dict, Choice | None]:
+    """One axis's evaluation with its quality gate, and the choice to serve instead of the
+    engine's (`serve`), or None."""
     entry = evaluate_engine(engine)
+    instead = serve(engine, entry)
     entry["gate"] = quality_gate(entry, entry["served"]["choice"])
-    return entry
+    return entry, instead
 
 
 def fit_and_evaluate(
@@ -335,9 +337,12 @@ def fit_and_evaluate(
     (JSON-serialisable): each axis's engine serves both, one axis at a time."""
     axes: dict[str, dict] = {}
     runs = [r for r in runs if r is not validation_run]
-    model.fit(
-        runs, validation_run, lambda axis, engine: axes.update({axis: axis_entry(engine)}), progress
-    )
+
+    def evaluate(axis: str, engine: AxisEngine) -> Choice | None:
+        axes[axis], instead = axis_entry(engine)
+        return instead
+
+    model.fit(runs, validation_run, evaluate, progress)
     return jsonable(
         {"schema": SCHEMA, "params": model.get_params(), "axes": axes}, finite_only=True
     )
@@ -382,11 +387,8 @@ def format_table(table: Mapping, title: str | None = None) -> str:
         trained = len(table["training_runs"])
         by_runs = table.get("scheme", "leave-one-run-out") == "leave-one-run-out"
         what = "runs" if by_runs else "blocks"
-        window = (
-            f"anchor window W = {table['anchor_s']:g} s"
-            if table.get("anchor_requested", True)
-            else f"no anchor asked; the anchored rows use W = {table['anchor_s']:g} s"
-        )
+        anchor = table.get("anchor_s")
+        window = "no anchor window" if anchor is None else f"anchor window W = {anchor:g} s"
         lines.append(
             f"axis {table['axis']}: validation {table['validation_run']} "
             f"({table['n_samples']} samples, {table['duration_s']:.1f} s), trained on "

@@ -68,7 +68,15 @@ from models.kernels import (
     spectra,
 )
 
-__all__ = ["GRNN", "LatticeCV", "choose_sigma", "cv_steps", "sigma_grid"]
+__all__ = [
+    "GRNN",
+    "LatticeCV",
+    "choose_sigma",
+    "cv_steps",
+    "sigma_bounds",
+    "sigma_grid",
+    "sigma_lattice",
+]
 
 # Above this many samples clustered="auto" always uses the clustered form.
 _AUTO_CLUSTER_MIN = 4096
@@ -173,24 +181,55 @@ def _on_grid(xs: np.ndarray, x0: np.ndarray, h: np.ndarray, idx: np.ndarray) -> 
     )
 
 
-def sigma_grid(xs: np.ndarray, n_sigmas: int = 48, max_cells: int = 65536) -> np.ndarray:
-    """The automatic σ grid (n_points, n_features), scaled units: per feature, log-spaced
-    from 2× the typical spacing (or the clustered grid step if larger) to 100× the span;
-    with several features, the product of `_N_SIGMAS_MULTI` values per feature."""
+def sigma_bounds(xs: np.ndarray, max_cells: int = 65536) -> list[tuple[float, float]]:
+    """Per feature, the range the σ search spans (scaled units): from 2× the typical
+    spacing (or the clustered grid step if larger) to 100× the span, and at least a
+    decade."""
     h, spacing = _auto_steps(xs, max_cells)
     span = xs.max(axis=0) - xs.min(axis=0)
-    d = xs.shape[1]
-    count = int(n_sigmas) if d == 1 else _N_SIGMAS_MULTI
-    axes = []
-    for j in range(d):
+    bounds = []
+    for j in range(xs.shape[1]):
         if span[j] > 0:
             typ = 0.0 if np.isnan(spacing[j]) else float(spacing[j])
             lo, hi = 2.0 * max(typ, float(h[j])), 100.0 * float(span[j])
         else:
             lo, hi = 1.0, 100.0
-        axes.append(np.geomspace(lo, max(hi, 10.0 * lo), count))
+        bounds.append((lo, max(hi, 10.0 * lo)))
+    return bounds
+
+
+def _product(axes: Sequence[np.ndarray]) -> np.ndarray:
     mesh = np.meshgrid(*axes, indexing="ij")
     return np.stack([m.reshape(-1) for m in mesh], axis=1)
+
+
+def sigma_grid(xs: np.ndarray, n_sigmas: int = 48, max_cells: int = 65536) -> np.ndarray:
+    """The automatic σ grid (n_points, n_features), scaled units: per feature,
+    `n_sigmas` log-spaced values over `sigma_bounds`; with several features, the product
+    of `_N_SIGMAS_MULTI` values per feature."""
+    count = int(n_sigmas) if xs.shape[1] == 1 else _N_SIGMAS_MULTI
+    return _product([np.geomspace(lo, hi, count) for lo, hi in sigma_bounds(xs, max_cells)])
+
+
+#: Points per decade of `sigma_lattice`: one feature (a factor 1.26 between neighbours),
+#: and each of several (a factor 3.2).
+LATTICE_PER_DECADE = (10, 2)
+
+
+def sigma_lattice(xs: np.ndarray, max_cells: int = 65536) -> np.ndarray:
+    """The σ grid of `sigma_bounds` on a lattice common to every data set: per feature,
+    the values 10^(k/m) (m = LATTICE_PER_DECADE) from the last at or below the lower bound
+    to the first at or above the upper one. Grids of different training sets (the folds
+    of a nested cross-validation) then share their σ values, and one pass over their
+    union scores every fold."""
+    m = LATTICE_PER_DECADE[0 if xs.shape[1] == 1 else 1]
+    axes = []
+    for lo, hi in sigma_bounds(xs, max_cells):
+        k = np.arange(
+            math.floor(math.log10(lo) * m + 1e-9), math.ceil(math.log10(hi) * m - 1e-9) + 1
+        )
+        axes.append(10.0 ** (k / m))
+    return _product(axes)
 
 
 def cv_steps(xs: np.ndarray, sigma_min: np.ndarray, max_cells: int = 65536) -> np.ndarray:
@@ -405,6 +444,37 @@ class LatticeCV:
                 (float(np.dot(self.b_occ[g], r)) + self.ss_within[g]) / self.count[g]
             )
         return out
+
+    def predict_at(
+        self,
+        sigma,
+        group: int,
+        rows: np.ndarray | slice,
+        train: Sequence[int],
+        shifts: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Predictions (y units, of y − shifts[g] with shifts) at samples `rows` (positions
+        within `group`'s samples, in input order) from the sums of the groups `train`
+        alone; `group` may be one of them (an in-sample prediction, at its cells). Only
+        the cells asked for are summed, so a few samples cost little."""
+        ca, cb, ta, tb = self._convolved(sigma)
+        positions = self._sample_cell[self._members[group][rows]]
+        unique, back = np.unique(positions, return_inverse=True)
+        cells = self.occ[group][unique]
+        train = list(train)
+        excluded = [g for g in range(self.n_groups) if g not in set(train)]
+        num = ta[cells] - ca[np.ix_(excluded, cells)].sum(axis=0)
+        den = tb[cells] - cb[np.ix_(excluded, cells)].sum(axis=0)
+        if shifts is not None:
+            shifted = np.asarray(shifts, dtype=np.float64)
+            num -= shifted[train] @ cb[np.ix_(train, cells)]
+        tau = _FFT_DEN_RTOL * float(self.count[train].sum())
+        good = den >= tau
+        pred = np.empty(cells.shape[0])
+        pred[good] = num[good] / den[good]
+        if not good.all():
+            pred[~good] = self._direct(sigma, cells[~good], train, shifts)
+        return pred[back] + self.y_mean
 
     def predict_group(
         self, sigma, held_out: int, excluded: Sequence[int] = (), shifts: np.ndarray | None = None

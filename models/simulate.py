@@ -162,10 +162,16 @@ def true_drift(
 
 
 def _temperature(
-    spec: DeviceSpec, t: np.ndarray, rng: np.random.Generator, phase_rng: np.random.Generator
+    spec: DeviceSpec,
+    t: np.ndarray,
+    rng: np.random.Generator,
+    phase_rng: np.random.Generator,
+    ambient_c: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(the temperature sensor's reading, the sensing element's temperature)."""
-    t0c = spec.temp0_c + spec.temp0_jitter_c * rng.standard_normal()
+    """(the temperature sensor's reading, the sensing element's temperature). The device
+    starts at `ambient_c` (default T₀) plus the jitter of a power-on's ambient."""
+    start = spec.temp0_c if ambient_c is None else float(ambient_c)
+    t0c = start + spec.temp0_jitter_c * rng.standard_normal()
     clean = t0c + spec.temp_rise_c * (1.0 - np.exp(-t / spec.tau_t_s))
     if spec.temp_cycle_c:
         phase = phase_rng.uniform(0.0, 2.0 * np.pi)
@@ -221,11 +227,13 @@ def simulate_run(
     run_index: int = 0,
     run_id: str | None = None,
     with_temperature: bool = True,
+    ambient_c: float | None = None,
 ) -> tuple[Run, SimulatedTruth]:
     """One run of a device at explicit sample times `t_s` (s since power-on, may be irregular).
 
     The temperature profile is the device's (taken from the first axis's spec) and shared
-    by all axes. Deterministic in (seed, run_index).
+    by all axes; `ambient_c` is where it starts (a soak in a chamber; default the device's
+    T₀). Deterministic in (seed, run_index).
     """
     t = np.asarray(t_s, dtype=np.float64)
     if t.ndim != 1 or len(t) < 2 or np.any(np.diff(t) <= 0):
@@ -240,6 +248,7 @@ def simulate_run(
         t,
         np.random.default_rng([int(seed), 29, int(run_index)]),
         np.random.default_rng([int(seed), 31, int(run_index)]),
+        ambient_c,
     )
     values, truth, b0s, amps, taus = {}, {}, {}, {}, {}
     for i, axis in enumerate(axes):
@@ -286,10 +295,12 @@ def simulate_runs(
     *,
     with_temperature: bool = True,
     return_truth: bool = False,
+    ambient_c: Sequence[float] | None = None,
     **overrides,
 ):
     """`n_runs` power-on runs of one simulated device, each `n_samples` at `sample_rate_hz`
-    starting `t0_s` seconds after power-on; run_id "sim-<seed>-<i>".
+    starting `t0_s` seconds after power-on; run_id "sim-<seed>-<i>". `ambient_c`: the
+    temperature each run starts at (soaks at a few fixed temperatures), one per run.
 
     `spec`: None draws the device from `seed` (each axis its own constants); a DeviceSpec
     is used for every axis; a mapping gives one per axis. `overrides` (DeviceSpec fields,
@@ -301,9 +312,16 @@ def simulate_runs(
     specs = device_specs(seed, axes, spec, **overrides)
     t = float(t0_s) + np.arange(n_samples) / float(sample_rate_hz)
     runs, truths = [], []
+    if ambient_c is not None and len(ambient_c) != n_runs:
+        raise ValueError(f"ambient_c has {len(ambient_c)} temperatures for {n_runs} runs")
     for i in range(n_runs):
         run, truth = simulate_run(
-            specs, t, seed=seed, run_index=i, with_temperature=with_temperature
+            specs,
+            t,
+            seed=seed,
+            run_index=i,
+            with_temperature=with_temperature,
+            ambient_c=None if ambient_c is None else ambient_c[i],
         )
         runs.append(run)
         truths.append(truth)

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from models.jsonable import jsonable
+from models.params import METHODS
 from models.units import to_mg
 from service.cli.recordings import nominal_input_mg, read_recording
 
@@ -71,7 +72,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--method",
         default="auto",
-        choices=["auto", "paper", "cubic", "offset", "identity"],
+        choices=list(METHODS),
         help="the model to serve (default auto: chosen per axis)",
     )
     p.add_argument("--level", type=int, default=6, help="wavelet-packet level (default 6)")

@@ -115,11 +115,16 @@ def delete_run(session: Session, record: RunRecord) -> None:
 
 
 def run_summaries(session: Session, device_id: int):
-    """(id, axes, has_temperature, n_samples) of every run of a device, without samples."""
+    """(id, axes, has_temperature, n_samples, duration_s) of every run of a device, without
+    samples."""
     return session.execute(
-        select(RunRecord.id, RunRecord.axes, RunRecord.has_temperature, RunRecord.n_samples).where(
-            RunRecord.device_id == device_id
-        )
+        select(
+            RunRecord.id,
+            RunRecord.axes,
+            RunRecord.has_temperature,
+            RunRecord.n_samples,
+            RunRecord.duration_s,
+        ).where(RunRecord.device_id == device_id)
     )
 
 

@@ -9,113 +9,79 @@ from typing import Annotated, Any, Literal
 import pywt
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from models import params
 from service.schemas.common import ID_PATTERN, Page
 from service.schemas.runs import MAX_SECONDS
 
-Axis = Literal["x", "y", "z"]
-Feature = Literal["t", "temperature"]
-Method = Literal["auto", "paper", "identity", "offset", "cubic"]
+Axis = Literal[params.AXES]
+Feature = Literal[params.FEATURES]
+Method = Literal[params.METHODS]
 #: The wavelets `wavelet` may name (the schema lists them).
 WAVELETS = pywt.wavelist(kind="discrete")
 #: A run id (uuid4 hex).
 RunIdStr = Annotated[str, Field(pattern=ID_PATTERN)]
 
-#: What a training request uses for every parameter it leaves out: the automatic choice
-#: per axis, with the paper's denoiser and σ search.
-DEFAULT_PARAMS: dict[str, Any] = {
-    "method": "auto",
-    "wavelet": "sym6",
-    "level": 6,
-    "alpha": 2.0,
-    "mode": "soft",
-    "best_basis": "shannon",
-    "threshold": "bm",
-    "sigma": "auto",
-    "features": ["t"],
-    "anchor_s": None,
-}
-
-
-#: What the schema states across the params (checked again by `TrainingParams._coherent`).
-PARAMS_RULES: dict = {
-    "allOf": [
-        {  # offset-only anchoring needs its window
-            "anyOf": [
-                {"properties": {"method": {"not": {"const": "offset"}}}},
-                {"required": ["anchor_s"], "properties": {"anchor_s": {"type": "number"}}},
-            ]
-        },
-        {  # features are the inputs of the paper's method alone
-            "anyOf": [
-                {"required": ["method"], "properties": {"method": {"const": "paper"}}},
-                {"properties": {"features": {"const": ["t"]}}},
-            ]
-        },
-        {  # anchoring applies to a GRNN on time, not on temperature
-            "anyOf": [
-                {"properties": {"method": {"not": {"const": "paper"}}}},
-                {"properties": {"features": {"not": {"contains": {"const": "temperature"}}}}},
-                {"properties": {"anchor_s": {"type": "null"}}},
-            ]
-        },
-    ]
-}
+#: What a training request uses for every parameter it leaves out (`models.params`).
+DEFAULT_PARAMS: dict[str, Any] = params.DEFAULTS
+#: What the schema states across the params: `models.params.RULES`, each checked again by
+#: `TrainingParams._coherent` with its message.
+PARAMS_RULES: dict = {"allOf": [rule.schema for rule in params.RULES]}
+_D = params.DEFAULTS
 
 
 class TrainingParams(BaseModel):
-    """Parameters of the method; the denoiser and σ search default to the paper's."""
+    """Parameters of the method (`models.params`); the denoiser and σ search default to
+    the paper's."""
 
     model_config = ConfigDict(extra="forbid", json_schema_extra=PARAMS_RULES)
 
     method: Method = Field(
-        "auto",
+        _D["method"],
         description=(
-            "auto: per axis, the candidate that generalises best across the device's runs "
-            "(docs/method.md §7); paper: a GRNN on `features`; cubic: the PX4-style cubic in "
-            "temperature; offset: offset-only anchoring (needs anchor_s); identity: none. "
-            "With anchor_s the named model is anchored."
+            "auto: per axis, the candidate that generalises best across the device's runs, "
+            "on a ladder of nested candidates (docs/method.md §7); paper: a GRNN on "
+            "`features`; constant: the training runs' mean offset; cubic: the polynomial of "
+            "degree 3 in temperature (PX4's; ArduPilot's with anchor_s); offset: offset-only "
+            "anchoring (needs anchor_s); identity: none. With anchor_s the named model is "
+            "anchored."
         ),
     )
     wavelet: str = Field(
-        "sym6",
+        _D["wavelet"],
         description="A discrete PyWavelets wavelet name.",
         json_schema_extra={"enum": WAVELETS},
     )
-    level: int = Field(6, ge=1, le=12, description="Wavelet-packet decomposition depth.")
-    alpha: float = Field(2.0, gt=1, le=100, description="Birgé–Massart sparsity parameter.")
-    mode: Literal["soft", "hard"] = "soft"
-    best_basis: Literal["shannon", "log_energy"] | None = Field(
-        "shannon", description="Best-basis cost, or null for the full level."
+    level: int = Field(_D["level"], ge=1, le=12, description="Wavelet-packet decomposition depth.")
+    alpha: float = Field(_D["alpha"], gt=1, le=100, description="Birgé–Massart sparsity parameter.")
+    mode: Literal[params.MODES] = _D["mode"]
+    best_basis: Literal[tuple(b for b in params.BEST_BASES if b)] | None = Field(
+        _D["best_basis"], description="Best-basis cost, or null for the full level."
     )
-    threshold: Literal["bm", "bm_level", "none"] = "bm"
+    threshold: Literal[params.THRESHOLDS] = _D["threshold"]
     sigma: Annotated[float, Field(gt=0)] | Literal["auto"] = Field(
-        "auto", description="GRNN spread, or 'auto' (leave-one-run-out selection)."
+        _D["sigma"], description="GRNN spread, or 'auto' (leave-one-run-out selection)."
     )
     features: list[Feature] = Field(
-        ["t"],
+        list(_D["features"]),
         min_length=1,
         max_length=2,
         description="Inputs of method 'paper'.",
         json_schema_extra={"uniqueItems": True},
     )
     anchor_s: Annotated[float, Field(gt=0, le=MAX_SECONDS)] | None = Field(
-        None, description="Turn-on anchoring window W in seconds (docs/method.md §7)."
+        _D["anchor_s"],
+        description=(
+            "Turn-on anchoring window W in seconds (docs/method.md §7); shorter than every "
+            "run used."
+        ),
     )
 
     @model_validator(mode="after")
     def _coherent(self) -> TrainingParams:
-        if self.method == "offset" and self.anchor_s is None:
-            raise ValueError("method 'offset' needs anchor_s")
-        if self.method == "paper" and "temperature" in self.features and self.anchor_s:
-            raise ValueError(
-                "anchor_s applies to a GRNN on time alone and to the cubic: a GRNN on "
-                "temperature predicts the drift itself"
-            )
-        if self.method != "paper" and self.features != ["t"]:
-            raise ValueError(
-                f"features name the inputs of method 'paper'; method {self.method!r} does not "
-                "take them (the automatic choice weighs every input the runs qualify for)"
-            )
+        values = self.model_dump()
+        for rule in params.RULES:
+            if rule.broken(values):
+                raise ValueError(rule.message)
         return self
 
     @field_validator("wavelet")

@@ -627,7 +627,8 @@
   function evalTable() {
     const { m, axis, entry } = evalEntry();
     const view = $("eval-view").value;
-    const notes = [...((m && m.metrics && m.metrics.notes) || [])];
+    // the axis's own notes: why candidates were left out of its ladder
+    const notes = [...((entry && entry.notes) || [])];
     if (!entry) return { rows: [], meta: "No evaluation stored for this axis.", notes };
     if (view === "median" && entry.loro) {
       return {
@@ -644,7 +645,8 @@
     return {
       rows: table.rows,
       meta: `Axis ${axis}. Validated on ${runName(table.validation_run)} (${table.n_samples} samples, ${fmt(table.duration_s, 0)} s), ` +
-        `trained on ${table.training_runs.length} run(s). Anchor window W = ${fmt(table.anchor_s, 1)} s (${table.anchor_s_source}).`,
+        `trained on ${table.training_runs.length} run(s). ` +
+        (table.anchor_s == null ? "No anchor window." : `Anchor window W = ${fmt(table.anchor_s, 1)} s.`),
       notes: notes.concat(table.notes || []),
       caption: `Axis ${axis}, validation on ${runName(table.validation_run)}`,
     };
@@ -653,8 +655,12 @@
   const LABELS = {
     raw: "raw", wp_denoised: "WP denoised only", grnn_only: "GRNN only", least_squares: "least squares (deg. 3)",
     paper: "paper (BM-WP + GRNN)", paper_no_output_denoise: "paper, no output denoise",
-    identity: "identity (none)", offset_only_anchor: "offset-only anchor", anchored: "anchored GRNN on t",
-    cubic_temperature: "cubic in T (PX4)", anchored_cubic_temperature: "cubic in T + own offset (ArduPilot)",
+    identity: "identity (none)", constant: "constant offset", offset_only_anchor: "offset-only anchor",
+    anchored_constant: "own offset + mean departure", anchored: "anchored GRNN on t",
+    linear_temperature: "line in T (PX4 form)", quadratic_temperature: "quadratic in T (PX4 form)",
+    cubic_temperature: "cubic in T (PX4)", anchored_linear_temperature: "line in T + own offset",
+    anchored_quadratic_temperature: "quadratic in T + own offset",
+    anchored_cubic_temperature: "cubic in T + own offset (ArduPilot)",
     temperature_only: "GRNN on T", temperature: "GRNN on (t, T)", auto: "auto (nested choice)",
   };
   const METRIC_COLS = [
@@ -715,6 +721,12 @@
     if (entry.loro && entry.loro.choices) {
       box.append(h("p", { class: "note" }, "Chosen inside each leave-one-run-out fold, on that fold's training runs alone: " +
         entry.loro.choices.map((c) => `${runName(c.fold)} → ${LABELS[c.choice] || c.choice}`).join("; ") + "."));
+    }
+    // why candidates were left out of this axis's ladder (no anchor window, too little
+    // temperature, the degree the runs support, …)
+    const notes = entry.notes || [];
+    if (notes.length) {
+      box.append(h("ul", { id: "why-notes", class: "notes" }, ...notes.map((n) => h("li", {}, n))));
     }
   }
 

@@ -26,16 +26,17 @@ import scipy
 import sklearn
 from sqlalchemy.orm import Session, sessionmaker
 
+from models import params as training_params
 from models.drift import DriftModel, Run
 from models.evaluation import fit_and_evaluate as evaluate_fit
 from service.platform.db import session_scope
-from service.platform.errors import ProblemError
+from service.platform.errors import ProblemError, validation_problem
 from service.platform.tables import Device
 from service.queries import devices as device_queries
 from service.queries import jobs as job_queries
 from service.queries import runs as run_queries
 from service.queries import versions as version_queries
-from service.schemas.versions import DEFAULT_PARAMS, TrainingRequest
+from service.schemas.versions import TrainingRequest
 from service.serving.notify import Activation, publish
 from service.upload.run_data import to_engine_run
 
@@ -48,9 +49,7 @@ class LeaseLost(RuntimeError):
 
 def merged_params(request: TrainingRequest) -> dict[str, Any]:
     """The request's params over the defaults (the paper's method)."""
-    params = dict(DEFAULT_PARAMS)
-    params.update(request.params.model_dump(mode="json"))
-    return params
+    return training_params.check(request.params.model_dump(mode="json"))
 
 
 def library_versions() -> dict[str, str]:
@@ -75,11 +74,15 @@ class _RunInfo:
     axes: list[str]
     has_temperature: bool
     n_samples: int
+    duration_s: float
 
 
 def _device_runs(session: Session, device_id: int) -> dict[str, _RunInfo]:
     rows = run_queries.run_summaries(session, device_id)
-    return {r.id: _RunInfo(r.id, list(r.axes), bool(r.has_temperature), r.n_samples) for r in rows}
+    return {
+        r.id: _RunInfo(r.id, list(r.axes), bool(r.has_temperature), r.n_samples, r.duration_s)
+        for r in rows
+    }
 
 
 def _not_found(detail: str, loc: list) -> ProblemError:
@@ -102,7 +105,8 @@ def resolve_plan(
 
     Checks that the runs exist on this device, that the validation run is one of its runs
     (and is left out of training), that the axes are shared by every run used, that
-    temperature is present when a feature needs it, and that runs are long enough.
+    temperature is present when a feature needs it, that runs are long enough, and that
+    anchor_s is shorter than every run used (422 otherwise).
     """
     runs = _device_runs(session, device.id)
     if request.run_ids is not None:
@@ -142,10 +146,7 @@ def resolve_plan(
                 ["body", "axes"],
             )
     params = request.params
-    needs_temperature = params.method == "cubic" or (
-        params.method == "paper" and "temperature" in params.features
-    )
-    if needs_temperature:
+    if training_params.needs_temperature(params.model_dump()):
         lacking = [info.id for info in used if not info.has_temperature]
         if lacking:
             raise _conflict(
@@ -153,6 +154,12 @@ def resolve_plan(
                 f"{lacking[0]!r} has none",
                 ["body", "params", "method" if params.method == "cubic" else "features"],
             )
+    try:
+        training_params.check_anchor(params.anchor_s, [info.duration_s for info in used])
+    except ValueError as exc:
+        raise validation_problem(
+            [{"loc": ["body", "params", "anchor_s"], "msg": str(exc)}]
+        ) from None
     min_len = pywt.Wavelet(request.params.wavelet).dec_len
     short = [info.id for info in used if info.n_samples < min_len]
     if short:

@@ -125,6 +125,9 @@ def test_dashboard_end_to_end(page, server: Server, seeded: dict, shot) -> None:
     assert labels[1:] == ["raw drift", "BM-denoised", "compensated"], labels
     ink = page.eval_on_selector("#run-chart canvas", INK_JS)
     assert ink > 2000, f"the run chart drew only {ink} non-background pixels"
+    page.wait_for_function(  # the chart of another run may still be there: wait for this one's
+        "() => document.querySelector('#run-plot-note').textContent.includes('Compensated by')"
+    )
     assert "Compensated by active version v1" in page.text_content("#run-plot-note")
     page.locator("#run-chart").scroll_into_view_if_needed()
     shot(page, "04-run-plot")
@@ -145,6 +148,16 @@ def test_dashboard_end_to_end(page, server: Server, seeded: dict, shot) -> None:
     assert [name for name, _ in shown] == list(served["candidates"])
     for name, mean in shown:
         assert mean == f"{served['candidates'][name]['mean_error_mg']:.3f}"
+    # ... and the axis's notes: why candidates were left out of its ladder
+    notes = metrics["axes"]["x"]["notes"]
+    assert (
+        notes
+        and page.eval_on_selector_all("#why-notes li", "lis => lis.map(l => l.textContent)")
+        == notes
+    )
+    assert (
+        page.eval_on_selector_all("#eval-notes li", "lis => lis.map(l => l.textContent)") == notes
+    )
     page.get_by_label("Evaluation table").select_option("fold:1")
     page.wait_for_function(
         "() => document.querySelector('#eval-caption').textContent.includes('validation on')"

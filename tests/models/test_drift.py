@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import io
+import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -57,7 +59,8 @@ def test_predict_drift_is_shape_plus_offset(fitted):
     t = np.linspace(0, 1000, 50)
     shape = fitted.drift_shape("x", t)
     assert np.array_equal(fitted.predict_drift("x", t), shape + fitted.anchor_offset_mg_["x"])
-    exact = fitted.grnn_["x"].predict(t[:, None])
+    exact = fitted.shapes_["x"].grnn.predict(t[:, None])
+    assert np.array_equal(fitted.drift_shape("x", t, exact=True), exact)
     assert np.max(np.abs(shape - exact)) < 1e-6
 
 
@@ -103,6 +106,7 @@ def test_anchor_window_uses_the_training_mean_offset():
     win = (run.t_s - run.t_s[0]) < 30.0
     assert np.array_equal(out[win], x[win] - shape[win] - model.anchor_offset_mg_["x"])
     # the device's own offset is its mean drift over the window, as each training run's was
+    # (the shape of time is learnt relative to it)
     own = np.mean(x[win] - model.reference_mg_["x"])
     assert np.allclose(out[~win], x[~win] - shape[~win] - own, rtol=0, atol=1e-12)
 
@@ -227,11 +231,11 @@ def test_anchored_cubic_takes_the_offset_the_shape_leaves_in_the_window():
     )
     model = DriftModel(method="cubic", anchor_s=60.0).fit(runs[:3])
     assert model.choice_["x"] == "anchored_cubic_temperature" and model.anchored_["x"]
-    cubic = model.cubic_["x"]
-    assert cubic.coef[0] == 0.0
+    cubic = model.shapes_["x"]
+    assert cubic.kind == "polynomial" and cubic.degree == 3 and cubic.coef[0] == 0.0
     run = runs[3]
     out = model.compensate(run.t_s, run.axes, run.temperature_c, anchor_s=60.0)["x"]
-    shape = cubic.predict(run.temperature_c)
+    shape = cubic.polynomial(run.temperature_c)
     win = (run.t_s - run.t_s[0]) < 60.0
     x = run.axes["x"]
     own = np.mean(x[win] - model.reference_mg_["x"] - shape[win])
@@ -242,3 +246,28 @@ def test_anchored_cubic_takes_the_offset_the_shape_leaves_in_the_window():
     assert px4.choice_["x"] == "cubic_temperature" and not px4.anchored_["x"]
     with pytest.raises(ValueError, match="GRNN on temperature"):
         DriftModel(method="paper", features=["temperature"], anchor_s=60.0).fit(runs[:3])
+
+
+FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "artifacts-v2"
+
+
+@pytest.mark.parametrize("name", ["paper", "anchored", "offset", "cubic", "anchored_cubic"])
+def test_versions_of_the_earlier_artifact_schema_compensate_as_they_did(name):
+    """Versions are immutable: an artifact written by the second schema (before shapes were
+    classes, kept in tests/fixtures/artifacts-v2 with what it answered then) loads and
+    compensates the same samples exactly as it did."""
+    expected = json.loads((FIXTURES / "expected.json").read_text())[name]
+    model = DriftModel.from_bytes((FIXTURES / f"{name}.npz").read_bytes())
+    assert model.choice_["x"] == expected["choice"]
+    temp = expected["temperature_c"] if model.has_temperature_ else None
+    out = model.compensate(
+        expected["t_s"], {"x": expected["x"]}, temperature_c=temp, anchor_s=expected["anchor_s"]
+    )["x"]
+    np.testing.assert_allclose(out, expected["compensated"], rtol=0, atol=1e-9)
+    again = DriftModel.from_bytes(model.to_bytes())  # and round-trips in this schema
+    np.testing.assert_array_equal(
+        again.compensate(
+            expected["t_s"], {"x": expected["x"]}, temperature_c=temp, anchor_s=expected["anchor_s"]
+        )["x"],
+        out,
+    )

@@ -26,8 +26,7 @@ BASE_ROWS = (
     "least_squares",
     "paper",
     "paper_no_output_denoise",
-    "offset_only_anchor",
-    "anchored",
+    "constant",
 )
 
 
@@ -101,7 +100,8 @@ def test_rows_order_names_and_anchor(paper_reports):
     names = [r["name"] for r in tab["rows"]]
     assert names == [*BASE_ROWS, "auto"]  # the runs span under 10 °C: no temperature rows
     assert any("under 10 °C" in n for n in entry["notes"])
-    assert tab["anchor_s"] == 30.0  # min(30 s, 10 % of 1023 s)
+    assert tab["anchor_s"] is None  # no anchor window: no anchored rows
+    assert any("only with anchor_s" in n for n in entry["notes"])
     _finite_rows(tab["rows"])
     raw = ev.row(tab, "raw")
     for r in tab["rows"]:
@@ -179,7 +179,7 @@ def test_offset_only_anchor_beats_paper_when_offset_does_not_repeat():
         entry = ev.evaluate_model_version(runs, {"anchor_s": 30.0}, ["x"])["axes"]["x"]
         loro = entry["loro"]
         assert ev.row(loro, "offset_only_anchor")["rms"] < ev.row(loro, "paper")["rms"]
-        assert entry["served"]["choice"] in ("offset_only_anchor", "anchored")
+        assert entry["served"]["choice"] in ("offset_only_anchor", "anchored_constant", "anchored")
         assert ev.row(loro, "auto")["rms"] <= 1.05 * ev.row(loro, "offset_only_anchor")["rms"]
 
 
@@ -218,8 +218,8 @@ def test_nested_choice_never_sees_its_held_out_run():
     other = simulate_runs(n_runs=5, seed=99, n_samples=512, sigma_b0_mg=6.0, warmup_mg=-4.0)
     changed = [*runs[:2], Run(other[2].t_s, other[2].axes, run_id=runs[2].run_id), *runs[3:]]
     config = DriftModel(anchor_s=30.0).selection_config()
-    first = AxisEngine(runs, "x", config).choose(2)
-    second = AxisEngine(changed, "x", config).choose(2)
+    first = AxisEngine(runs, "x", config, nested=True).choose(2)
+    second = AxisEngine(changed, "x", config, nested=True).choose(2)
     assert first.name == second.name and first.sigma == second.sigma
     # equal up to the FFT's rounding of the all-runs sums the fold's are taken from
     assert _numbers(first.evidence) == pytest.approx(_numbers(second.evidence), rel=1e-12)
@@ -252,12 +252,23 @@ def test_one_standard_error_rule_between_candidates():
     name, evidence = choose(order, errors)
     assert evidence["best"] == "anchored" and name == "anchored"
     assert evidence["standard_error_mg"] == pytest.approx(np.std(errors["anchored"], ddof=1) / 2)
-    # within one standard error of the best, the simpler candidate is served
-    errors["offset_only_anchor"] = np.array([1.00, 1.45, 0.80, 1.20])  # mean 1.1125 < 1.129
+    # within one standard error of the best, and not worse in every fold, the simpler
+    # candidate is served
+    errors["offset_only_anchor"] = np.array([0.70, 1.75, 1.00, 1.00])  # mean 1.1125 < 1.129
     name, evidence = choose(order, errors)
     assert name == "offset_only_anchor" and evidence["best"] == "anchored"
-    assert evidence["candidates"]["offset_only_anchor"]["within_one_se"]
+    row = evidence["candidates"]["offset_only_anchor"]
+    assert row["within_one_se"] and row["excess_over_best_mg"] <= row["paired_standard_error_mg"]
     assert "baseline" in evidence["reason"]
+    # the same mean, but worse than the best in every fold by about as much: the folds'
+    # own difficulty cannot hide that, and the richer candidate is served
+    errors["offset_only_anchor"] = np.array([1.00, 1.45, 0.80, 1.20])
+    name, evidence = choose(order, errors)
+    assert name == "anchored"
+    row = evidence["candidates"]["offset_only_anchor"]
+    assert row["excess_over_best_mg"] <= evidence["standard_error_mg"]
+    assert row["excess_over_best_mg"] > row["paired_standard_error_mg"]
+    assert not row["within_one_se"]
     # two folds are too few to leave the baseline
     two = {n: e[:2] for n, e in errors.items()}
     two["offset_only_anchor"] = np.array([5.0, 6.0])

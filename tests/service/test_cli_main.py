@@ -145,7 +145,7 @@ def test_serve_processes_option():
 
 def test_evaluate_reads_like_a_report(capsys):
     """`drift evaluate` on the shipped simulated device: runs called runs, σ to four
-    significant digits, and no anchor window claimed when none was asked."""
+    significant digits, and no anchor window claimed when none was given."""
     import re
     from pathlib import Path
 
@@ -154,7 +154,7 @@ def test_evaluate_reads_like_a_report(capsys):
     assert cli.main(["evaluate", "--csv", *files, "--axes", "x"]) == 0
     out = capsys.readouterr().out
     assert "trained on 8 runs" in out and "units" not in out
-    assert "no anchor asked" in out and "anchor window W =" not in out
+    assert "no anchor window" in out and "anchor window W =" not in out
     for line in out.splitlines():
         if re.match(r"^[ *]\w+\s+-?\d+\.\d{4}\s", line):  # a row of the candidates' table
             sigma = line.split()[-1]

@@ -81,6 +81,58 @@ def test_the_automatic_choice_does_not_make_the_device_worse(wandering):
     assert "baseline" in served["reason"]
 
 
+def test_an_anchor_window_as_long_as_a_run_is_refused_and_writes_nothing(client, row_counts):
+    seed_device(client, "ANCHOR-1", runs=simulate_runs(3, seed=2, n_samples=300))
+    before = row_counts()
+    r = train(client, "ANCHOR-1", {"params": {"anchor_s": 299.0}})
+    assert r.status_code == 422, r.text
+    problem = r.json()
+    assert problem["errors"][0]["loc"] == ["body", "params", "anchor_s"]
+    assert "shorter than every run" in problem["detail"]
+    assert row_counts() == before
+    assert train(client, "ANCHOR-1", {"params": {"anchor_s": 298.0}}).status_code == 201
+
+
+def test_an_axis_worse_than_raw_serves_identity_and_the_version_is_activated(client):
+    """x wanders under heavy white noise and a one-sample anchor window gives a noisy own
+    offset: anchoring there is worse than raw, so x serves identity and says why; y's
+    offsets do not repeat and anchoring pays. The version is active."""
+    x = DeviceSpec(b0_mg=0.0, sigma_b0_mg=0.0, warmup_mg=0.0, rw_mg_per_sqrt_s=0.01,
+                   white_mg=3.0, spike_rate=0.0)  # fmt: skip
+    y = DeviceSpec(sigma_b0_mg=4.0, white_mg=0.5, spike_rate=0.0)
+    runs = simulate_runs(6, seed=4, spec={"x": x, "y": y}, n_samples=512, axes=("x", "y"))
+    seed_device(client, "AXIS-1", runs=runs)
+    mv = train(client, "AXIS-1", {"params": {"anchor_s": 1.0}}).json()
+    assert mv["active"] and mv["gate"]["passed"]
+    assert mv["params"]["choice_per_axis"]["x"] == "identity"
+    assert mv["params"]["choice_per_axis"]["y"] != "identity"
+    assert "not made worse" in mv["metrics"]["axes"]["x"]["served"]["reason"]
+
+
+SOAK = DeviceSpec(temp_coeff_mg_per_c=0.2, temp0_c=22.0, temp_rise_c=0.0, temp0_jitter_c=0.0,
+                  warmup_mg=0.5, sigma_b0_mg=0.3, rw_mg_per_sqrt_s=0.002, white_mg=1.0,
+                  spike_rate=0.0)  # fmt: skip
+
+
+@pytest.mark.parametrize("anchor_s", [None, 60.0])
+def test_soaks_at_a_few_temperatures_train(client, anchor_s):
+    """Four runs, each soaked at one temperature, 0.2 mg/°C: the service trains them with
+    and without an anchor; without it the device serves a polynomial in temperature."""
+    runs = simulate_runs(4, seed=7, spec=SOAK, n_samples=300, ambient_c=[10.0, 22.0, 35.0, 28.0])
+    seed_device(client, "SOAK-1", runs=runs, temperature=True)
+    r = train(client, "SOAK-1", {"params": {"anchor_s": anchor_s}})
+    assert r.status_code == 201, r.text
+    mv = r.json()
+    assert mv["active"] and mv["gate"]["passed"]
+    choice = mv["params"]["choice_per_axis"]["x"]
+    if anchor_s is None:
+        assert choice in ("linear_temperature", "quadratic_temperature")
+        assert mv["params"]["shape_per_axis"]["x"]["kind"] == "polynomial"
+    body = {"t_s": [0.0, 1.0, 100.0], "axes": {"x": [1.0, 1.5, 2.0]}, "temperature_c": 30.0}
+    comp = client.post("/v1/devices/SOAK-1/compensate", json=body, headers=ADMIN)
+    assert comp.status_code == 200, comp.text
+
+
 def test_jobs_report_their_progress(settings):
     with make_client(settings, in_process_worker=False) as c:
         runs = simulate_runs(4, seed=6, n_samples=2048, axes=("x", "y", "z"))

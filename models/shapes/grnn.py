@@ -1,0 +1,268 @@
+"""The GRNN shape: the paper's drift against time since power-on, or against temperature,
+or against both with one σ per feature (a `models.grnn.GRNN` on the scaled inputs).
+
+Its streaming form, for a GRNN on time alone, is the tabulated `FastPredictor` (within
+1e-6 mg of the exact sum), built on first use or by `prepare`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from models.fast_predictor import FastPredictor
+from models.folds import fold_errors
+from models.grnn import GRNN, LatticeCV, choose_sigma, cv_steps, sigma_lattice
+from models.jsonable import jsonable
+from models.shapes.base import Evaluator, FittedShape, ShapeSearch, temperatures
+
+#: Input scales of the GRNN features: σ is reported in seconds and °C.
+FEATURE_SCALES = {"t": 1.0, "temperature": 1.0}
+
+
+def design(features: Sequence[str], t: np.ndarray, temperature: np.ndarray | None) -> np.ndarray:
+    """The GRNN's input matrix for samples at `t` (and temperature), scaled."""
+    columns = []
+    for feature in features:
+        column = np.asarray(t, dtype=np.float64) if feature == "t" else temperatures(t, temperature)
+        columns.append(column / FEATURE_SCALES[feature])
+    return np.column_stack(columns)
+
+
+class GrnnShape(FittedShape):
+    kind = "grnn"
+
+    def __init__(self, grnn: GRNN, features: Sequence[str]) -> None:
+        self.grnn = grnn
+        self.features = tuple(features)
+        self._fast: FastPredictor | None = None
+
+    @classmethod
+    def fit(cls, features: Sequence[str], X: np.ndarray, y: np.ndarray, sigma) -> GrnnShape:
+        """The GRNN of targets `y` at inputs `X` (already `design`ed) with spread `sigma`."""
+        grnn = GRNN(sigma=sigma, feature_scales=[1.0] * len(features))
+        return cls(grnn.fit(X, y), features)
+
+    @property
+    def sigma(self) -> float | list[float]:
+        s = np.atleast_1d(np.asarray(self.grnn.sigma_, dtype=np.float64))
+        return float(s[0]) if s.shape[0] == 1 else [float(v) for v in s]
+
+    def exact(self, t: np.ndarray, temperature: np.ndarray | None = None) -> np.ndarray:
+        return self.grnn.predict(design(self.features, t, temperature))
+
+    def predict(self, t: np.ndarray, temperature: np.ndarray | None = None) -> np.ndarray:
+        fast = self.fast_predictor()
+        if fast is not None:
+            return fast(np.asarray(t, dtype=np.float64))
+        return self.exact(t, temperature)
+
+    def evaluator(self, increasing: bool = False) -> Evaluator:
+        fast = self.fast_predictor()
+        if fast is None:
+            return self.exact
+        return lambda t, temperature=None: fast(t, increasing)
+
+    def fast_predictor(self) -> FastPredictor | None:
+        """The table of a GRNN on time alone (built on first use), else None."""
+        if self.features != ("t",):
+            return None
+        if self._fast is None:
+            self._fast = self.grnn.make_fast_predictor()
+        return self._fast
+
+    def prepare(self) -> None:
+        self.fast_predictor()
+
+    def extrapolating(self, t: np.ndarray, temperature: np.ndarray | None = None) -> np.ndarray:
+        return self.grnn.extrapolating(design(self.features, t, temperature))
+
+    def summary(self) -> dict[str, Any]:
+        return {**super().summary(), "sigma": self.sigma}
+
+    def to_state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        arrays: dict[str, np.ndarray] = {}
+        scalars: dict[str, Any] = {}
+        for name, value in vars(self.grnn).items():
+            if not name.endswith("_") or name.startswith("_"):
+                continue
+            if isinstance(value, np.ndarray):
+                arrays[name] = value
+            else:
+                scalars[name] = jsonable(value)
+        state = {
+            "kind": self.kind,
+            "features": list(self.features),
+            "params": jsonable(self.grnn.get_params()),
+            "fitted": scalars,
+        }
+        return state, arrays
+
+    @classmethod
+    def from_state(cls, state: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> GrnnShape:
+        grnn = GRNN(**state["params"])
+        for name, value in state["fitted"].items():
+            setattr(grnn, name, value)
+        for name, value in arrays.items():
+            setattr(grnn, name, value)
+        return cls(grnn, state["features"])
+
+
+class GrnnLattice:
+    """The σ search shared by the GRNN candidates of one feature set on one axis.
+
+    Per level, the σ grid comes from that level's training units alone (`sigma_lattice`,
+    whose values are common to every data set, so that the levels' grids share theirs);
+    one pass over the union of the grids scores every level of every candidate registered
+    (`GrnnSearch`), each σ's convolutions computed once (`LatticeCV`).
+    """
+
+    def __init__(self, units, levels, features: Sequence[str], sigma: float | str) -> None:
+        self.units, self.levels = units, levels
+        self.features = tuple(features)
+        self.xs = [design(self.features, u.t, u.temp) for u in units]
+        d = len(self.features)
+        self.grids: dict = {}
+        for level, train in levels.items():
+            if isinstance(sigma, str):
+                if train:
+                    self.grids[level] = sigma_lattice(np.concatenate([self.xs[g] for g in train]))
+            else:
+                self.grids[level] = np.full((1, d), float(sigma))
+        self.union = np.unique(np.concatenate(list(self.grids.values())), axis=0)
+        self.rows = {
+            level: np.array([_row_of(self.union, s) for s in grid])
+            for level, grid in self.grids.items()
+        }
+        xs = np.concatenate(self.xs)
+        groups = np.concatenate([np.full(x.shape[0], g) for g, x in enumerate(self.xs)])
+        y = np.concatenate([u.dn for u in units])
+        steps = cv_steps(xs, self.union.min(axis=0))
+        self.cv = LatticeCV(xs, y, groups, len(units), steps)
+        self.shifts = np.array([0.0 if math.isnan(u.offset) else u.offset for u in units])
+        self.searches: list[GrnnSearch] = []
+        self._raw: LatticeCV | None = None
+
+    def run(self, progress: Callable[[float], None] | None = None) -> None:
+        """Score every registered candidate at every σ of the union, then choose σ."""
+        for i, sigma in enumerate(self.union):
+            if progress is not None:
+                progress(i / self.union.shape[0])
+            for search in self.searches:
+                search.score(i, sigma)
+        for search in self.searches:
+            search.choose()
+
+    def raw_values(self, unit: int, train: Sequence[int], sigma) -> np.ndarray:
+        """A GRNN on the raw (not denoised) drift of `train` at `unit`'s samples (the
+        evaluation's "GRNN only" row)."""
+        if self._raw is None:
+            self._raw = self.cv.retarget(np.concatenate([u.raw for u in self.units]))
+        return self._raw.predict_at(sigma, unit, slice(None), train)
+
+
+def _row_of(union: np.ndarray, sigma: np.ndarray) -> int:
+    return int(np.flatnonzero(np.all(union == sigma, axis=1))[0])
+
+
+class GrnnSearch(ShapeSearch):
+    """A GRNN of the drift against `lattice.features`, absolute or anchored, its σ chosen
+    per level by the one-standard-error rule over the level's grid (`choose_sigma`); with
+    a single training unit, by that unit's own blocks in time (`GRNN`'s rule)."""
+
+    def __init__(
+        self, units, levels, anchored: bool, after_shape: bool, lattice: GrnnLattice, n_blocks: int
+    ) -> None:
+        super().__init__(units, levels, anchored, after_shape)
+        self.lattice = lattice
+        self.n_blocks = int(n_blocks)
+        self.features = lattice.features
+        n = lattice.union.shape[0]
+        self._curves = {
+            level: np.full((n, len(train)), np.nan)
+            for level, train in levels.items()
+            if len(train) >= 2 and level in lattice.grids
+        }
+        self._sigma: dict = {}
+        lattice.searches.append(self)
+
+    def _shifts(self) -> np.ndarray | None:
+        return self.lattice.shifts if self.anchored else None
+
+    def _values_at(self, sigma, unit, train, rows) -> np.ndarray:
+        return self.lattice.cv.predict_at(sigma, unit, rows, train, self._shifts())
+
+    def score(self, i: int, sigma: np.ndarray) -> None:
+        """The fold errors of every level whose grid holds σ (union row `i`)."""
+        cv = self.lattice.cv
+        for level, curve in self._curves.items():
+            if i not in self.lattice.rows[level]:
+                continue
+            train = self.levels[level]
+            if self.anchored:
+                errors = fold_errors(
+                    self.units,
+                    train,
+                    True,
+                    lambda u, others, rows, s=sigma: self._values_at(s, u, others, rows),
+                    self.after_shape,
+                )
+            else:  # the sums at the units' cells: the same RMS without forming residuals
+                excluded = [g for g in range(len(self.units)) if g not in set(train)]
+                errors = cv.fold_errors(sigma, excluded)[train]
+            curve[i] = errors
+
+    def choose(self) -> None:
+        for level, train in self.levels.items():
+            if level not in self.lattice.grids or not train:
+                continue
+            grid = self.lattice.grids[level]
+            if grid.shape[0] == 1:
+                self._sigma[level] = grid[0]
+            elif len(train) >= 2:
+                curve = self._curves[level][self.lattice.rows[level]]
+                self._sigma[level] = grid[choose_sigma(grid, curve)]
+            else:  # one training unit: its own σ search by contiguous blocks in time
+                unit = train[0]
+                model = GRNN(n_blocks=self.n_blocks).fit(self.lattice.xs[unit], self.target(unit))
+                self._sigma[level] = np.atleast_1d(np.asarray(model.sigma_, dtype=np.float64))
+
+    def usable(self, level) -> bool:
+        return level in self._sigma
+
+    def sigma(self, level) -> float | list[float] | None:
+        s = self._sigma.get(level)
+        if s is None:
+            return None
+        return float(s[0]) if s.shape[0] == 1 else [float(v) for v in s]
+
+    def errors(self, level) -> np.ndarray | None:
+        if level not in self._curves:
+            return super().errors(level) if level in self._sigma else None
+        row = _row_of(self.lattice.union, self._sigma[level])
+        return self._curves[level][row]
+
+    def curve(self, level) -> dict | None:
+        if level not in self._curves:
+            return None
+        grid = self.lattice.grids[level]
+        curve = self._curves[level][self.lattice.rows[level]]
+        with np.errstate(invalid="ignore"):
+            rms = np.nanmean(curve, axis=1) if np.isfinite(curve).any() else []
+        sigmas = grid[:, 0].tolist() if grid.shape[1] == 1 else grid.tolist()
+        return {"sigma": sigmas, "rms_mg": [float(v) for v in rms]}
+
+    def values(self, unit, train, rows, level) -> np.ndarray | None:
+        if level not in self._sigma or not train:
+            return None
+        return self._values_at(self._sigma[level], unit, list(train), rows)
+
+    def fit(self, train, level) -> GrnnShape | None:
+        if level not in self._sigma:
+            return None
+        X = np.concatenate([self.lattice.xs[g] for g in train])
+        y = np.concatenate([self.target(g) for g in train])
+        return GrnnShape.fit(self.features, X, y, self.sigma(level))
