@@ -12,7 +12,7 @@ candidate best in hindsight, one for all folds). The cases:
 - simulated devices (models.simulate) whose turn-on offset does not repeat
   (σ_b0 = 3 mg against 0.15 mg for the paper's), whose bias wanders (random walk
   0.1 mg/√s), whose warm-up repeats beside turn-on offsets that do not and a random walk
-  that makes whole power-ons differ (three times in RMS from one to the next), and whose
+  that makes whole power-ons differ (several times in RMS from one to the next), and whose
   drift is thermal with a lagging element and a hysteresis loop over a 5–24 °C day, trained
   on four power-ons and on a single one.
 
@@ -61,7 +61,8 @@ def simulated(case: str, quick: bool):
         how = (
             "a warm-up that repeats (A = 4 mg, τ = 25 min) beside turn-on offsets that do not "
             "(σ_b0 = 2 mg) and a random walk of 0.03 mg/√s: power-ons of 2.8 h whose RMS "
-            "differs 3× from one to the next"
+            "about their window offset differs several-fold from one to the next (1.2 to "
+            "7.2 mg)"
         )
     else:
         spec = DeviceSpec(
