@@ -28,6 +28,7 @@ from models.shapes import (
     FittedShape,
     from_state,
 )
+from models.uncertainty import ErrorModel
 from models.wavelet import wp_denoise
 
 AXES = training_params.AXES
@@ -204,6 +205,7 @@ class DriftModel:
         self.notes_ = []
         for name in ("choice_", "shape_", "shapes_", "anchored_", "axis_features_", "sigma_"):
             setattr(self, name, {})
+        self.error_models_ = {}
         self.selection_, self.cv_curve_ = {}, {}
         self.threshold_, self.noise_sigma_ = {}, {}
         self.reference_mg_, self.anchor_offset_mg_, self.offset_rule_ = {}, {}, {}
@@ -244,6 +246,7 @@ class DriftModel:
         self.sigma_[axis] = shape.sigma
         self.anchor_offset_mg_[axis] = offset
         self.offset_rule_[axis] = "after_shape" if candidate.offset_after_shape else "window_mean"
+        self.error_models_[axis] = engine.error_model(candidate.name)
         self.reference_mg_[axis] = float(
             np.mean([float(r.reference_mg.get(axis, 0.0)) for r in runs])
         )
@@ -373,6 +376,31 @@ class DriftModel:
             out[axis] = signal - shape - offsets
         return out
 
+    def uncertainty(
+        self, axis: str, t_s, temperature_c=None, anchor_s: float | None = None
+    ) -> np.ndarray:
+        """The predicted 1-σ (mg) of the slow error each compensated sample of `axis` still
+        holds (the error of its 60 s mean, `models.uncertainty`), at samples `t_s` of one
+        body or stream; `anchor_s` as given to `compensate`. ValueError for a version with
+        no error model (trained before there was one)."""
+        self._check_fitted()
+        model = self.error_models_.get(axis)
+        if model is None:
+            raise ValueError(
+                f"axis {axis!r} of this version has no error model: train a new version"
+            )
+        t = np.asarray(t_s, dtype=np.float64)
+        t0 = float(t[0]) if anchor_s is not None and self.anchored_[axis] else None
+        temp = temperature_c if self._shape(axis).uses_temperature else None
+        return model.sigma(t, temp, t0=t0)
+
+    @property
+    def has_error_model_(self) -> bool:
+        """True when every axis has an error model (versions trained before it have none)."""
+        return bool(self.error_models_) and all(
+            self.error_models_.get(a) is not None for a in self.axes_
+        )
+
     def offsets(self, axis, x, shape, window) -> np.ndarray | float:
         """The offset subtracted from each sample besides the shape (see `compensate`):
         the device's own, measured in the anchor `window`, after it."""
@@ -457,6 +485,9 @@ class DriftModel:
             "noise_sigma_per_axis": dict(self.noise_sigma_),
             "reference_mg": dict(self.reference_mg_),
             "anchor_offset_mg": dict(self.anchor_offset_mg_),
+            "uncertainty_per_axis": {
+                a: None if m is None else m.to_state() for a, m in self.error_models_.items()
+            },
             "t_range_s": list(self.t_range_),
             "notes": list(self.notes_),
         }
@@ -494,6 +525,9 @@ class DriftModel:
             arrays.update({f"{axis}.{name}": value for name, value in shape_arrays.items()})
         fitted = {name: jsonable(getattr(self, name)) for name in self._HEADER_FIELDS}
         fitted["t_range_"] = list(self.t_range_)
+        fitted["error_models_"] = {
+            a: None if m is None else m.to_state() for a, m in self.error_models_.items()
+        }
         header = {
             "schema": ARTIFACT_SCHEMA,
             "schema_version": ARTIFACT_SCHEMA_VERSION,
@@ -532,9 +566,15 @@ class DriftModel:
         if version in (1, 2):
             header = _upgrade_v2(header)
         model = cls(**header["params"])
-        for name, value in header["fitted"].items():
+        fitted = dict(header["fitted"])
+        states = fitted.pop("error_models_", {})  # none before the third schema
+        for name, value in fitted.items():
             setattr(model, name, value)
         model.t_range_ = tuple(model.t_range_)
+        model.error_models_ = {
+            a: None if state is None else ErrorModel.from_state(state)
+            for a, state in states.items()
+        }
         model.shapes_ = {}
         for axis, state in header["shapes"].items():
             prefix = f"{axis}."

@@ -45,6 +45,7 @@ import numpy as np
 from models.candidates import CANDIDATES
 from models.jsonable import jsonable
 from models.selection import AxisEngine, Choice
+from models.uncertainty import AVERAGING_S, Residual, calibration, summarise_calibration
 
 __all__ = [
     "ROW_ORDER",
@@ -251,12 +252,13 @@ def evaluate_engine(engine: AxisEngine) -> dict:
         "validation": None,
     }
     if len(engine.levels) > 1:
-        folds, choices = [], []
+        folds, choices, scored = [], [], []
         for k in range(engine.n):
             engine.report("evaluating", 0.8 + 0.2 * k / engine.n)
             choice = engine.choose(k)
             choices.append({"fold": engine.units[k].name, "choice": choice.name, **choice.evidence})
             folds.append(_table(engine, k, k, choice.name))
+            scored.append(_calibrate(engine, k, choice.name))
         entry["loro"] = {
             "scheme": engine.scheme,
             "validated": [f["validation_run"] for f in folds],
@@ -264,9 +266,30 @@ def evaluate_engine(engine: AxisEngine) -> dict:
             "median": median_rows(folds),
             "choices": choices,
         }
+        usable = [s for s in scored if s is not None]
+        entry["calibration"] = {
+            **summarise_calibration(usable),
+            "averaging_s": AVERAGING_S,
+            "folds": [
+                None if s is None else {"fold": engine.units[k].name, **summarise_calibration([s])}
+                for k, s in enumerate(scored)
+            ],
+        }
     if engine.validation is not None:
         entry["validation"] = _table(engine, engine.validation, None, served.name)
     return entry
+
+
+def _calibrate(engine: AxisEngine, k: int, name: str) -> dict | None:
+    """Outer fold `k`'s error model (of its choice, from its training runs' own held-out
+    residuals) scored on run `k`'s output: its 60 s means and their σ; None when the fold
+    has too few training units for an error model."""
+    model = engine.error_model(name, k)
+    error = engine.series(name, k, k, raw=True) if model is not None else None
+    if model is None or error is None:
+        return None
+    u = engine.units[k]
+    return calibration(model, Residual(u.t, error, u.window), u.temp)
 
 
 def serve(engine: AxisEngine, entry: dict) -> Choice | None:

@@ -102,14 +102,17 @@ def residual(
     anchored: bool,
     mean_offset_mg: float = 0.0,
     after_shape: bool = False,
+    signal: np.ndarray | None = None,
 ) -> np.ndarray:
-    """A unit's denoised drift as serving would leave it: minus the shape, and for an
-    anchored candidate minus the training runs' mean offset in its window and its own
-    offset after."""
+    """A unit's denoised drift (or `signal`, e.g. its raw drift) as serving would leave
+    it: minus the shape, and for an anchored candidate minus the training runs' mean offset
+    in its window and its own offset after (always taken from the raw drift, as a stream
+    takes it)."""
+    signal = unit.dn if signal is None else signal
     if not anchored:
-        return unit.dn - shape
+        return signal - shape
     own = own_offset(unit.raw[unit.window], shape[unit.window], after_shape)
-    return unit.dn - shape - sample_offsets(unit.window, mean_offset_mg, own)
+    return signal - shape - sample_offsets(unit.window, mean_offset_mg, own)
 
 
 def fold_errors(

@@ -55,6 +55,7 @@ from models.shapes import FittedShape
 from models.shapes.base import ShapeSearch
 from models.shapes.grnn import GrnnLattice
 from models.shapes.polynomial import PolynomialSums
+from models.uncertainty import AVERAGING_S, ErrorModel, Residual, fit_error_model
 from models.wavelet import WPDenoiseResult, wp_denoise
 
 __all__ = ["AxisEngine", "Choice", "SelectionConfig", "choose"]
@@ -398,9 +399,10 @@ class AxisEngine:
         samples `rows` of `unit`; None when it cannot be fitted there."""
         return self._searches[name].values(unit, self._others(unit, level), rows, level)
 
-    def series(self, name: str, unit: int, level) -> np.ndarray | None:
-        """The unit's denoised drift as serving would leave it under candidate `name`
-        fitted at `level` (`models.folds.residual`); None when it cannot be fitted."""
+    def series(self, name: str, unit: int, level, raw: bool = False) -> np.ndarray | None:
+        """The unit's denoised drift (`raw`: its raw drift, what a stream's output holds)
+        as serving would leave it under candidate `name` fitted at `level`
+        (`models.folds.residual`); None when it cannot be fitted."""
         c = CANDIDATES[name]
         shape = self.values(name, unit, level)
         if shape is None:
@@ -408,7 +410,78 @@ class AxisEngine:
         offset = 0.0
         if c.anchored:
             offset = self.mean_offset(name, self._others(unit, level), level)
-        return residual(self.units[unit], shape, c.anchored, offset, c.offset_after_shape)
+        u = self.units[unit]
+        signal = u.raw if raw else None
+        return residual(u, shape, c.anchored, offset, c.offset_after_shape, signal)
+
+    # ------------------------------------------------------------- what is left
+
+    def noise_floor(self) -> float:
+        """The white-noise floor of a 60 s mean (mg): the training runs' noise level (the
+        BM estimate, or the raw drift's differences without denoising) over √(samples in
+        60 s)."""
+        levels, rates = [], []
+        for g in self.levels[None]:
+            u = self.units[g]
+            if len(u.t) > 1:
+                rates.append((len(u.t) - 1) / max(u.duration_s, 1e-9))
+        for res in self.denoised[: len(self.runs)]:
+            if res is not None:
+                levels.append(float(res.sigma))
+        if not levels:  # not denoising: the median absolute difference, as σ of §4
+            for g in self.levels[None]:
+                d = np.diff(self.units[g].raw)
+                levels.append(float(np.median(np.abs(d - np.median(d)))) / 0.6745 / math.sqrt(2))
+        per_block = max(1.0, float(np.median(rates)) * AVERAGING_S) if rates else 1.0
+        return float(np.median(levels)) / math.sqrt(per_block) if levels else 0.0
+
+    def residuals(self, name: str, level) -> list[Residual] | None:
+        """The held-out output errors of candidate `name` on the training units of `level`
+        (each fitted on the level's other units); None when it cannot be fitted."""
+        out = []
+        for u in self.train_units(level):
+            error = self.series(name, u, level, raw=True)
+            if error is None:
+                return None
+            out.append(Residual(self.units[u].t, error, self.units[u].window))
+        return out
+
+    def error_model(self, name: str, level=None) -> ErrorModel | None:
+        """The error model of candidate `name` at `level` (`models.uncertainty`) from its
+        held-out residuals on that level's training units; None with fewer than two."""
+        if len(self.train_units(level)) < 2:
+            return None
+        residuals = self.residuals(name, level)
+        if residuals is None:
+            return None
+        c = CANDIDATES[name]
+        return fit_error_model(
+            residuals,
+            anchored=c.anchored,
+            floor_mg=self.noise_floor(),
+            window_s=self.anchor_s if c.anchored else None,
+            temperature=self._temperature_ends(name, level) if c.uses_temperature else None,
+        )
+
+    def _temperature_ends(self, name: str, level) -> dict:
+        """The training range of temperature at `level` and the candidate's slope at each
+        end (mg/°C): what a query beyond the range adds to σ."""
+        train = self.train_units(level)
+        temps = np.concatenate([self.units[g].temp for g in train])
+        t_min, t_max = float(temps.min()), float(temps.max())
+        t_mid = float(np.median(np.concatenate([self.units[g].t for g in train])))
+        shape = self._searches[name].fit(train, level)
+        step = max(0.5, 0.05 * (t_max - t_min))
+
+        def at(temp: float) -> float:
+            return float(shape.exact(np.array([t_mid]), np.array([temp]))[0])
+
+        return {
+            "t_min": t_min,
+            "t_max": t_max,
+            "slope_low": (at(t_min + step) - at(t_min)) / step,
+            "slope_high": (at(t_max) - at(t_max - step)) / step,
+        }
 
     def mean_offset(self, name: str, train: Sequence[int], level) -> float:
         """The mean own offset of runs `train` under candidate `name`'s shape fitted on

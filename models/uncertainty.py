@@ -1,0 +1,398 @@
+"""What is left after compensation: the error model σ(t[, T]) (docs/method.md §7.1).
+
+An `ErrorModel` predicts, per axis, the standard deviation of the compensated output's
+slow error: the error of its mean over `AVERAGING_S` (60 s), what a navigation filter's
+bias state, an inclinometer's alarm threshold or a factory's pass/fail sees. It is built
+from the leave-one-run-out residuals of the served candidate (each run compensated by the
+candidate fitted on the other runs, as serving would compensate it; with a single run,
+its blocks):
+
+1. every unit's residual (its raw drift minus the candidate's compensation) is cut into
+   consecutive 60 s means, after the anchor window for an anchored candidate; the window's
+   own mean is kept apart (inside it the output takes the training runs' mean offset);
+2. the means are pooled in bins of log-time, τ = time since power-on (since the start of
+   the window, the stream's first sample, for an anchored candidate), at least
+   `MIN_PER_BIN` a bin; each bin's σ is the RMS of its means (bias and spread together:
+   the error a user meets);
+3. beyond the anchor σ is made non-decreasing in τ (pool-adjacent-violators on σ²,
+   weighted by counts: a device's own offset only ages); past the last bin σ² grows as a
+   random walk, at the rate a least-squares line of σ² against τ gives over the bins
+   (never below 0);
+4. where the candidate reads temperature, a query beyond the training range adds, in
+   quadrature, the shape's slope at that end times the distance past it (the polynomial
+   and the GRNN are held at their ends there; the drift is not);
+5. σ is scaled by Student's factor, t(0.975; ν)/z(0.975), for ν the independent 60 s
+   means the residuals hold (each unit's count shrunk by the lag-one correlation ρ of its
+   successive means, n(1 − ρ)/(1 + ρ), at least one a unit: a random walk's are about one
+   per power-on, white noise's each its own): a spread estimated from a few power-ons is
+   loose, and a new power-on's error is a Student variable about it;
+6. σ is never below the white-noise floor of a 60 s mean: the runs' noise level (the BM
+   estimate of §4) over √(samples in 60 s).
+
+Assumptions: the held-out power-ons' errors are representative of a new one's (the same
+device, the same kind of runs); the error is stationary in T within the training range
+(only τ is binned); the random walk continues past the longest run.
+
+`calibration` scores an error model on a held-out unit: the share of its 60 s means within
+±2σ (coverage) and the median σ over their RMS (sharpness); `models.evaluation` does so in
+every outer fold, with an error model built from that fold's training runs alone.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.stats import norm as normal
+from scipy.stats import t as student_t
+
+__all__ = [
+    "AVERAGING_S",
+    "ErrorModel",
+    "Residual",
+    "block_means",
+    "calibration",
+    "fit_error_model",
+    "summarise_calibration",
+]
+
+#: The slow error is that of a mean over this long.
+AVERAGING_S = 60.0
+#: Bins of log-time per decade, and the fewest 60 s means a bin holds (sparser ones merge).
+BINS_PER_DECADE = 4
+MIN_PER_BIN = 6
+#: The coverage band, in σ.
+BAND = 2.0
+
+
+@dataclass
+class Residual:
+    """One unit's compensated output error: times since power-on, raw drift minus the
+    candidate's compensation (mg), temperatures (or None) and the anchor window (or None)."""
+
+    t: np.ndarray
+    error: np.ndarray
+    window: np.ndarray | None = None
+
+
+def block_means(
+    t: np.ndarray, error: np.ndarray, start: float, averaging_s: float = AVERAGING_S
+) -> tuple[np.ndarray, np.ndarray]:
+    """(the middle time, the mean error) of each whole block of `averaging_s` from `start`
+    on (a unit shorter than one block gives its one mean)."""
+    t = np.asarray(t, dtype=np.float64)
+    keep = t >= start
+    t, error = t[keep], np.asarray(error, dtype=np.float64)[keep]
+    if t.size == 0:
+        return np.empty(0), np.empty(0)
+    span = float(t[-1] - start)
+    if span < averaging_s:
+        return np.array([float(t.mean())]), np.array([float(error.mean())])
+    index = np.floor((t - start) / averaging_s).astype(np.int64)
+    whole = int(span // averaging_s)  # blocks that end within the unit
+    inside = index < whole
+    index, t, error = index[inside], t[inside], error[inside]
+    counts = np.bincount(index, minlength=whole)
+    sums = np.bincount(index, weights=error, minlength=whole)
+    times = np.bincount(index, weights=t, minlength=whole)
+    full = counts > 0
+    return times[full] / counts[full], sums[full] / counts[full]
+
+
+@dataclass
+class ErrorModel:
+    """σ(τ[, T]) of one axis (see the module docstring); `sigma` evaluates it.
+
+    anchored: τ counts from the first sample (a stream's start, the window's) instead of
+    power-on; window_s, window_sigma_mg: the anchor window and σ inside it. tau_s,
+    sigma_mg: the nodes (bins' τ, σ), σ interpolated in log τ between them; tail_q: the
+    random walk's growth of σ² (mg²/s) past the last node. floor_mg: the white-noise floor.
+    temperature: {"t_min", "t_max", "slope_low", "slope_high"} (°C, mg/°C) or None.
+    """
+
+    anchored: bool
+    tau_s: np.ndarray
+    sigma_mg: np.ndarray
+    tail_q: float
+    floor_mg: float
+    window_s: float | None = None
+    window_sigma_mg: float | None = None
+    temperature: dict | None = None
+    n_means: int = 0
+    averaging_s: float = AVERAGING_S
+    scale: float = 1.0
+    effective_samples: float = 1.0
+    notes: list[str] = field(default_factory=list)
+
+    def sigma(
+        self,
+        t: np.ndarray,
+        temperature: np.ndarray | None = None,
+        t0: float | None = None,
+    ) -> np.ndarray:
+        """σ (mg) at samples `t` (s since power-on). `t0`: the first sample of the stream
+        or body when it gives an anchor window (an anchored axis then takes the device's
+        own offset after it); an anchored axis without one keeps the training runs' mean
+        offset throughout, and adds its σ in quadrature."""
+        t = np.asarray(t, dtype=np.float64)
+        if self.anchored:
+            start = float(t[0]) if t0 is None else float(t0)
+            tau = t - start
+            out = self._of_tau(tau)
+            window = self.window_sigma_mg or 0.0
+            if t0 is None:
+                out = np.hypot(out, window)
+            else:
+                out = np.where(tau < (self.window_s or 0.0), max(window, self.floor_mg), out)
+        else:
+            out = self._of_tau(t)
+        if self.temperature is not None and temperature is not None:
+            out = np.hypot(out, self._beyond(np.broadcast_to(temperature, t.shape)))
+        return np.maximum(out, self.floor_mg)
+
+    def _of_tau(self, tau: np.ndarray) -> np.ndarray:
+        nodes, sig = self.tau_s, self.sigma_mg
+        if nodes.size == 0:
+            return np.full(tau.shape, self.floor_mg)
+        if nodes.size == 1:
+            out = np.full(tau.shape, float(sig[0]))
+        else:
+            log_tau = np.log(np.maximum(tau, nodes[0]))
+            out = np.interp(log_tau, np.log(nodes), sig)
+        past = tau > nodes[-1]
+        if past.any():
+            out = np.where(
+                past, np.sqrt(sig[-1] ** 2 + self.tail_q * np.maximum(tau - nodes[-1], 0.0)), out
+            )
+        return out
+
+    def _beyond(self, temp: np.ndarray) -> np.ndarray:
+        info = self.temperature
+        below = np.maximum(info["t_min"] - temp, 0.0) * abs(info["slope_low"])
+        above = np.maximum(temp - info["t_max"], 0.0) * abs(info["slope_high"])
+        return below + above
+
+    # -------------------------------------------------------------- artifact
+
+    def to_state(self) -> dict[str, Any]:
+        return {
+            "kind": "binned-log-time",
+            "anchored": self.anchored,
+            "tau_s": [float(v) for v in self.tau_s],
+            "sigma_mg": [float(v) for v in self.sigma_mg],
+            "tail_q": self.tail_q,
+            "floor_mg": self.floor_mg,
+            "window_s": self.window_s,
+            "window_sigma_mg": self.window_sigma_mg,
+            "temperature": self.temperature,
+            "n_means": self.n_means,
+            "averaging_s": self.averaging_s,
+            "scale": self.scale,
+            "effective_samples": self.effective_samples,
+            "notes": list(self.notes),
+        }
+
+    @classmethod
+    def from_state(cls, state: Mapping[str, Any]) -> ErrorModel:
+        if state.get("kind") != "binned-log-time":
+            raise ValueError(f"unknown error model {state.get('kind')!r}")
+        return cls(
+            anchored=bool(state["anchored"]),
+            tau_s=np.asarray(state["tau_s"], dtype=np.float64),
+            sigma_mg=np.asarray(state["sigma_mg"], dtype=np.float64),
+            tail_q=float(state["tail_q"]),
+            floor_mg=float(state["floor_mg"]),
+            window_s=state.get("window_s"),
+            window_sigma_mg=state.get("window_sigma_mg"),
+            temperature=state.get("temperature"),
+            n_means=int(state.get("n_means", 0)),
+            averaging_s=float(state.get("averaging_s", AVERAGING_S)),
+            scale=float(state.get("scale", 1.0)),
+            effective_samples=float(state.get("effective_samples", 1.0)),
+            notes=list(state.get("notes", [])),
+        )
+
+
+def _means_of(residuals: Sequence[Residual], anchored: bool, averaging_s: float):
+    """(τ, mean) after each unit's window (or its start), and the window means."""
+    taus, means, window_means = [], [], []
+    for r in residuals:
+        t = np.asarray(r.t, dtype=np.float64)
+        origin = float(t[0]) if anchored else 0.0
+        start = float(t[0])
+        if anchored and r.window is not None and r.window.any():
+            window_means.append(float(np.mean(r.error[r.window])))
+            start = float(t[~r.window][0]) if (~r.window).any() else float(t[-1]) + 1.0
+        tau, m = block_means(t, r.error, start, averaging_s)
+        taus.append(tau - origin)
+        means.append(m)
+    tau = np.concatenate(taus) if taus else np.empty(0)
+    return tau, (np.concatenate(means) if means else np.empty(0)), np.asarray(window_means)
+
+
+def _isotonic(values: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """The non-decreasing least-squares fit (pool-adjacent-violators)."""
+    blocks: list[list[float]] = []  # [value, weight, count]
+    for v, w in zip(values, weights, strict=True):
+        blocks.append([float(v), float(w), 1])
+        while len(blocks) > 1 and blocks[-2][0] > blocks[-1][0]:
+            v2, w2, c2 = blocks.pop()
+            v1, w1, c1 = blocks.pop()
+            blocks.append([(v1 * w1 + v2 * w2) / (w1 + w2), w1 + w2, c1 + c2])
+    return np.concatenate([np.full(c, v) for v, _, c in blocks])
+
+
+def _bins(tau: np.ndarray, means: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(node τ, σ² , count) of bins of log-time holding at least MIN_PER_BIN means."""
+    order = np.argsort(tau)
+    tau, means = tau[order], means[order]
+    positive = np.maximum(tau, 1e-3)
+    lo, hi = math.log10(positive[0]), math.log10(positive[-1])
+    n_bins = max(1, math.ceil((hi - lo) * BINS_PER_DECADE))
+    edges = np.linspace(lo, hi, n_bins + 1)
+    index = np.clip(np.searchsorted(edges, np.log10(positive), side="right") - 1, 0, n_bins - 1)
+    groups: list[np.ndarray] = []
+    current: list[int] = []
+    for b in range(n_bins):
+        current.extend(np.flatnonzero(index == b).tolist())
+        if len(current) >= MIN_PER_BIN:
+            groups.append(np.array(current))
+            current = []
+    if current:
+        if groups:
+            groups[-1] = np.concatenate([groups[-1], np.array(current)])
+        else:
+            groups.append(np.array(current))
+    node = np.array([math.exp(float(np.mean(np.log(positive[g])))) for g in groups])
+    var = np.array([float(np.mean(means[g] ** 2)) for g in groups])
+    count = np.array([g.size for g in groups], dtype=np.float64)
+    return node, var, count
+
+
+def fit_error_model(
+    residuals: Sequence[Residual],
+    anchored: bool,
+    floor_mg: float,
+    window_s: float | None = None,
+    temperature: dict | None = None,
+    averaging_s: float = AVERAGING_S,
+) -> ErrorModel:
+    """The error model of the held-out residuals of a candidate (see the module
+    docstring), scaled by Student's factor for the independent 60 s means they hold."""
+    model = _fit(residuals, anchored, floor_mg, window_s, temperature, averaging_s)
+    if model.n_means == 0:
+        return model
+    scale = float(student_t.ppf(0.975, model.effective_samples) / normal.ppf(0.975))
+    model.scale = scale
+    model.sigma_mg = model.sigma_mg * scale
+    model.tail_q *= scale * scale
+    if model.window_sigma_mg is not None:
+        model.window_sigma_mg *= scale
+    return model
+
+
+def _fit(
+    residuals: Sequence[Residual],
+    anchored: bool,
+    floor_mg: float,
+    window_s: float | None,
+    temperature: dict | None,
+    averaging_s: float,
+) -> ErrorModel:
+    """The error model of some residuals, unscaled."""
+    tau, means, window_means = _means_of(residuals, anchored, averaging_s)
+    notes = []
+    if means.size == 0:
+        notes.append("no 60 s mean in the residuals: σ is the white-noise floor")
+        node, var, count = np.empty(0), np.empty(0), np.empty(0)
+    else:
+        node, var, count = _bins(tau, means)
+    if anchored and var.size:
+        var = _isotonic(var, count)
+    tail_q = 0.0
+    if var.size >= 2:
+        w = count / count.sum()
+        x_mean, y_mean = float(np.dot(w, node)), float(np.dot(w, var))
+        spread = float(np.dot(w, (node - x_mean) ** 2))
+        if spread > 0:
+            tail_q = max(0.0, float(np.dot(w, (node - x_mean) * (var - y_mean))) / spread)
+    sigma = np.sqrt(var)  # the floor is `ErrorModel.sigma`'s
+    effective = _effective_samples(residuals, anchored, averaging_s)
+    window_sigma = None
+    if anchored and window_means.size:
+        window_sigma = float(np.sqrt(np.mean(window_means**2)))
+    return ErrorModel(
+        anchored=anchored,
+        tau_s=node,
+        sigma_mg=sigma,
+        tail_q=tail_q,
+        floor_mg=float(floor_mg),
+        window_s=window_s,
+        window_sigma_mg=window_sigma,
+        temperature=temperature,
+        n_means=int(means.size),
+        averaging_s=averaging_s,
+        effective_samples=effective,
+        notes=notes,
+    )
+
+
+def _effective_samples(residuals: Sequence[Residual], anchored: bool, averaging_s: float) -> float:
+    """How many independent 60 s means the residuals hold: each unit's count shrunk by the
+    lag-one correlation ρ of its successive means, n(1 − ρ)/(1 + ρ), at least one a unit (a
+    random walk's means are one sample a power-on; white noise's each its own)."""
+    per_unit = []
+    lagged, products = 0.0, 0.0
+    for r in residuals:
+        _tau, m = _means_of([r], anchored, averaging_s)[:2]
+        per_unit.append(m)
+        if m.size > 1:
+            lagged += float(np.dot(m[1:], m[:-1]))
+            products += float(np.dot(m, m))
+    rho = min(0.999, max(0.0, lagged / products)) if products > 0 else 0.0
+    return float(sum(max(1.0, m.size * (1 - rho) / (1 + rho)) for m in per_unit if m.size))
+
+
+def calibration(
+    model: ErrorModel, residual: Residual, temperature: np.ndarray | None = None
+) -> dict[str, Any]:
+    """How `model` covers a held-out unit: its 60 s means (after the window for an anchored
+    model, the window's mean apart) against ±2σ at their middles."""
+    t = np.asarray(residual.t, dtype=np.float64)
+    start = float(t[0])
+    window_mean = None
+    if model.anchored and residual.window is not None and residual.window.any():
+        window_mean = float(np.mean(residual.error[residual.window]))
+        start = float(t[~residual.window][0]) if (~residual.window).any() else float(t[-1]) + 1
+    tau, means = block_means(t, residual.error, start, model.averaging_s)
+    if means.size == 0:
+        return {"means": [], "sigmas": []}
+    temp = None
+    if temperature is not None:
+        temp = np.interp(tau, t, np.asarray(temperature, dtype=np.float64))
+    sig = model.sigma(tau, temp, t0=float(t[0]) if model.anchored else None)
+    out_means, out_sigmas = list(means), list(sig)
+    if window_mean is not None and model.window_sigma_mg is not None:
+        out_means.append(window_mean)
+        out_sigmas.append(max(model.window_sigma_mg, model.floor_mg))
+    return {"means": [float(v) for v in out_means], "sigmas": [float(v) for v in out_sigmas]}
+
+
+def summarise_calibration(scored: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """Coverage of ±2σ and sharpness over every held-out 60 s mean of `scored` (the
+    `calibration` of each outer fold)."""
+    means = np.concatenate([np.asarray(s["means"], dtype=np.float64) for s in scored] or [[]])
+    sigmas = np.concatenate([np.asarray(s["sigmas"], dtype=np.float64) for s in scored] or [[]])
+    if means.size == 0:
+        return {"n_means": 0, "coverage_2sigma": None, "sharpness": None}
+    rms = float(np.sqrt(np.mean(means**2)))
+    return {
+        "n_means": int(means.size),
+        "coverage_2sigma": float(np.mean(np.abs(means) <= BAND * sigmas)),
+        "sharpness": float(np.median(sigmas) / rms) if rms > 0 else None,
+        "rms_of_means_mg": rms,
+        "median_sigma_mg": float(np.median(sigmas)),
+    }
