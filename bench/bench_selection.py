@@ -132,6 +132,8 @@ def axis_summary(entry: dict) -> dict:
     return {
         "table": table,
         "auto": auto,
+        "calibration": entry.get("calibration") or {},
+        "scheme": entry["scheme"],
         "served": entry["served"]["choice"],
         "fold_choices": [c["choice"] for c in loro["choices"]],
         "baseline": baseline,
@@ -179,6 +181,16 @@ def markdown(results: list[tuple[str, str, dict]]) -> str:
             lines.append(
                 f"| **auto (nested)** | **{s['auto'][0]:.4f}** | **{s['auto'][1]:.4f}** | |"
             )
+            cal = s["calibration"]
+            if cal.get("n_means"):
+                lines += [
+                    "",
+                    f"What is left: ±2σ of each fold's error model (built on its training runs "
+                    f"alone) holds {100 * cal['coverage_2sigma']:.1f} % of the "
+                    f"{cal['n_means']} held-out 60 s means; sharpness "
+                    f"{cal['sharpness']:.2f} (median σ {cal['median_sigma_mg']:.3f} mg over "
+                    f"their RMS {cal['rms_of_means_mg']:.3f} mg).",
+                ]
             lines.append("")
     return "\n".join(lines)
 
@@ -218,7 +230,32 @@ def rows(quick: bool = False, results: list | None = None) -> list[dict]:
                     "ok": bool(auto[0] <= base[0] * (1 + 1e-9)),
                 }
             )
+            cal = s["calibration"]
+            if cal.get("n_means", 0) >= MIN_MEANS:
+                out.append(uncertainty_row(name, axis, cal, s["scheme"]))
     return out
+
+
+#: A case's calibration is a row when it holds at least this many held-out 60 s means.
+MIN_MEANS = 20
+
+
+def uncertainty_row(name: str, axis: str, cal: dict, scheme: str) -> dict:
+    """Coverage of ±2σ and sharpness of a case: within 0.90–0.99 and at most 1.5 over
+    several power-ons; a single one's blocks cannot show how power-ons differ, so there
+    only the lower bound is asked."""
+    coverage, sharpness = cal["coverage_2sigma"], cal["sharpness"]
+    several = scheme == "leave-one-run-out"
+    ok = coverage >= 0.90 and sharpness <= 1.5 and (coverage <= 0.99 or not several)
+    return {
+        "benchmark": f"uncertainty, {name}, axis {axis}",
+        "measured": coverage,
+        "unit": "coverage of ±2σ",
+        "reference": f"sharpness {sharpness:.2f} (median σ {cal['median_sigma_mg']:.3f} mg / "
+        f"RMS {cal['rms_of_means_mg']:.3f} mg) over {cal['n_means']} held-out 60 s means",
+        "target": ("0.90–0.99" if several else "≥ 0.90 (one power-on)") + ", sharpness ≤ 1.5",
+        "ok": bool(ok),
+    }
 
 
 def run_cases(quick: bool) -> list[tuple[str, str, dict]]:

@@ -29,7 +29,8 @@ router = APIRouter(tags=["compensation"])
         404: {"description": "unknown device or version"},
         409: {
             "description": "no active model version, or the samples do not fit it (an axis "
-            "it lacks, temperature it needs)"
+            "it lacks, temperature it needs), or uncertainty asked of a version that has no "
+            "error model (trained before there was one)"
         },
         422: {"description": "invalid samples"},
     },
@@ -51,16 +52,18 @@ def compensate(
     loaded, _active = resolve_model(session, cache, serial, body.version)
     canon = canonicalize(body, settings)
     axes = list(canon.axes_mg)
-    check_compatible(loaded, axes, canon.temperature_c is not None)
+    check_compatible(loaded, axes, canon.temperature_c is not None, body.uncertainty)
     started = time.perf_counter()
+    temperature = canon.temperature_c if loaded.uses_temperature else None
     try:
         out = loaded.model.compensate(
-            canon.t_s,
-            canon.axes_mg,
-            temperature_c=canon.temperature_c if loaded.uses_temperature else None,
-            anchor_s=body.anchor_s,
-            denoise=body.denoise,
+            canon.t_s, canon.axes_mg, temperature, anchor_s=body.anchor_s, denoise=body.denoise
         )
+        sigma = None
+        if body.uncertainty:
+            sigma = {
+                a: loaded.model.uncertainty(a, canon.t_s, temperature, body.anchor_s) for a in axes
+            }
     except ValueError as exc:
         raise ProblemError(422, "Validation failed", str(exc)) from exc
     elapsed = time.perf_counter() - started
@@ -78,4 +81,8 @@ def compensate(
         "t_s": canon.t_s.tolist(),
         "axes": {a: from_mg(out[a], canon.unit, canon.lsb_per_g).tolist() for a in axes},
     }
+    if sigma is not None:
+        content["uncertainty"] = {
+            a: from_mg(s, canon.unit, canon.lsb_per_g).tolist() for a, s in sigma.items()
+        }
     return JSONResponse(content)

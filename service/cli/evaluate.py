@@ -244,7 +244,19 @@ def format_choice(axis: str, entry: dict) -> str:
                 f"{format_sigma(r['sigma'])}"
             )
     lines.extend(f"note: {n}" for n in entry.get("notes", []))
+    lines.append(format_calibration(entry.get("calibration")))
     return "\n".join(lines)
+
+
+def format_calibration(cal: dict | None) -> str:
+    """How the axis's error model held on the held-out power-ons (its outer folds)."""
+    if not cal or not cal.get("n_means"):
+        return "uncertainty: no held-out 60 s mean to calibrate the error model on"
+    return (
+        f"uncertainty: ±2σ holds {100 * cal['coverage_2sigma']:.1f} % of {cal['n_means']} "
+        f"held-out {cal['averaging_s']:g} s means; sharpness {cal['sharpness']:.2f} "
+        f"(median σ {cal['median_sigma_mg']:.3g} mg over their RMS {cal['rms_of_means_mg']:.3g} mg)"
+    )
 
 
 def format_sigma(sigma: float | list[float] | None) -> str:

@@ -22,6 +22,11 @@ class CompensateRequest(RunUpload):
         description="The body's first anchor_s seconds are static: they give the device's "
         "turn-on offset (docs/method.md §7).",
     )
+    uncertainty: bool = Field(
+        False,
+        description="Also answer, per sample, the predicted 1-σ of the drift it still holds "
+        "(the error of its 60 s mean, docs/method.md §7.1), in the body's unit.",
+    )
 
 
 class CompensateOut(BaseModel):
@@ -31,3 +36,6 @@ class CompensateOut(BaseModel):
     unit: str
     t_s: list[float]
     axes: dict[str, list[float]]
+    uncertainty: dict[str, list[float]] | None = Field(
+        None, description="With `uncertainty`: per axis, each sample's 1-σ, in `unit`."
+    )

@@ -37,9 +37,12 @@ def resolve_model(
     return loaded, active
 
 
-def check_compatible(loaded: LoadedModel, axes: list[str], has_temperature: bool) -> None:
-    """409 problem when the samples do not fit the model version (its axes, temperature):
-    the same body may suit another version, so the conflict is with the device's state."""
+def check_compatible(
+    loaded: LoadedModel, axes: list[str], has_temperature: bool, uncertainty: bool = False
+) -> None:
+    """409 problem when the samples do not fit the model version (its axes, temperature),
+    or when uncertainty is asked of a version without an error model: the same body may
+    suit another version, so the conflict is with the device's state."""
     missing = [a for a in axes if a not in loaded.axes]
     if missing:
         raise ProblemError(
@@ -54,4 +57,12 @@ def check_compatible(loaded: LoadedModel, axes: list[str], has_temperature: bool
             "Samples do not fit the model",
             f"model version {loaded.version} uses temperature: give temperature_c",
             errors=[{"loc": ["body", "temperature_c"], "msg": "required by the model"}],
+        )
+    if uncertainty and not loaded.model.has_error_model_:
+        raise ProblemError(
+            409,
+            "No error model",
+            f"model version {loaded.version} has no error model (it was trained before "
+            "versions had one): train a new version to get the uncertainty",
+            errors=[{"loc": ["body", "uncertainty"], "msg": "not available for this version"}],
         )

@@ -14,7 +14,7 @@
   const MAX_POINTS = 2000;
   const LIVE_WINDOW = 3000;
   const COLORS = {
-    raw: "#8a94a3", denoised: "#d9822b", comp: "#1f5fbf", chosen: "#c0392b",
+    raw: "#8a94a3", denoised: "#d9822b", comp: "#1f5fbf", band: "#7fa3dc", chosen: "#c0392b",
     max: "#6c8ebf", mean: "#d9822b", std: "#2e9e5b",
   };
 
@@ -368,15 +368,19 @@
     } else if (!model.axes.includes(axis)) {
       notes.push(`The active model (v${model.version}) has no axis ${axis}.`);
     } else {
+      // versions trained before there was an error model have none (and answer 409)
+      const hasSigma = !!(model.params.uncertainty_per_axis && model.params.uncertainty_per_axis[axis]);
       const body = (denoise) => ({
         t_s: t, unit: "mg", axes: { [axis]: x }, reference: { [axis]: ref }, denoise,
         anchor_s: model.params && model.params.anchor_s ? model.params.anchor_s : null,
+        uncertainty: denoise === "off" && hasSigma,
       });
       try {
         const [off, batch] = await Promise.all([
           api(`${devPath(serial)}/compensate`, { method: "POST", body: body("off") }),
           api(`${devPath(serial)}/compensate`, { method: "POST", body: body("batch") }),
         ]);
+        const sig = off.uncertainty ? off.uncertainty[axis] : null;
         const xo = off.axes[axis], xb = batch.axes[axis];
         // compensate(off) = x − ĝ(t) − offset, pointwise; (batch − off) = D(x) − x, where D is the
         // BM wavelet-packet denoise with the model's frozen threshold. So:
@@ -386,6 +390,12 @@
           comp = { lo: s.min.map((v, i) => v - g[i] - ref), hi: s.max.map((v, i) => v - g[i] - ref) };
         } else {
           comp = xo.map((v) => v - ref);
+        }
+        if (sig) {
+          // ±2σ of the drift the compensated output still holds (the error of a 60 s mean)
+          const lo = down ? comp.lo : comp, hi = down ? comp.hi : comp;
+          comp.band = { lo: lo.map((v, i) => v - 2 * sig[i]), hi: hi.map((v, i) => v + 2 * sig[i]) };
+          notes.push("The band is ±2σ of the drift the compensated output still holds (the version's error model: the error of a 60 s mean).");
         }
         den = x.map((v, i) => v - ref + (xb[i] - xo[i]));
         notes.push(`Compensated by active version v${off.model_version} via POST /compensate` +
@@ -430,6 +440,13 @@
       } else {
         data.push(comp);
         series.push({ label: "compensated", stroke: COLORS.comp, width: 1.5, value: (u, v) => num(v) });
+      }
+      if (comp.band) {
+        const i = data.length;
+        data.push(comp.band.lo, comp.band.hi);
+        series.push({ label: "−2σ", stroke: COLORS.band, dash: [4, 4], value: (u, v) => num(v) },
+          { label: "+2σ", stroke: COLORS.band, dash: [4, 4], value: (u, v) => num(v) });
+        bands.push({ series: [i + 1, i], fill: "rgba(31,95,191,0.10)" });
       }
     }
     const box = $("run-chart");

@@ -109,20 +109,26 @@ def test_dashboard_end_to_end(page, server: Server, seeded: dict, shot) -> None:
     assert page.locator("#runs-table tbody tr").count() == 4
     shot(page, "03-device")
 
-    # 4. plot a run: the chart holds raw, denoised and compensated series with data, and drew ink
+    # 4. plot a run: the chart holds raw, denoised and compensated series with data, the band
+    # of ±2σ the version's error model puts around the compensated trace, and drew ink
     page.get_by_role("button", name="Plot run line 3 run 2").click()
     page.wait_for_function(
         "() => { const u = window.driftDashboard.charts.run;"
-        " return u && u.data.length === 4 && document.querySelector('#run-plot-name')"
+        " return u && u.data.length === 6 && document.querySelector('#run-plot-name')"
         ".textContent === 'line 3 run 2'; }"
     )
     lengths = page.evaluate(
         "() => window.driftDashboard.charts.run.data.map("
         "s => s.filter(v => v !== null && Number.isFinite(v)).length)"
     )
-    assert lengths == [512, 512, 512, 512], lengths
+    assert lengths == [512] * 6, lengths
     labels = page.evaluate("() => window.driftDashboard.charts.run.series.map(s => s.label)")
-    assert labels[1:] == ["raw drift", "BM-denoised", "compensated"], labels
+    assert labels[1:] == ["raw drift", "BM-denoised", "compensated", "−2σ", "+2σ"], labels
+    comp, lo, hi = page.evaluate("() => window.driftDashboard.charts.run.data.slice(3)")
+    widths = [(b - a) / 4 for a, b in zip(lo, hi, strict=True)]  # σ per sample
+    assert all(w > 0 for w in widths) and all(
+        abs(c - (a + b) / 2) < 1e-9 for c, a, b in zip(comp, lo, hi, strict=True)
+    )
     ink = page.eval_on_selector("#run-chart canvas", INK_JS)
     assert ink > 2000, f"the run chart drew only {ink} non-background pixels"
     page.wait_for_function(  # the chart of another run may still be there: wait for this one's
@@ -231,7 +237,7 @@ def test_dashboard_end_to_end(page, server: Server, seeded: dict, shot) -> None:
     page.get_by_role("button", name="Plot run long run").click()
     page.wait_for_function(
         "() => { const u = window.driftDashboard.charts.run;"
-        " return u && u.data.length === 6 && document.querySelector('#run-plot-name')"
+        " return u && u.data.length === 8 && document.querySelector('#run-plot-name')"
         ".textContent === 'long run'; }"
     )
     lengths = page.evaluate(
@@ -246,6 +252,8 @@ def test_dashboard_end_to_end(page, server: Server, seeded: dict, shot) -> None:
         "BM-denoised (approx.)",
         "compensated (min)",
         "compensated (max)",
+        "−2σ",
+        "+2σ",
     ], labels
     assert "min/max envelope" in page.text_content("#run-plot-note")
     assert page.eval_on_selector("#run-chart canvas", INK_JS) > 2000

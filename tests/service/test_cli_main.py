@@ -155,6 +155,7 @@ def test_evaluate_reads_like_a_report(capsys):
     out = capsys.readouterr().out
     assert "trained on 8 runs" in out and "units" not in out
     assert "no anchor window" in out and "anchor window W =" not in out
+    assert re.search(r"uncertainty: ±2σ holds \d+\.\d % of \d+ held-out 60 s means", out)
     for line in out.splitlines():
         if re.match(r"^[ *]\w+\s+-?\d+\.\d{4}\s", line):  # a row of the candidates' table
             sigma = line.split()[-1]

@@ -144,3 +144,64 @@ def test_temperature_models_need_temperature(client):
         np.arange(3.0), {"x": np.array([1.0, 2.0, 3.0])}, temperature_c=np.full(3, 25.0)
     )
     assert np.array_equal(np.asarray(r.json()["axes"]["x"]), expected["x"])
+
+
+@pytest.mark.parametrize("anchor_s", [None, 30.0])
+def test_uncertainty_is_the_error_model_of_the_artifact_in_the_body_unit(client, trained, anchor_s):
+    t, axes = _fresh()
+    body = {"t_s": t.tolist(), "axes": {a: (v / 1000).tolist() for a, v in axes.items()}}
+    body.update(unit="g", anchor_s=anchor_s, uncertainty=True)
+    r = client.post("/v1/devices/C-1/compensate", json=body, headers=ADMIN)
+    assert r.status_code == 200, r.text
+    out = r.json()
+    assert set(out["uncertainty"]) == {"x", "y"}
+    for a in ("x", "y"):
+        expected = trained.uncertainty(a, t, anchor_s=anchor_s) / 1000  # mg → g
+        np.testing.assert_allclose(out["uncertainty"][a], expected, rtol=1e-12)
+        assert all(s > 0 for s in out["uncertainty"][a])
+    plain = client.post(
+        "/v1/devices/C-1/compensate", json={**body, "uncertainty": False}, headers=ADMIN
+    ).json()
+    assert "uncertainty" not in plain or plain["uncertainty"] is None
+    assert plain["axes"] == out["axes"]
+
+
+def test_uncertainty_of_a_version_without_an_error_model_is_409(client, row_counts):
+    """A version trained before versions had an error model (an artifact of the earlier
+    schema) compensates as it did, and says clearly that it has no uncertainty."""
+    import hashlib
+    from datetime import UTC, datetime
+    from pathlib import Path
+
+    from service.queries.devices import get_or_create_device
+    from service.queries.versions import add_version
+
+    blob = (Path(__file__).parents[1] / "fixtures" / "artifacts-v2" / "paper.npz").read_bytes()
+    with session_scope(client.app.state.session_factory) as s:
+        device = get_or_create_device(s, "OLD-1")
+        version = add_version(
+            s,
+            device,
+            params={},
+            axes=["x"],
+            training_runs=[],
+            validation_run_id=None,
+            metrics={},
+            artifact=blob,
+            artifact_sha256=hashlib.sha256(blob).hexdigest(),
+            library_versions={},
+            job_id=None,
+            created_at=datetime.now(UTC),
+            gate=None,
+        )
+        device.active_version = version
+    body = {"t_s": [0.0, 1.0, 2.0], "axes": {"x": [1.0, 2.0, 3.0]}}
+    ok = client.post("/v1/devices/OLD-1/compensate", json=body, headers=ADMIN)
+    assert ok.status_code == 200, ok.text
+    before = row_counts()
+    r = client.post(
+        "/v1/devices/OLD-1/compensate", json={**body, "uncertainty": True}, headers=ADMIN
+    )
+    assert r.status_code == 409 and "no error model" in r.json()["detail"]
+    assert r.headers["content-type"].startswith("application/problem+json")
+    assert row_counts() == before
