@@ -42,7 +42,9 @@ the kernel sums at every cell are a separable Gaussian convolution of that group
 arrays, evaluated with FFTs whose spectra are computed once. Any training subset's sums
 are then the all-groups sums minus those of the groups left out, so one pass over the σ
 grid scores every fold of every nested cross-validation (`models.selection`). Cells where
-a held-out denominator is too small for the FFT's rounding are recomputed exactly.
+a held-out denominator is too small for the FFT's rounding (a block of a single run,
+several σ from the other blocks) are recomputed exactly, from each training group's own
+sums combined in log space (`models.held_out`).
 """
 
 from __future__ import annotations
@@ -58,12 +60,11 @@ from sklearn.base import BaseEstimator, RegressorMixin
 from sklearn.utils.validation import check_is_fitted, validate_data
 
 from models.fast_predictor import FastPredictor
+from models.held_out import HeldOutSums
 from models.kernels import (
     convolve,
     gaussian_spectrum,
-    lattice_beyond,
     nw,
-    nw_1d,
     padded_shape,
     spectra,
 )
@@ -291,6 +292,7 @@ class LatticeCV:
         self.mean_occ = [mean[g, o] for g, o in enumerate(self.occ)]
         self._fa = spectra(self.a.reshape(self.n_groups, *self.shape), self.pad)
         self._cached = None
+        self._exact: HeldOutSums | None = None  # built at the first cell that needs it
 
     def retarget(self, y: np.ndarray) -> LatticeCV:
         """The same lattice and groups with other targets (one pass over the samples)."""
@@ -360,7 +362,8 @@ class LatticeCV:
         pred = np.empty(occ.shape[0])
         good = ~bad
         pred[good] = num[good] / den[good]
-        pred[bad] = self._direct(sigma, occ[bad], self._training(held_out, excluded), shifts)
+        train = self._training(held_out, excluded)
+        pred[bad] = self._direct(sigma, held_out, np.flatnonzero(bad), train, shifts)
         return pred
 
     def _positions(self, cells: np.ndarray) -> np.ndarray:
@@ -368,17 +371,23 @@ class LatticeCV:
         idx = np.stack(np.unravel_index(cells, self.shape), axis=1)
         return self.x0[None, :] + idx * self.steps[None, :]
 
-    def _direct(self, sigma, cells: np.ndarray, train: list[int], shifts) -> np.ndarray:
-        """Exact held-out predictions at some cells (where the FFT's rounding would show)."""
+    def _direct(
+        self, sigma, held_out: int, rows: np.ndarray, train: list[int], shifts
+    ) -> np.ndarray:
+        """Exact held-out predictions at some of the held-out group's occupied cells
+        (`rows`: their indices among them), where the FFT's rounding would show."""
+        if self.d <= 2:
+            if self._exact is None:
+                self._exact = HeldOutSums(self.a, self.b, self.shape, self.steps, self.occ)
+            convolved = self._convolved(sigma)[:2] if self.d == 1 else None
+            return self._exact.predict(sigma, held_out, rows, train, shifts, convolved)
+        cells = self.occ[held_out][rows]
         a = self.a[train].copy()
         if shifts is not None:
             a -= shifts[train][:, None] * self.b[train]
         a, b = a.sum(axis=0), self.b[train].sum(axis=0)
         src = np.flatnonzero(b > 0)
         sig = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (self.d,))
-        if self.d == 1:  # flat indices are the lattice's; centred targets, as the FFT's
-            pred = _lattice_nw_1d(cells, src, a[src], b[src], float(self.steps[0]), float(sig[0]))
-            return pred
         q, c = self._positions(cells), self._positions(src)
         return _nw_near(q / sig, c / sig, a[src], b[src])
 
@@ -401,9 +410,10 @@ class LatticeCV:
             if shifts is not None:
                 r -= shifts[g]
             r *= r
-            out[g] = math.sqrt(
-                (float(np.dot(self.b_occ[g], r)) + self.ss_within[g]) / self.count[g]
-            )
+            # einsum, not np.dot: OpenBLAS threads a dot this long, and on two busy cores
+            # waking its threads costs more than the sum
+            weighted = float(np.einsum("i,i->", self.b_occ[g], r))
+            out[g] = math.sqrt((weighted + self.ss_within[g]) / self.count[g])
         return out
 
     def predict_group(
@@ -417,22 +427,6 @@ class LatticeCV:
     def curve(self, grid: np.ndarray, excluded: Sequence[int] = (), shifts=None) -> np.ndarray:
         """fold_errors for every row of `grid`: (n_points, n_groups)."""
         return np.array([self.fold_errors(s, excluded, shifts) for s in grid])
-
-
-def _lattice_nw_1d(q: np.ndarray, c: np.ndarray, a, b, h: float, sigma: float) -> np.ndarray:
-    """Exact 1-D NW at lattice cells q from centres at lattice cells c (sorted), spacing h:
-    `lattice_beyond` for the queries past either end (a held-out run that lasts longer
-    than the others), `nw_1d` for the rest."""
-    out = np.empty(q.shape[0])
-    right, left = q >= c[-1], q <= c[0]
-    if right.any():
-        out[right] = lattice_beyond(q[right], c, a, b, h, sigma)[0]
-    if left.any():  # mirrored
-        out[left] = lattice_beyond(-q[left], -c[::-1], a[::-1], b[::-1], h, sigma)[0]
-    inside = ~(left | right)
-    if inside.any():
-        out[inside] = nw_1d(q[inside] * h, c * h, a, b, sigma)
-    return out
 
 
 def _nw_near(q: np.ndarray, c: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:

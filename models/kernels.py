@@ -19,7 +19,7 @@ import math
 import numpy as np
 import scipy.fft as sfft
 
-__all__ = ["convolve", "gaussian_spectrum", "nw", "nw_1d"]
+__all__ = ["convolve", "gaussian_spectrum", "lattice_sums", "nw", "nw_1d"]
 
 # Elements of a kernel matrix held at once (8 bytes each → 16 MB per temporary).
 _CHUNK_ELEMENTS = 2_000_000
@@ -30,6 +30,15 @@ _CUTOFF = 12.0
 _CACHE_ELEMENTS = 1 << 15
 # Beyond this distance the exponent's factors are clipped (no inf·0); far below overflow.
 _FAR = 1e300
+# `lattice_sums`: queries whose window holds more centres than this take the FFT bands.
+_DIRECT_WINDOW = 8
+# A band's sum must reach this fraction of its tilted total to count as resolved (the
+# FFT's rounding is ~1e-16 of that total: ~1e-11 relative).
+_BAND_RTOL = 1e-5
+# The widest band of `lattice_sums`, in σ (the FFT's length grows with it).
+_MAX_BAND_SIGMAS = 4.0
+# Elements of a batch of band transforms (complex: 16 bytes each).
+_BAND_ELEMENTS = 1 << 20
 
 
 def nw(q: np.ndarray, c: np.ndarray, a: np.ndarray, b: np.ndarray, sigma) -> np.ndarray:
@@ -103,11 +112,24 @@ def nw_1d(
     e^-72 times the nearest one's, and the cost is O(σ/h) per query, not O(n_centres).
     """
     q = np.asarray(q, dtype=np.float64)
-    n_q, n_c = q.shape[0], c.shape[0]
-    y = np.empty(n_q)
-    dy = np.empty(n_q) if deriv else None
+    n_q = q.shape[0]
     if n_q == 0:
-        return (y, dy) if deriv else y
+        return (np.empty(0), np.empty(0)) if deriv else np.empty(0)
+    near, s, lo, hi = _windows(q, c, sigma)
+    num, den, dn, dd = _window_sums(c, a, b, sigma, near, s, lo, hi, deriv)
+    y = num / den
+    if not deriv:
+        return y
+    # ŷ' = (Σ A(c−q)w / Σ Bw − ŷ Σ B(c−q)w / Σ Bw) / σ²
+    return y, (dn / den - y * dd / den) / (sigma * sigma)
+
+
+def _windows(
+    q: np.ndarray, c: np.ndarray, sigma: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per query: its nearest centre, s = c_near − q, and the window [lo, hi) of the
+    centres within sqrt(s² + (12σ)²) of it (`nw_1d`'s cut)."""
+    n_c = c.shape[0]
     j = np.searchsorted(c, q)
     left, right = np.clip(j - 1, 0, n_c - 1), np.clip(j, 0, n_c - 1)
     near = np.where(np.abs(q - c[left]) <= np.abs(c[right] - q), left, right)
@@ -118,6 +140,15 @@ def nw_1d(
     reach = d0 + cut * (cut / (np.hypot(d0, cut) + d0))
     lo = np.minimum(np.searchsorted(c, q - reach, side="left"), near)
     hi = np.maximum(np.searchsorted(c, q + reach, side="right"), near + 1)
+    return near, s, lo, hi
+
+
+def _window_sums(c, a, b, sigma, near, s, lo, hi, deriv: bool):
+    """Σ A w, Σ B w over each query's window (and with deriv Σ A(c−q)w, Σ B(c−q)w),
+    w = exp(−δ(δ + 2s)/2σ²): the sums scaled by the nearest centre's weight."""
+    n_q, n_c = near.shape[0], c.shape[0]
+    num, den = np.empty(n_q), np.empty(n_q)
+    dn, dd = (np.empty(n_q), np.empty(n_q)) if deriv else (None, None)
     counts = hi - lo
     inv = 1.0 / (2.0 * sigma * sigma)
     pos = 0
@@ -141,18 +172,14 @@ def nw_1d(
         starts = np.concatenate([[0], np.cumsum(counts[pos : end - 1])])
         wa = w * a[rows]
         wb = w * b[rows]
-        num = np.add.reduceat(wa, starts)
-        den = np.add.reduceat(wb, starts)
-        yy = num / den
-        y[pos:end] = yy
+        num[pos:end] = np.add.reduceat(wa, starts)
+        den[pos:end] = np.add.reduceat(wb, starts)
         if deriv:
-            # ŷ' = (Σ A(c−q)w / Σ Bw − ŷ Σ B(c−q)w / Σ Bw) / σ²
             diff = (delta + ss)[valid]
-            dn = np.add.reduceat(wa * diff, starts)
-            dd = np.add.reduceat(wb * diff, starts)
-            dy[pos:end] = (dn / den - yy * dd / den) / (sigma * sigma)
+            dn[pos:end] = np.add.reduceat(wa * diff, starts)
+            dd[pos:end] = np.add.reduceat(wb * diff, starts)
         pos = end
-    return (y, dy) if deriv else y
+    return num, den, dn, dd
 
 
 def nw_beyond(
@@ -203,73 +230,135 @@ def nw_beyond(
     return y, dy
 
 
-def lattice_beyond(
-    q: np.ndarray,
-    c: np.ndarray,
-    a: np.ndarray,
-    b: np.ndarray,
-    h: float,
-    sigma: float,
-    deriv: bool = False,
-) -> tuple[np.ndarray, np.ndarray | None]:
-    """Exact NW (and dŷ/dq) at lattice points q ≥ c[-1] from centres on the same lattice.
+def lattice_sums(
+    q: np.ndarray, c: np.ndarray, a: np.ndarray, b: np.ndarray, width: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exact Gaussian sums at lattice points q from centres on the same lattice, scaled
+    by the nearest centre's weight: (num, den, log_scale) with
 
-    q, c: integer lattice indices (c sorted, distinct), spacing h; a, b: the centres' sums.
-    Far beyond the data a plain FFT convolution cannot resolve the sums (they fall below
-    its rounding, a fraction ~1e-16 of the largest), and the direct sum costs every centre
-    per query. Here the queries are taken in bands [S, S + Δ) of distance S from the end,
-    and each band is one FFT correlation with the kernel divided by its value at S: within
-    the band the largest terms are then of order one, so the FFT's rounding stays relative
-    (Δ keeps them above e^-3 of it). Centres beyond the e^-72 reach of the band's nearest
-    query are left out, as `nw_1d` does. Bands too narrow to pay for an FFT (very far out,
-    where only a few centres count) take `nw_beyond`.
+        Σⱼ aⱼ exp(−(q − cⱼ)²/2w²) = num·e^log_scale   (den likewise with b),
+
+    log_scale = −d0²/2w², d0 the distance from q to its nearest centre. q, c: integer
+    lattice indices (c sorted and distinct); b > 0; width w: σ in lattice steps. Centres
+    below e^-72 of the nearest one's weight are dropped, as `nw_1d` drops them, so that
+    sums from several sets of centres (the columns of a 2-D lattice, the runs of a
+    training set) combine exactly in log space.
+
+    A query whose window of centres is small takes `nw_1d`'s windowed sum. The others lie
+    in gaps of the centres wider than several σ (a held-out block of a single run, a run
+    longer than the others); per gap and side, the sum over that side's centres at
+    distance i from its end e is, for a query at distance s from e,
+
+        Σᵢ rᵢ exp(−(i² + 2is)/2w²)   (the scale exp(−s²/2w²) taken out).
+
+    The queries are taken in bands [s₀, s₀ + Δ): with the centres tilted by exp(−i·s₀/w²),
+    a band is one FFT correlation of the tilted centres with the plain Gaussian,
+    exp(−(i + p)²/2w²) at p = s − s₀, times exp(p²/2w²). The tilt keeps every term of
+    the band's sums of order of its nearest query's, so the FFT's rounding (about 1e-16
+    of the tilted total) stays relative; Δ keeps the band's last sum above 1e-4 of that
+    total, and any sum that still falls below 1e-5 of it is summed directly. All bands of
+    a gap share one FFT length and the plain kernel: one batched transform.
     """
     q = np.asarray(q, dtype=np.int64)
     c = np.asarray(c, dtype=np.int64)
-    y = np.empty(q.shape[0])
-    dy = np.empty(q.shape[0]) if deriv else None
-    if q.shape[0] == 0:
-        return y, dy
-    end = int(c[-1])
-    dist = q - end
-    order = np.argsort(dist, kind="stable")
-    sorted_dist = dist[order]
-    span = end - int(c[0]) + 1
-    r_a = np.zeros(span)  # by distance from the end: r[i] at lattice index end − i
-    r_b = np.zeros(span)
-    r_a[end - c] = a
-    r_b[end - c] = b
-    width2 = (sigma / h) ** 2  # σ² in cells²
-    pos = 0
-    while pos < order.shape[0]:
-        s0 = int(sorted_dist[pos])
-        band = max(1, int(math.floor(-s0 + math.sqrt(s0 * s0 + 6.0 * width2))))
-        reach = min(span, int(math.ceil(-s0 + math.sqrt(s0 * s0 + 144.0 * width2))) + 1)
-        if band < 128 and reach < 4096:  # far out: a few centres each, summed directly
-            rest = order[pos:]
-            y[rest], d_rest = nw_beyond(q[rest] * h, c * h, a, b, sigma, side=1)
-            if deriv:
-                dy[rest] = d_rest
-            break
-        stop = int(np.searchsorted(sorted_dist, s0 + band, side="left"))
-        t = np.arange(reach + band - 1, dtype=np.float64)
-        kernel = np.exp(-t * (t + 2.0 * s0) / (2.0 * width2))  # g(s0 + t) / g(s0)
-        n_fft = int(sfft.next_fast_len(reach + band - 1, real=True))
-        fr = sfft.rfft(np.stack([r_a[:reach], r_b[:reach]]), n_fft).conj()
-        kernels = [kernel]
-        if deriv:  # (c − q)/σ² = −(s0 + t)·h/σ² for centre distance i and query p, t = p + i
-            kernels.append(kernel * (-(s0 + t) * h / (sigma * sigma)))
-        fk = sfft.rfft(np.stack(kernels), n_fft)
-        rows = order[pos:stop]
-        p = sorted_dist[pos:stop] - s0
-        corr = sfft.irfft(fr[None, :, :] * fk[:, None, :], n_fft)[:, :, :band]
-        num, den = corr[0, 0, p], corr[0, 1, p]
-        yy = num / den
-        y[rows] = yy
-        if deriv:
-            dy[rows] = (corr[1, 0, p] - yy * corr[1, 1, p]) / den
-        pos = stop
-    return y, dy
+    width = float(width)
+    n_q = q.shape[0]
+    num, den = np.empty(n_q), np.empty(n_q)
+    if n_q == 0:
+        return num, den, np.empty(0)
+    n_c = c.shape[0]
+    gap = np.searchsorted(c, q, side="right")  # the centres ≤ q are c[:gap]
+    far = float(2 * (np.abs(q).max() + np.abs(c).max()) + 1)
+    d_left = np.where(gap > 0, q - c[np.maximum(gap - 1, 0)], far)
+    d_right = np.where(gap < n_c, c[np.minimum(gap, n_c - 1)] - q, far)
+    d0 = np.minimum(d_left, d_right)
+    log_scale = -0.5 * (d0 / width) ** 2
+    # at most one centre per cell: a bound on the window of the direct sum
+    reach = np.sqrt(d0 * d0 + (_CUTOFF * width) ** 2)
+    window = np.maximum(0.0, np.floor(reach - d_left) + 1) + np.maximum(
+        0.0, np.floor(reach - d_right) + 1
+    )
+    direct = np.ones(n_q, dtype=bool)
+    wide = np.flatnonzero(window > _DIRECT_WINDOW)
+    if wide.size:
+        order = wide[np.argsort(gap[wide], kind="stable")]
+        bounds = np.flatnonzero(np.diff(gap[order])) + 1
+        for rows in np.split(order, bounds):
+            n_g, d_g, ok = _gap_sums(q[rows], int(gap[rows[0]]), c, a, b, width, log_scale[rows])
+            num[rows[ok]], den[rows[ok]] = n_g[ok], d_g[ok]
+            direct[rows[ok]] = False
+    if direct.any():
+        sel = np.flatnonzero(direct)
+        cf = c.astype(np.float64)
+        near, s, lo, hi = _windows(q[sel].astype(np.float64), cf, width)
+        num[sel], den[sel], _, _ = _window_sums(cf, a, b, width, near, s, lo, hi, False)
+    return num, den, log_scale
+
+
+def _gap_sums(q, k, c, a, b, width, log_scale):
+    """`lattice_sums` of queries q that all lie in the gap between centres c[k − 1] and
+    c[k] (either may be missing), from the tilted FFT bands of each side; ok is False
+    where a sum was not resolved (left to the direct sum)."""
+    num, den = np.zeros(q.shape[0]), np.zeros(q.shape[0])
+    ok = np.ones(q.shape[0], dtype=bool)
+    sides = []
+    if k > 0:  # centres ≤ q, by distance from c[k − 1]
+        sides.append((q - c[k - 1], c[k - 1] - c[k - 1 :: -1], a[k - 1 :: -1], b[k - 1 :: -1]))
+    if k < c.shape[0]:  # centres > q, by distance from c[k]
+        sides.append((c[k] - q, c[k:] - c[k], a[k:], b[k:]))
+    for dist, offsets, sa, sb in sides:
+        t_a, t_b, side_ok = _tilted_bands(dist, offsets, sa, sb, width)
+        # each side's scale exp(−dist²/2w²) against the nearest centre's
+        rel = np.exp(np.minimum(-0.5 * (dist / width) ** 2 - log_scale, 0.0))
+        num += t_a * rel
+        den += t_b * rel
+        ok &= side_ok
+    return num, den, ok
+
+
+def _tilted_bands(dist, offsets, ra, rb, width):
+    """Σᵢ rᵢ exp(−(i² + 2is)/2w²) for the query distances s = dist (≥ 0) from one side's
+    end, over that side's centres at offsets i (sorted, offsets[0] = 0), and a mask of
+    the sums the FFT resolved (`lattice_sums`)."""
+    w2 = width * width
+    n_q = dist.shape[0]
+    t_a, t_b = np.zeros(n_q), np.zeros(n_q)
+    ok = np.zeros(n_q, dtype=bool)
+    s_min = int(dist.min())
+    reach = int(math.ceil(math.sqrt(s_min * s_min + (_CUTOFF * width) ** 2) - s_min)) + 1
+    keep = offsets <= reach
+    length = int(offsets[keep][-1]) + 1
+    r = np.zeros((2, length))
+    r[0, offsets[keep]] = ra[keep]
+    r[1, offsets[keep]] = rb[keep]
+    i = np.arange(length, dtype=np.float64)
+    # One band width for all: the tilted total only falls as the bands move out, so the
+    # nearest band's keeps every band's last sum above 10·_BAND_RTOL of its total.
+    total = float(np.dot(r[1], np.exp(-i * (s_min / w2))))
+    ratio = float(rb[0]) / (10.0 * _BAND_RTOL * total)
+    if ratio <= 1.0:  # too close to too many centres for a band: left to the direct sum
+        return t_a, t_b, ok
+    band = max(1, int(min(_MAX_BAND_SIGMAS * width, width * math.sqrt(2.0 * math.log(ratio)))))
+    index = (dist - s_min) // band
+    bands, which = np.unique(index, return_inverse=True)
+    starts = (s_min + bands * band).astype(np.float64)
+    p = dist - (s_min + index * band)  # position within its band, 0 … band − 1
+    n_fft = int(sfft.next_fast_len(length + band, real=True))
+    t = np.arange(n_fft, dtype=np.float64)
+    f_kernel = sfft.rfft(np.exp(-(t * t) / (2.0 * w2)))
+    back = np.exp(0.5 * (p * p) / w2)  # the plain kernel's exp(−p²/2w²), undone
+    per_chunk = max(1, _BAND_ELEMENTS // n_fft)
+    for first in range(0, bands.shape[0], per_chunk):
+        stop = min(bands.shape[0], first + per_chunk)
+        tilted = r[None, :, :] * np.exp(-np.outer(starts[first:stop], i) / w2)[:, None, :]
+        totals = tilted[:, 1, :].sum(axis=1)
+        corr = sfft.irfft(np.conj(sfft.rfft(tilted, n_fft, axis=-1)) * f_kernel, n_fft, axis=-1)
+        rows = np.flatnonzero((which >= first) & (which < stop))
+        b_row, pos = which[rows] - first, p[rows]
+        t_a[rows] = corr[b_row, 0, pos] * back[rows]
+        t_b[rows] = corr[b_row, 1, pos] * back[rows]
+        ok[rows] = corr[b_row, 1, pos] >= _BAND_RTOL * totals[b_row]
+    return t_a, t_b, ok
 
 
 def gaussian_spectrum(
