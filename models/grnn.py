@@ -273,8 +273,13 @@ class LatticeCV:
         self._members = [np.flatnonzero(groups == g).astype(np.int32) for g in range(self.n_groups)]
         for g, rows in enumerate(self._members):
             self._sample_cell[rows] = np.searchsorted(self.occ[g], flat[rows])
-        self.pad = padded_shape(self.shape)
-        self._fb = spectra(self.b.reshape(self.n_groups, *self.shape), self.pad)
+        # The FFTs run over the lattice's axes shortest first: the real transform, over
+        # the last axis, then runs along the longest (thousands of transforms of length
+        # 3 along a short last axis cost more than the data).
+        self._fft_order = tuple(int(j) for j in np.argsort(self.shape, kind="stable"))
+        self._fft_shape = tuple(self.shape[j] for j in self._fft_order)
+        self.pad = padded_shape(self._fft_shape)
+        self._fb = self._spectra(self.b)
         self._set_targets(y)
 
     def _set_targets(self, y: np.ndarray) -> None:
@@ -290,9 +295,20 @@ class LatticeCV:
         resid = yc - mean.reshape(-1)[self._key]
         self.ss_within = np.bincount(self._groups, weights=resid * resid, minlength=self.n_groups)
         self.mean_occ = [mean[g, o] for g, o in enumerate(self.occ)]
-        self._fa = spectra(self.a.reshape(self.n_groups, *self.shape), self.pad)
+        self._fa = self._spectra(self.a)
         self._cached = None
         self._exact: HeldOutSums | None = None  # built at the first cell that needs it
+
+    def _spectra(self, arrays: np.ndarray) -> np.ndarray:
+        """Spectra of per-group lattice arrays (n_groups, cells), axes in FFT order."""
+        lattice = arrays.reshape(self.n_groups, *self.shape)
+        return spectra(lattice.transpose(0, *(1 + j for j in self._fft_order)), self.pad)
+
+    def _convolve(self, spectra_: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+        """Per-group convolutions (n_groups, cells) in the lattice's own axis order."""
+        out = convolve(spectra_, kernel, self.pad, self._fft_shape)
+        back = np.argsort(self._fft_order)
+        return out.transpose(0, *(1 + j for j in back)).reshape(self.n_groups, -1)
 
     def retarget(self, y: np.ndarray) -> LatticeCV:
         """The same lattice and groups with other targets (one pass over the samples)."""
@@ -308,9 +324,11 @@ class LatticeCV:
         many times in a row)."""
         key = tuple(np.broadcast_to(np.asarray(sigma, dtype=np.float64), (self.d,)))
         if self._cached is None or self._cached[0] != key:
-            kernel = gaussian_spectrum(self.shape, self.pad, self.steps, key)
-            ca = convolve(self._fa, kernel, self.pad, self.shape).reshape(self.n_groups, -1)
-            cb = convolve(self._fb, kernel, self.pad, self.shape).reshape(self.n_groups, -1)
+            order = list(self._fft_order)
+            kernel = gaussian_spectrum(
+                self._fft_shape, self.pad, self.steps[order], np.asarray(key)[order]
+            )
+            ca, cb = self._convolve(self._fa, kernel), self._convolve(self._fb, kernel)
             self._cached = (key, ca, cb, ca.sum(axis=0), cb.sum(axis=0))
         return self._cached[1:]
 

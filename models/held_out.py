@@ -52,11 +52,8 @@ class HeldOutSums:
         self.along = int(np.argmax(self.shape))
         self.n_lines = 1 if len(self.shape) == 1 else self.shape[1 - self.along]
         n_groups = a.shape[0]
-        # (groups, positions along, lines across)
-        view = (n_groups, *self.shape) if self.along == 0 else (n_groups, *self.shape[::-1])
-        order = (0, 1, 2) if self.along == 0 else (0, 2, 1)
-        self._a = self._lines(a, view, order)
-        self._b = self._lines(b, view, order)
+        self._a = self._lines(a)  # (groups, positions along, lines across)
+        self._b = self._lines(b)
         self._line_totals = self._b.sum(axis=1)  # (groups, lines)
         self._lines_of = [np.flatnonzero(self._line_totals[g] > 0) for g in range(n_groups)]
         cells = [self._split(o) for o in occ]
@@ -72,10 +69,12 @@ class HeldOutSums:
         self._width: float | None = None  # the width along the axis of `_pairs`
         self._pairs: dict[tuple[int, int], tuple[np.ndarray, ...]] = {}
 
-    def _lines(self, arr: np.ndarray, view, order) -> np.ndarray:
+    def _lines(self, arr: np.ndarray) -> np.ndarray:
+        """Per-group flat lattice arrays as (groups, positions along, lines across)."""
         if len(self.shape) == 1:
             return arr.reshape(arr.shape[0], -1, 1)
-        return np.ascontiguousarray(arr.reshape(view).transpose(order))
+        lattice = arr.reshape(arr.shape[0], *self.shape)
+        return np.ascontiguousarray(lattice if self.along == 0 else lattice.transpose(0, 2, 1))
 
     def _split(self, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(position along, line across) of flat lattice cells."""

@@ -334,13 +334,16 @@ def _tilted_bands(dist, offsets, ra, rb, width):
     i = np.arange(length, dtype=np.float64)
     # One band width for all: the tilted total only falls as the bands move out, so the
     # nearest band's keeps every band's last sum above 10·_BAND_RTOL of its total.
-    total = float(np.dot(r[1], np.exp(-i * (s_min / w2))))
+    total = float(np.einsum("i,i->", r[1], np.exp(-i * (s_min / w2))))  # no BLAS threads
     ratio = float(rb[0]) / (10.0 * _BAND_RTOL * total)
     if ratio <= 1.0:  # too close to too many centres for a band: left to the direct sum
         return t_a, t_b, ok
     band = max(1, int(min(_MAX_BAND_SIGMAS * width, width * math.sqrt(2.0 * math.log(ratio)))))
     index = (dist - s_min) // band
-    bands, which = np.unique(index, return_inverse=True)
+    present = np.zeros(int(index.max()) + 1, dtype=bool)
+    present[index] = True
+    bands = np.flatnonzero(present)  # the bands holding queries, and each query's
+    which = (np.cumsum(present) - 1)[index]
     starts = (s_min + bands * band).astype(np.float64)
     p = dist - (s_min + index * band)  # position within its band, 0 … band − 1
     n_fft = int(sfft.next_fast_len(length + band, real=True))

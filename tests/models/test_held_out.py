@@ -77,15 +77,16 @@ def test_blocked_single_run_in_two_features_matches_the_plain_grnn(sigma, spy):
     x = np.column_stack([t, temp])
     y = 0.3 * (temp - 12.0) + 0.002 * t + rng.normal(0.0, 0.2, n)
     blocks = (np.arange(n) * 5) // n
-    cv = LatticeCV(x, y, blocks, 5, steps=[1.0, 0.25])
     sig = np.asarray(sigma)
-    for excluded in ((), (2,)):
-        np.testing.assert_allclose(
-            cv.fold_errors(sig, excluded),
-            _plain_folds(x / sig, y, blocks, 1.0, excluded),
-            rtol=1e-8,
-            atol=1e-10,
-        )
+    for order in ([0, 1], [1, 0]):  # the longer axis first, then second
+        cv = LatticeCV(x[:, order], y, blocks, 5, steps=np.array([1.0, 0.25])[order])
+        for excluded in ((), (2,)):
+            np.testing.assert_allclose(
+                cv.fold_errors(sig[order], excluded),
+                _plain_folds(x / sig, y, blocks, 1.0, excluded),
+                rtol=1e-8,
+                atol=1e-10,
+            )
     assert sum(spy) > 0
 
 
