@@ -33,6 +33,9 @@ __all__ = ["HeldOutSums"]
 
 # A group's own FFT sum counts as resolved above this fraction of what it convolved.
 _FFT_RTOL = 1e-5
+# A training group whose sums are below e^-80 of the nearer groups' at every cell is left
+# out (the direct sums drop centres below e^-72 of the nearest).
+_NEGLIGIBLE = 80.0
 
 
 class HeldOutSums:
@@ -64,6 +67,10 @@ class HeldOutSums:
         ]
         self._cell_line = [line for _, line in cells]
         self._occ = [np.asarray(o) for o in occ]
+        # per group: its first and last position along, and log of its count (a bound on
+        # its sums anywhere: count × the Gaussian of the distance to that extent)
+        self._extent = [(int(p[0]), int(p[-1])) for p in self._positions]
+        self._log_total = np.log(self._line_totals.sum(axis=1))
         self._spectra: np.ndarray | None = None  # of the lines along the axis, when needed
         self._conv: tuple | None = None  # (width, line convolutions of A, of B)
         self._width: float | None = None  # the width along the axis of `_pairs`
@@ -84,6 +91,11 @@ class HeldOutSums:
         return idx[self.along], idx[1 - self.along]
 
     # ------------------------------------------------------------------ sums
+
+    def _gap(self, group: int, target: int) -> int:
+        """Distance along the axis between two groups' extents (0 when they overlap)."""
+        (lo, hi), (t_lo, t_hi) = self._extent[group], self._extent[target]
+        return max(lo - t_hi, t_lo - hi, 0)
 
     def _line_convolutions(self, width: float) -> tuple[np.ndarray, np.ndarray]:
         """Every group's lines convolved along the axis with the Gaussian of `width`
@@ -154,8 +166,15 @@ class HeldOutSums:
             ca, cb = convolved
             convolved = (ca[:, :, None], cb[:, :, None])
         pos_idx = self._cell_pos[target][rows]
+        where = self._positions[target][pos_idx]
         values, log_w = [], []
-        for j in train:
+        top = None  # the largest log weight so far, per cell
+        for j in sorted(train, key=lambda g: self._gap(g, target)):
+            if top is not None:  # skip a group too far to count anywhere (nearest first)
+                lo, hi = self._extent[j]
+                dist = np.maximum(np.maximum(lo - where, where - hi), 0) / width
+                if np.all(self._log_total[j] - 0.5 * dist * dist < top - _NEGLIGIBLE):
+                    continue
             ratio, log_den, lines = self._pair(width, j, target, convolved)
             value, weight = ratio[:, pos_idx], log_den[:, pos_idx]
             if shifts is not None:
@@ -166,6 +185,8 @@ class HeldOutSums:
                 weight -= 0.5 * offset * offset
             values.append(value)
             log_w.append(weight)
+            nearest = weight.max(axis=0)
+            top = nearest if top is None else np.maximum(top, nearest)
         values, weights = np.concatenate(values), np.concatenate(log_w)
         weights -= weights.max(axis=0)
         np.exp(weights, out=weights)

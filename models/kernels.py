@@ -278,7 +278,10 @@ def lattice_sums(
     window = np.maximum(0.0, np.floor(reach - d_left) + 1) + np.maximum(
         0.0, np.floor(reach - d_right) + 1
     )
-    direct = np.ones(n_q, dtype=bool)
+    direct = window > 1  # a window of one: the nearest centre alone (weight 1)
+    alone = np.flatnonzero(~direct)
+    nearest = np.where(d_left[alone] <= d_right[alone], gap[alone] - 1, gap[alone])
+    num[alone], den[alone] = a[nearest], b[nearest]
     wide = np.flatnonzero(window > _DIRECT_WINDOW)
     if wide.size:
         order = wide[np.argsort(gap[wide], kind="stable")]

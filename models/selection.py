@@ -445,6 +445,7 @@ class AxisEngine:
         self._grid: dict[tuple, np.ndarray] = {}
         self._curves: dict[tuple, dict] = {}
         self._sigma: dict[tuple, dict] = {}
+        self._unit_sigma: dict[tuple, np.ndarray] = {}  # one training unit's own search
         sets: dict[tuple, set[bool]] = {}
         for name in self.rows:
             c = CANDIDATES[name]
@@ -486,12 +487,17 @@ class AxisEngine:
         if len(train) >= 2:
             curve = self._curves[features][(anchored, level)]
             return grid[choose_sigma(grid, curve[:, train])]
-        # one training unit: its own σ search by contiguous blocks (GRNN's rule)
+        # one training unit: its own σ search by contiguous blocks (GRNN's rule), on the
+        # absolute target for both variants: the anchored one differs by a constant,
+        # which no fold error depends on
         unit = train[0]
-        model = GRNN(n_blocks=self.config.n_blocks).fit(
-            self.design(unit, features), self.target(unit, anchored)
-        )
-        return np.atleast_1d(np.asarray(model.sigma_, dtype=np.float64))
+        if (features, unit) not in self._unit_sigma:
+            model = GRNN(n_blocks=self.config.n_blocks).fit(
+                self.design(unit, features), self.target(unit, False)
+            )
+            sigma = np.atleast_1d(np.asarray(model.sigma_, dtype=np.float64))
+            self._unit_sigma[(features, unit)] = sigma
+        return self._unit_sigma[(features, unit)]
 
     def sigma(self, name: str, level: int | None) -> np.ndarray | None:
         """The σ (one per feature) chosen for GRNN candidate `name` at `level`."""

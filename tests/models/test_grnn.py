@@ -561,3 +561,13 @@ def test_fast_predictor_small_call_leaves_an_unchecked_interval_to_the_array():
     fast._bad[i] = True
     assert fast.predict_list(t) is None
     np.testing.assert_allclose(fast(np.array(t)), fast.exact(np.array(t)), rtol=0, atol=1e-6)
+
+
+def test_sigma_search_ignores_a_constant_shift_of_the_target():
+    # What lets one σ search serve both an absolute and an anchored target (they differ
+    # by a constant): the fold errors, and so the σ chosen, do not depend on it.
+    x, y, _ = _runs(1, 900, seed=31, shapes=True)
+    plain = GRNN(n_blocks=5).fit(x, y)
+    shifted = GRNN(n_blocks=5).fit(x, y - 37.5)
+    assert shifted.sigma_ == plain.sigma_
+    np.testing.assert_allclose(shifted.cv_errors_, plain.cv_errors_, rtol=1e-9)
