@@ -33,6 +33,7 @@ SUITES = (
     "handler",
     "service",
     "training",
+    "long",
     "selection",
     "load",
     "servers",
