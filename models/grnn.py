@@ -276,8 +276,10 @@ class LatticeCV:
         # The FFTs run over the lattice's axes shortest first: the real transform, over
         # the last axis, then runs along the longest (thousands of transforms of length
         # 3 along a short last axis cost more than the data).
-        self._fft_order = tuple(int(j) for j in np.argsort(self.shape, kind="stable"))
+        self._fft_order = [int(j) for j in np.argsort(self.shape, kind="stable")]
+        self._fft_back = [int(j) for j in np.argsort(self._fft_order)]
         self._fft_shape = tuple(self.shape[j] for j in self._fft_order)
+        self._fft_steps = self.steps[self._fft_order]
         self.pad = padded_shape(self._fft_shape)
         self._fb = self._spectra(self.b)
         self._set_targets(y)
@@ -307,8 +309,9 @@ class LatticeCV:
     def _convolve(self, spectra_: np.ndarray, kernel: np.ndarray) -> np.ndarray:
         """Per-group convolutions (n_groups, cells) in the lattice's own axis order."""
         out = convolve(spectra_, kernel, self.pad, self._fft_shape)
-        back = np.argsort(self._fft_order)
-        return out.transpose(0, *(1 + j for j in back)).reshape(self.n_groups, -1)
+        if self.d > 1:
+            out = out.transpose(0, *(1 + j for j in self._fft_back))
+        return out.reshape(self.n_groups, -1)
 
     def retarget(self, y: np.ndarray) -> LatticeCV:
         """The same lattice and groups with other targets (one pass over the samples)."""
@@ -324,10 +327,8 @@ class LatticeCV:
         many times in a row)."""
         key = tuple(np.broadcast_to(np.asarray(sigma, dtype=np.float64), (self.d,)))
         if self._cached is None or self._cached[0] != key:
-            order = list(self._fft_order)
-            kernel = gaussian_spectrum(
-                self._fft_shape, self.pad, self.steps[order], np.asarray(key)[order]
-            )
+            widths = [key[j] for j in self._fft_order]
+            kernel = gaussian_spectrum(self._fft_shape, self.pad, self._fft_steps, widths)
             ca, cb = self._convolve(self._fa, kernel), self._convolve(self._fb, kernel)
             self._cached = (key, ca, cb, ca.sum(axis=0), cb.sum(axis=0))
         return self._cached[1:]
@@ -428,10 +429,7 @@ class LatticeCV:
             if shifts is not None:
                 r -= shifts[g]
             r *= r
-            # einsum, not np.dot: OpenBLAS threads a dot this long, and on two busy cores
-            # waking its threads costs more than the sum
-            weighted = float(np.einsum("i,i->", self.b_occ[g], r))
-            out[g] = math.sqrt((weighted + self.ss_within[g]) / self.count[g])
+            out[g] = math.sqrt((_dot(self.b_occ[g], r) + self.ss_within[g]) / self.count[g])
         return out
 
     def predict_group(
@@ -445,6 +443,12 @@ class LatticeCV:
     def curve(self, grid: np.ndarray, excluded: Sequence[int] = (), shifts=None) -> np.ndarray:
         """fold_errors for every row of `grid`: (n_points, n_groups)."""
         return np.array([self.fold_errors(s, excluded, shifts) for s in grid])
+
+
+def _dot(u: np.ndarray, v: np.ndarray) -> float:
+    """u · v: np.dot, but einsum past OpenBLAS's single-threaded size (10,000), where it
+    threads the dot and waking its threads on two busy cores costs more than the sum."""
+    return float(np.dot(u, v)) if u.shape[0] <= 10_000 else float(np.einsum("i,i->", u, v))
 
 
 def _nw_near(q: np.ndarray, c: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
