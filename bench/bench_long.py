@@ -125,9 +125,9 @@ def direct_fold_s(run, sigma_s: float = 1000.0) -> float:
 
 def _split(r: dict) -> str:
     return (
-        f"in process {r['total_s']:.1f} s (denoising, σ searches, choice and fit "
-        f"{r['selection_s']:.1f} s + evaluation tables {r['evaluation_s']:.1f} s; streaming "
-        f"tables {r['tables_s']:.1f} s); chose {r['choices']}"
+        f"in process {r['fit_and_evaluate_s']:.1f} s (evaluation tables "
+        f"{r['evaluation_s']:.1f} s of it; then streaming tables {r['tables_s']:.1f} s); "
+        f"chose {r['choices']}"
     )
 
 

@@ -19,12 +19,14 @@ import subprocess
 import sys
 import tempfile
 import time
+from unittest import mock
 
 import httpx
 import numpy as np
 
+from models import evaluation
 from models.drift import DriftModel
-from models.evaluation import fit_and_evaluate
+from models.evaluation import axis_entry, fit_and_evaluate
 from models.kernels import nw_1d
 from models.simulate import simulate_runs
 from models.wavelet import wp_denoise
@@ -48,26 +50,28 @@ def device_runs(seed: int, n_runs: int, n_samples: int, rate_hz: float):
 
 
 def train_in_process(runs, params: dict) -> dict:
-    """Seconds of each stage of a training job, done as the worker does it."""
-    stages: dict[str, float] = {}
-    last = {"stage": "selection", "t": time.perf_counter()}
+    """Seconds of each stage of a training job, done as the worker does it. The evaluation
+    tables are built axis after axis in the calling thread (while the next axes' engines
+    may be built on another): their time is timed there, the rest is the selection's."""
+    evaluating = {"s": 0.0}
 
-    def progress(stage: str, _fraction: float) -> None:  # time spent per kind of stage
-        now = time.perf_counter()
-        kind = "evaluation" if stage.startswith("evaluat") else "selection"
-        stages[last["stage"]] = stages.get(last["stage"], 0.0) + now - last["t"]
-        last.update(stage=kind, t=now)
+    def timed_entry(engine):
+        started = time.perf_counter()
+        try:
+            return axis_entry(engine)
+        finally:
+            evaluating["s"] += time.perf_counter() - started
 
     started = time.perf_counter()
     model = DriftModel(**params, axes=list(AXES))
-    metrics = fit_and_evaluate(model, runs, progress=progress)
-    progress("done", 1.0)
+    with mock.patch.object(evaluation, "axis_entry", timed_entry):
+        metrics = fit_and_evaluate(model, runs)
     fitted = time.perf_counter()
     model.prepare()  # the streaming tables (built when a version is first used)
     tabled = time.perf_counter()
     return {
-        "selection_s": stages.get("selection", 0.0),
-        "evaluation_s": stages.get("evaluation", 0.0),
+        "selection_s": fitted - started - evaluating["s"],
+        "evaluation_s": evaluating["s"],
         "fit_and_evaluate_s": fitted - started,
         "tables_s": tabled - fitted,
         "total_s": tabled - started,

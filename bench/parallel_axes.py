@@ -7,8 +7,8 @@ fitted and evaluated one axis at a time as the service does (`models.evaluation.
 fit_and_evaluate` on a `DriftModel` of that axis), three ways, alternated round by round:
 one after the other; on two threads; in a pool of two processes (forkserver, the models
 imported by the server once, so a fork costs no imports; the pool's start is counted).
-Prints each way's wall times and their medians. The service trains one after the other:
-neither the threads nor the processes were faster here (docs/design-choices.md).
+Prints each way's wall times and their medians. The service builds the axes on threads
+(`models.parallel`; why not processes: docs/design-choices.md).
 """
 
 from __future__ import annotations

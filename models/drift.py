@@ -20,6 +20,7 @@ import pywt
 from models.fast_predictor import FastPredictor
 from models.grnn import GRNN
 from models.jsonable import jsonable
+from models.parallel import AxisProgress, in_order, threads_for
 from models.selection import (
     CANDIDATES,
     FEATURE_SCALES,
@@ -161,8 +162,8 @@ class DriftModel:
         Each axis's `models.selection.AxisEngine` denoises, searches and chooses once.
         With `evaluate`, the engine also chooses inside every leave-one-run-out fold
         (nested, and scores `validation_run`, never trained on) and is handed to
-        `evaluate(axis, engine)` before the next axis is built, so that one axis's
-        engine is in memory at a time (`models.evaluation.fit_and_evaluate`).
+        `evaluate(axis, engine)`, in axis order (`models.evaluation.fit_and_evaluate`).
+        The engines are built on threads (`models.parallel.threads_for`).
         progress: called with (stage, fraction of the whole fit).
         """
         runs = list(runs)
@@ -185,14 +186,17 @@ class DriftModel:
         self.threshold_, self.noise_sigma_ = {}, {}
         self.reference_mg_, self.anchor_offset_mg_ = {}, {}
         levels: list[int] = []
-        for i, axis in enumerate(axes):
+        nested = evaluate is not None
+        meter = AxisProgress(progress, axes)
 
-            def per_axis(stage: str, fraction: float, i: int = i, axis: str = axis) -> None:
-                if progress is not None:
-                    progress(f"{stage} [{axis}]", (i + fraction) / len(axes))
+        def build(i: int, axis: str) -> AxisEngine:
+            return AxisEngine(runs, axis, config, validation_run, nested, meter.of(i))
 
-            nested = evaluate is not None
-            engine = AxisEngine(runs, axis, config, validation_run, nested, per_axis)
+        # The engines are built on threads and taken here in axis order (models.parallel);
+        # a plain loop, so that no iterator holds the last engine while the next is built.
+        n_samples = sum(r.n_samples for r in [*runs, *([validation_run] if validation_run else [])])
+        for engine in in_order(build, axes, threads_for(n_samples)):
+            axis = engine.axis
             self._fit_axis(axis, runs, engine)
             for j, res in enumerate(engine.denoised[: len(runs)]):
                 if res is not None:

@@ -263,6 +263,7 @@ class LatticeCV:
         self._key = key.astype(np.int32) if self.n_groups * m < 2**31 else key
         self._groups = groups.astype(np.int32)  # small: a job holds millions of samples
         b = np.bincount(key, minlength=self.n_groups * m).reshape(self.n_groups, m)
+        del key
         self.b = b.astype(np.float64)
         self.count = np.bincount(groups, minlength=self.n_groups).astype(np.float64)
         self.occ = [np.flatnonzero(self.b[g] > 0) for g in range(self.n_groups)]
@@ -294,8 +295,11 @@ class LatticeCV:
         self.a = a.reshape(self.n_groups, m)
         with np.errstate(invalid="ignore", divide="ignore"):
             mean = np.where(self.b > 0, self.a / self.b, 0.0)
-        resid = yc - mean.reshape(-1)[self._key]
-        self.ss_within = np.bincount(self._groups, weights=resid * resid, minlength=self.n_groups)
+        resid = mean.reshape(-1)[self._key]  # in place: a job holds millions of samples
+        np.subtract(yc, resid, out=resid)
+        del yc
+        resid *= resid
+        self.ss_within = np.bincount(self._groups, weights=resid, minlength=self.n_groups)
         self.mean_occ = [mean[g, o] for g, o in enumerate(self.occ)]
         self._fa = self._spectra(self.a)
         self._cached = None
