@@ -22,6 +22,7 @@ from models import params as training_params
 from models.candidates import CANDIDATES, method_candidate
 from models.folds import own_offset, sample_offsets
 from models.jsonable import jsonable
+from models.parallel import AxisProgress, in_order, threads_for
 from models.selection import AxisEngine, Choice, SelectionConfig
 from models.shapes import (
     Evaluator,
@@ -183,8 +184,9 @@ class DriftModel:
         (nested, and scores `validation_run`, never trained on) and is handed to
         `evaluate(axis, engine)` before the axis is fitted (it may return the choice to
         serve instead: `models.evaluation` serves identity where the choice's own
-        evaluation shows it worse than raw), so that one axis's engine is in memory at a
-        time (`models.evaluation.fit_and_evaluate`).
+        evaluation shows it worse than raw), in axis order
+        (`models.evaluation.fit_and_evaluate`). The engines are built on threads
+        (`models.parallel.threads_for`).
         progress: called with (stage, fraction of the whole fit).
         """
         runs = list(runs)
@@ -210,14 +212,17 @@ class DriftModel:
         self.threshold_, self.noise_sigma_ = {}, {}
         self.reference_mg_, self.anchor_offset_mg_, self.offset_rule_ = {}, {}, {}
         levels: list[int] = []
-        for i, axis in enumerate(axes):
+        nested = evaluate is not None
+        meter = AxisProgress(progress, axes)
 
-            def per_axis(stage: str, fraction: float, i: int = i, axis: str = axis) -> None:
-                if progress is not None:
-                    progress(f"{stage} [{axis}]", (i + fraction) / len(axes))
+        def build(i: int, axis: str) -> AxisEngine:
+            return AxisEngine(runs, axis, config, validation_run, nested, meter.of(i))
 
-            nested = evaluate is not None
-            engine = AxisEngine(runs, axis, config, validation_run, nested, per_axis)
+        # The engines are built on threads and taken here in axis order (models.parallel);
+        # a plain loop, so that no iterator holds the last engine while the next is built.
+        n_samples = sum(r.n_samples for r in used)
+        for engine in in_order(build, axes, threads_for(n_samples)):
+            axis = engine.axis
             choice = engine.choose(None)
             if evaluate is not None:
                 choice = evaluate(axis, engine) or choice

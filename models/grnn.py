@@ -42,7 +42,9 @@ the kernel sums at every cell are a separable Gaussian convolution of that group
 arrays, evaluated with FFTs whose spectra are computed once. Any training subset's sums
 are then the all-groups sums minus those of the groups left out, so one pass over the σ
 grid scores every fold of every nested cross-validation (`models.selection`). Cells where
-a held-out denominator is too small for the FFT's rounding are recomputed exactly.
+a held-out denominator is too small for the FFT's rounding (a block of a single run,
+several σ from the other blocks) are recomputed exactly, from each training group's own
+sums combined in log space (`models.held_out`).
 """
 
 from __future__ import annotations
@@ -58,12 +60,11 @@ from sklearn.base import BaseEstimator, RegressorMixin
 from sklearn.utils.validation import check_is_fitted, validate_data
 
 from models.fast_predictor import FastPredictor
+from models.held_out import HeldOutSums
 from models.kernels import (
     convolve,
     gaussian_spectrum,
-    lattice_beyond,
     nw,
-    nw_1d,
     padded_shape,
     spectra,
 )
@@ -301,6 +302,7 @@ class LatticeCV:
         self._key = key.astype(np.int32) if self.n_groups * m < 2**31 else key
         self._groups = groups.astype(np.int32)  # small: a job holds millions of samples
         b = np.bincount(key, minlength=self.n_groups * m).reshape(self.n_groups, m)
+        del key
         self.b = b.astype(np.float64)
         self.count = np.bincount(groups, minlength=self.n_groups).astype(np.float64)
         self.occ = [np.flatnonzero(self.b[g] > 0) for g in range(self.n_groups)]
@@ -311,8 +313,15 @@ class LatticeCV:
         self._members = [np.flatnonzero(groups == g).astype(np.int32) for g in range(self.n_groups)]
         for g, rows in enumerate(self._members):
             self._sample_cell[rows] = np.searchsorted(self.occ[g], flat[rows])
-        self.pad = padded_shape(self.shape)
-        self._fb = spectra(self.b.reshape(self.n_groups, *self.shape), self.pad)
+        # The FFTs run over the lattice's axes shortest first: the real transform, over
+        # the last axis, then runs along the longest (thousands of transforms of length
+        # 3 along a short last axis cost more than the data).
+        self._fft_order = [int(j) for j in np.argsort(self.shape, kind="stable")]
+        self._fft_back = [int(j) for j in np.argsort(self._fft_order)]
+        self._fft_shape = tuple(self.shape[j] for j in self._fft_order)
+        self._fft_steps = self.steps[self._fft_order]
+        self.pad = padded_shape(self._fft_shape)
+        self._fb = self._spectra(self.b)
         self._set_targets(y)
 
     def _set_targets(self, y: np.ndarray) -> None:
@@ -325,11 +334,27 @@ class LatticeCV:
         self.a = a.reshape(self.n_groups, m)
         with np.errstate(invalid="ignore", divide="ignore"):
             mean = np.where(self.b > 0, self.a / self.b, 0.0)
-        resid = yc - mean.reshape(-1)[self._key]
-        self.ss_within = np.bincount(self._groups, weights=resid * resid, minlength=self.n_groups)
+        resid = mean.reshape(-1)[self._key]  # in place: a job holds millions of samples
+        np.subtract(yc, resid, out=resid)
+        del yc
+        resid *= resid
+        self.ss_within = np.bincount(self._groups, weights=resid, minlength=self.n_groups)
         self.mean_occ = [mean[g, o] for g, o in enumerate(self.occ)]
-        self._fa = spectra(self.a.reshape(self.n_groups, *self.shape), self.pad)
+        self._fa = self._spectra(self.a)
         self._cached = None
+        self._exact: HeldOutSums | None = None  # built at the first cell that needs it
+
+    def _spectra(self, arrays: np.ndarray) -> np.ndarray:
+        """Spectra of per-group lattice arrays (n_groups, cells), axes in FFT order."""
+        lattice = arrays.reshape(self.n_groups, *self.shape)
+        return spectra(lattice.transpose(0, *(1 + j for j in self._fft_order)), self.pad)
+
+    def _convolve(self, spectra_: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+        """Per-group convolutions (n_groups, cells) in the lattice's own axis order."""
+        out = convolve(spectra_, kernel, self.pad, self._fft_shape)
+        if self.d > 1:
+            out = out.transpose(0, *(1 + j for j in self._fft_back))
+        return out.reshape(self.n_groups, -1)
 
     def retarget(self, y: np.ndarray) -> LatticeCV:
         """The same lattice and groups with other targets (one pass over the samples)."""
@@ -345,9 +370,9 @@ class LatticeCV:
         many times in a row)."""
         key = tuple(np.broadcast_to(np.asarray(sigma, dtype=np.float64), (self.d,)))
         if self._cached is None or self._cached[0] != key:
-            kernel = gaussian_spectrum(self.shape, self.pad, self.steps, key)
-            ca = convolve(self._fa, kernel, self.pad, self.shape).reshape(self.n_groups, -1)
-            cb = convolve(self._fb, kernel, self.pad, self.shape).reshape(self.n_groups, -1)
+            widths = [key[j] for j in self._fft_order]
+            kernel = gaussian_spectrum(self._fft_shape, self.pad, self._fft_steps, widths)
+            ca, cb = self._convolve(self._fa, kernel), self._convolve(self._fb, kernel)
             self._cached = (key, ca, cb, ca.sum(axis=0), cb.sum(axis=0))
         return self._cached[1:]
 
@@ -399,7 +424,8 @@ class LatticeCV:
         pred = np.empty(occ.shape[0])
         good = ~bad
         pred[good] = num[good] / den[good]
-        pred[bad] = self._direct(sigma, occ[bad], self._training(held_out, excluded), shifts)
+        train = self._training(held_out, excluded)
+        pred[bad] = self._direct(sigma, held_out, np.flatnonzero(bad), train, shifts)
         return pred
 
     def _positions(self, cells: np.ndarray) -> np.ndarray:
@@ -407,17 +433,23 @@ class LatticeCV:
         idx = np.stack(np.unravel_index(cells, self.shape), axis=1)
         return self.x0[None, :] + idx * self.steps[None, :]
 
-    def _direct(self, sigma, cells: np.ndarray, train: list[int], shifts) -> np.ndarray:
-        """Exact held-out predictions at some cells (where the FFT's rounding would show)."""
+    def _direct(
+        self, sigma, held_out: int, rows: np.ndarray, train: list[int], shifts
+    ) -> np.ndarray:
+        """Exact held-out predictions at some of the held-out group's occupied cells
+        (`rows`: their indices among them), where the FFT's rounding would show."""
+        if self.d <= 2:
+            if self._exact is None:
+                self._exact = HeldOutSums(self.a, self.b, self.shape, self.steps, self.occ)
+            convolved = self._convolved(sigma)[:2] if self.d == 1 else None
+            return self._exact.predict(sigma, held_out, rows, train, shifts, convolved)
+        cells = self.occ[held_out][rows]
         a = self.a[train].copy()
         if shifts is not None:
             a -= shifts[train][:, None] * self.b[train]
         a, b = a.sum(axis=0), self.b[train].sum(axis=0)
         src = np.flatnonzero(b > 0)
         sig = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (self.d,))
-        if self.d == 1:  # flat indices are the lattice's; centred targets, as the FFT's
-            pred = _lattice_nw_1d(cells, src, a[src], b[src], float(self.steps[0]), float(sig[0]))
-            return pred
         q, c = self._positions(cells), self._positions(src)
         return _nw_near(q / sig, c / sig, a[src], b[src])
 
@@ -440,9 +472,7 @@ class LatticeCV:
             if shifts is not None:
                 r -= shifts[g]
             r *= r
-            out[g] = math.sqrt(
-                (float(np.dot(self.b_occ[g], r)) + self.ss_within[g]) / self.count[g]
-            )
+            out[g] = math.sqrt((_dot(self.b_occ[g], r) + self.ss_within[g]) / self.count[g])
         return out
 
     def predict_at(
@@ -473,7 +503,8 @@ class LatticeCV:
         pred = np.empty(cells.shape[0])
         pred[good] = num[good] / den[good]
         if not good.all():
-            pred[~good] = self._direct(sigma, cells[~good], train, shifts)
+            shifted = None if shifts is None else np.asarray(shifts, dtype=np.float64)
+            pred[~good] = self._direct(sigma, group, unique[~good], train, shifted)
         return pred[back] + self.y_mean
 
     def predict_group(
@@ -489,20 +520,10 @@ class LatticeCV:
         return np.array([self.fold_errors(s, excluded, shifts) for s in grid])
 
 
-def _lattice_nw_1d(q: np.ndarray, c: np.ndarray, a, b, h: float, sigma: float) -> np.ndarray:
-    """Exact 1-D NW at lattice cells q from centres at lattice cells c (sorted), spacing h:
-    `lattice_beyond` for the queries past either end (a held-out run that lasts longer
-    than the others), `nw_1d` for the rest."""
-    out = np.empty(q.shape[0])
-    right, left = q >= c[-1], q <= c[0]
-    if right.any():
-        out[right] = lattice_beyond(q[right], c, a, b, h, sigma)[0]
-    if left.any():  # mirrored
-        out[left] = lattice_beyond(-q[left], -c[::-1], a[::-1], b[::-1], h, sigma)[0]
-    inside = ~(left | right)
-    if inside.any():
-        out[inside] = nw_1d(q[inside] * h, c * h, a, b, sigma)
-    return out
+def _dot(u: np.ndarray, v: np.ndarray) -> float:
+    """u · v: np.dot, but einsum past OpenBLAS's single-threaded size (10,000), where it
+    threads the dot and waking its threads on two busy cores costs more than the sum."""
+    return float(np.dot(u, v)) if u.shape[0] <= 10_000 else float(np.einsum("i,i->", u, v))
 
 
 def _nw_near(q: np.ndarray, c: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:

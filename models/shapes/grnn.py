@@ -145,6 +145,7 @@ class GrnnLattice:
         self.shifts = np.array([0.0 if math.isnan(u.offset) else u.offset for u in units])
         self.searches: list[GrnnSearch] = []
         self._raw: LatticeCV | None = None
+        self._unit_sigma: dict[int, np.ndarray] = {}
 
     def run(self, progress: Callable[[float], None] | None = None) -> None:
         """Score every registered candidate at every σ of the union, then choose σ."""
@@ -155,6 +156,15 @@ class GrnnLattice:
                 search.score(i, sigma)
         for search in self.searches:
             search.choose()
+
+    def unit_sigma(self, unit: int, n_blocks: int) -> np.ndarray:
+        """σ of a GRNN on one training unit alone, by its own contiguous blocks in time
+        (`GRNN`'s rule), searched once for the absolute and the anchored candidates: their
+        targets differ by a constant, which no fold error depends on."""
+        if unit not in self._unit_sigma:
+            model = GRNN(n_blocks=n_blocks).fit(self.xs[unit], self.units[unit].dn)
+            self._unit_sigma[unit] = np.atleast_1d(np.asarray(model.sigma_, dtype=np.float64))
+        return self._unit_sigma[unit]
 
     def raw_values(self, unit: int, train: Sequence[int], sigma) -> np.ndarray:
         """A GRNN on the raw (not denoised) drift of `train` at `unit`'s samples (the
@@ -226,9 +236,7 @@ class GrnnSearch(ShapeSearch):
                 curve = self._curves[level][self.lattice.rows[level]]
                 self._sigma[level] = grid[choose_sigma(grid, curve)]
             else:  # one training unit: its own σ search by contiguous blocks in time
-                unit = train[0]
-                model = GRNN(n_blocks=self.n_blocks).fit(self.lattice.xs[unit], self.target(unit))
-                self._sigma[level] = np.atleast_1d(np.asarray(model.sigma_, dtype=np.float64))
+                self._sigma[level] = self.lattice.unit_sigma(train[0], self.n_blocks)
 
     def usable(self, level) -> bool:
         return level in self._sigma
