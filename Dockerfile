@@ -18,9 +18,11 @@ RUN pip install . \
 USER drift
 WORKDIR /data
 ENV DRIFT_DATABASE_URL=sqlite:////data/drift.db \
-    DRIFT_PORT=8000
+    DRIFT_PORT=8000 \
+    DRIFT_STREAM_PORT=8001
 
-EXPOSE 8000
+# the API (and the stream, for browsers), and the stream's data plane
+EXPOSE 8000 8001
 HEALTHCHECK --interval=10s --timeout=3s --start-period=20s --retries=3 \
     CMD python -c "import os, urllib.request; urllib.request.urlopen('http://127.0.0.1:%s/healthz' % os.environ.get('DRIFT_PORT', '8000'), timeout=2)"
 

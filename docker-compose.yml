@@ -33,18 +33,20 @@ services:
 
   api-a:
     <<: *drift
-    command: ["drift", "serve", "--host", "0.0.0.0", "--port", "8000"]
+    command: ["drift", "serve", "--host", "0.0.0.0", "--port", "8000", "--stream-port", "8001"]
     ports:
       - "8001:8000"
+      - "8011:8001"
     depends_on:
       migrate:
         condition: service_completed_successfully
 
   api-b:
     <<: *drift
-    command: ["drift", "serve", "--host", "0.0.0.0", "--port", "8000"]
+    command: ["drift", "serve", "--host", "0.0.0.0", "--port", "8000", "--stream-port", "8001"]
     ports:
       - "8002:8000"
+      - "8012:8001"
     depends_on:
       migrate:
         condition: service_completed_successfully
@@ -67,6 +69,8 @@ services:
       LB_BIND: "*:8000"
       LB_API_A: api-a:8000
       LB_API_B: api-b:8000
+      LB_STREAM_A: api-a:8001
+      LB_STREAM_B: api-b:8001
     ports:
       - "8000:8000"
     depends_on:

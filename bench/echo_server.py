@@ -1,14 +1,18 @@
-"""The ceiling of the stream benchmark: a bare Starlette WebSocket echo.
+"""The ceilings of the stream benchmarks: a bare WebSocket echo on each stack a stream runs
+on.
 
-It speaks just enough of the stream protocol for the load generator: the text `start`
+Each speaks just enough of the stream protocol for the load generator: the text `start`
 message is answered with a text `ready`, then every binary or text frame is answered with
 the same frame (same size), and `{"type": "stop"}` closes 1000. No model, no validation,
-no metrics: what uvicorn + Starlette + the WebSocket implementation cost on their own.
+no metrics: what the WebSocket stack costs on its own.
 
-    python -m bench.echo_server --port 8100 [--ws websockets] [--loop auto] [--deflate]
+- `--stack starlette` (the default): Starlette under uvicorn, with the options of `drift
+  serve` (service/cli/main.py), the API port's stack;
+- `--stack picows`: picows on uvloop, the data plane's stack (service/dataplane), each
+  frame echoed from picows's read callback with its payload as a memoryview (no copy of
+  ours: the barest use of picows).
 
-The uvicorn options default to what `drift serve` uses (service/cli/main.py), so the echo and
-the service run on the same server settings.
+    python -m bench.echo_server --port 8100 [--stack picows] [--ws websockets] [--loop auto]
 """
 
 from __future__ import annotations
@@ -60,6 +64,7 @@ def server_options(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--host", default="127.0.0.1")
     parser.add_argument("--port", type=int, required=True)
+    parser.add_argument("--stack", choices=["starlette", "picows"], default="starlette")
     parser.add_argument("--ws", default=opts.get("ws", "auto"))
     parser.add_argument("--loop", default=opts.get("loop", "auto"))
     parser.add_argument(
@@ -70,6 +75,7 @@ def server_options(argv: list[str] | None = None) -> dict:
     )
     args = parser.parse_args(argv)
     return {
+        "stack": args.stack,
         "host": args.host,
         "port": args.port,
         "ws": args.ws,
@@ -80,10 +86,48 @@ def server_options(argv: list[str] | None = None) -> dict:
     }
 
 
+def _picows_echo(host: str, port: int) -> None:
+    """The echo on picows (uvloop), until killed."""
+
+    import uvloop
+    from picows import WSCloseCode, WSListener, WSMsgType, ws_create_server
+
+    class Echo(WSListener):
+        started = False
+
+        def on_ws_frame(self, transport, frame) -> None:
+            kind = frame.msg_type
+            if kind is WSMsgType.BINARY:
+                transport.send(WSMsgType.BINARY, frame.get_payload_as_memoryview())
+            elif kind is WSMsgType.TEXT:
+                text = frame.get_payload_as_utf8_text()
+                if not self.started:
+                    self.started = True
+                    transport.send(WSMsgType.TEXT, READY)
+                elif text.startswith(('{"type":"stop"', '{"type": "stop"')):
+                    transport.send_close(WSCloseCode.OK)
+                    transport.disconnect()
+                else:
+                    transport.send(WSMsgType.TEXT, text)
+            elif kind is WSMsgType.CLOSE:
+                transport.send_close(frame.get_close_code())
+                transport.disconnect()
+
+    async def serve() -> None:
+        server = await ws_create_server(lambda request: Echo(), host, port)
+        await server.serve_forever()
+
+    uvloop.run(serve())
+
+
 def main(argv: list[str] | None = None) -> None:
+    options = server_options(argv)
+    if options.pop("stack") == "picows":
+        _picows_echo(options["host"], options["port"])
+        return
     import uvicorn
 
-    uvicorn.run(app, **server_options(argv))
+    uvicorn.run(app, **options)
 
 
 if __name__ == "__main__":

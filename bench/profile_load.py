@@ -1,6 +1,7 @@
 """Profile the server under a load: py-spy on the `drift serve` pid.
 
     python -m bench.profile_load stream [--format json] [--uvicorn "..."] --out prof.txt
+    python -m bench.profile_load stream --port dataplane --streams 256 --frame 10 --in-flight 1
     python -m bench.profile_load upload --out prof.txt
 
 Writes py-spy's collapsed stacks (`--format raw`) and prints the top functions by own
@@ -51,6 +52,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rate", type=float, default=None, help="samples/s per stream")
     p.add_argument("--duration", type=float, default=8.0)
     p.add_argument("--uvicorn", default=None)
+    p.add_argument("--port", default="api", choices=["api", "dataplane"], help="streams' port")
+    p.add_argument("--in-flight", type=int, default=None, help="frames in flight per stream")
+    p.add_argument("--clients", type=int, default=2, help="load generator processes")
+    p.add_argument("--native", action="store_true", help="py-spy --native (C frames too)")
     p.add_argument("--delay", type=float, default=0.0, help="start py-spy after (connects)")
     p.add_argument("--out", default="profile.txt")
     args = p.parse_args(argv)
@@ -61,6 +66,7 @@ def main(argv: list[str] | None = None) -> int:
         srv.train_device("LOAD-1")
         cmd = [str(spy), "record", "--pid", str(srv.pid), "--format", "raw", "-o", str(out)]
         cmd += ["--duration", str(int(args.duration)), "--rate", "200", "--nonblocking"]
+        cmd += ["--native"] if args.native else []
         recorder: list[subprocess.Popen] = []
         timer = threading.Timer(
             args.delay,
@@ -74,12 +80,13 @@ def main(argv: list[str] | None = None) -> int:
                 streams=args.streams,
                 frame=args.frame,
                 rate_hz=args.rate,
-                in_flight=8 if args.rate else 4,
+                in_flight=args.in_flight or (8 if args.rate else 4),
+                processes=args.clients,
                 fmt=args.fmt,
                 denoise=args.denoise,
                 duration_s=args.duration + 2 + args.delay,
             )
-            print(run_load(srv, spec).summary())
+            print(run_load(srv.via(args.port), spec).summary())
         else:
             from bench.bench_load import upload_load
 

@@ -27,6 +27,7 @@ from models.selection import AxisEngine, Choice, SelectionConfig
 from models.shapes import (
     Evaluator,
     FittedShape,
+    ListEvaluator,
     from_state,
 )
 from models.uncertainty import ErrorModel
@@ -331,6 +332,12 @@ class DriftModel:
     def _need_temperature(shape: FittedShape, temperature_c) -> None:
         if shape.uses_temperature and temperature_c is None:
             raise ValueError("this model uses temperature: give temperature_c")
+
+    def shape_list_function(self, axis: str) -> ListEvaluator | None:
+        """`shape_function(axis, increasing=True)` for a stream's small frame of Python
+        floats, with the same bits (`FittedShape.list_evaluator`); None when the axis's
+        shape has no such path."""
+        return self._shape(axis).list_evaluator()
 
     def prepare(self) -> DriftModel:
         """Build the per-axis streaming tables now (they are otherwise built on first use,

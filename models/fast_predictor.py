@@ -16,6 +16,7 @@ involves only the centres near the end.
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -28,6 +29,7 @@ __all__ = ["SMALL_CALL", "FastPredictor"]
 
 #: Array calls with at most this many inputs take the plain-Python path.
 SMALL_CALL = 16
+_FLOAT64 = np.dtype(np.float64)  # (an identity test: cheaper than comparing dtypes)
 # A node whose FFT denominator is below this fraction of ΣB takes the exact sum (the
 # FFT's error is ~1e-16 of ΣB: this keeps ŷ within ~1e-10 of its range).
 _FFT_DEN_RTOL = 1e-5
@@ -42,8 +44,7 @@ _LATTICE_RTOL = 1e-6
 
 def _octave(w):
     """z = e + 2m − 2 where 1 + w = m·2^e, m ∈ [½, 1): log2(1 + w) at every power of
-    two, linear in w between them. Only exact steps after 1 + w (frexp, a power-of-two
-    scale), so numpy and plain Python give the same bits."""
+    two, linear in w between them (the tail tables' grid is uniform in z)."""
     m, e = np.frexp(1.0 + np.asarray(w, dtype=np.float64))
     return e + (2.0 * m - 2.0)
 
@@ -54,17 +55,37 @@ def _octave_inverse(z: np.ndarray) -> np.ndarray:
     return np.ldexp(1.0 + (z - k), k.astype(np.int64)) - 1.0
 
 
-def _horner(cols: tuple, i: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """c0 + s(c1 + s(c2 + s c3)) of table intervals i (cols: the four coefficient
-    columns, contiguous), in place on one buffer."""
-    c0, c1, c2, c3 = cols
-    out = c3.take(i)
+#: Calls with at most this many inputs read their intervals' coefficients with one take of
+#: rows (four numbers each), larger ones column by column (a take of rows holds them all).
+_ROW_TAKE = 4096
+
+
+def _horner(coef: np.ndarray, cols: tuple, i: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """c0 + s(c1 + s(c2 + s c3)) of table intervals i (coef: their (n, 4) coefficients,
+    cols: the same as four contiguous columns), in place on one buffer."""
+    if i.shape[0] <= _ROW_TAKE:
+        c = coef.take(i, axis=0)
+        c0, c1, c2, c3 = c[:, 0], c[:, 1], c[:, 2], c[:, 3]
+    else:
+        c0, c1, c2, c3 = (col.take(i) for col in cols)
+    out = c3 * s
+    out += c2
     out *= s
-    out += c2.take(i)
+    out += c1
     out *= s
-    out += c1.take(i)
+    out += c0
+    return out
+
+
+def _horner_piece(flat, k: int, s: np.ndarray) -> np.ndarray:
+    """_horner for inputs that all fall in one interval, whose coefficients are
+    flat[k] … flat[k + 3]: the same operations on the same numbers, so the same bits."""
+    out = s * flat[k + 3]
+    out += flat[k + 2]
     out *= s
-    out += c0.take(i)
+    out += flat[k + 1]
+    out *= s
+    out += flat[k]
     return out
 
 
@@ -82,18 +103,44 @@ def _lattice_step(c: np.ndarray) -> float | None:
 
 
 class _TailTable:
-    """A Hermite table beyond one end of FastPredictor's main table (_tail_table).
+    """A Hermite table beyond one end of FastPredictor's main table (_tail_table), in the
+    main table's coordinate u (its intervals): nodes uniform within each octave of the
+    distance past the table's end, so each interval is a plain affine piece of u.
 
-    proven: past its last interval the tail bound guarantees the end value; otherwise
-    (a table stopped at the horizon) inputs past it take the exact sum.
+    bounds: the nodes in increasing u; interval j is bounds[j] <= u < bounds[j + 1] and is
+    read at s = (u − start[j])·slope[j] (s = 0 at its node nearer the main table, 1 at the
+    farther one), computed from the input q as s = q·a[j] − b[j]. proven: past the farthest
+    node the tail bound guarantees the end value; otherwise (a table stopped at the horizon)
+    inputs past it take the exact sum.
     """
 
-    def __init__(self, origin, direction, inv_dz, n_int, coef, bad, proven) -> None:
-        self.origin, self.direction, self.inv_dz = float(origin), float(direction), inv_dz
-        self.n_int, self.coef, self.bad, self.proven = int(n_int), coef, bad, bool(proven)
+    def __init__(self, bounds, start, slope, coef, bad, proven, mul, off) -> None:
+        self.bounds = np.ascontiguousarray(bounds, dtype=np.float64)
+        slope = np.asarray(slope, dtype=np.float64)
+        # u = q·mul − off, so (u − start)·slope = q·(mul·slope) − (off + start)·slope
+        self.a = np.ascontiguousarray(mul * slope)
+        self.b = np.ascontiguousarray((off + np.asarray(start, dtype=np.float64)) * slope)
+        self.n_int = int(self.a.shape[0])
+        self.bad, self.proven = bad, bool(proven)
+        self.coef = np.ascontiguousarray(coef)
         self.cols = tuple(np.ascontiguousarray(coef[:, j]) for j in range(4))
-        #: the coefficients as one flat sequence of Python floats (row i at 4i … 4i + 3)
+        # the same numbers as Python floats, for the small-call path (bisect on the list)
+        self.bounds_list = self.bounds.tolist()
+        self.a_list, self.b_list = self.a.tolist(), self.b.tolist()
+        #: the coefficients as one flat sequence of Python floats (row j at 4j … 4j + 3)
         self.flat = memoryview(np.ascontiguousarray(coef)).cast("B").cast("d")
+
+    def positions(self, u: np.ndarray) -> np.ndarray:
+        """The interval of each u (−1 below the first node, n_int from the last on)."""
+        j = np.searchsorted(self.bounds, u, side="right")
+        j -= 1
+        return j
+
+    def evaluate(self, q: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """The table at inputs q, in intervals j (all of them in range)."""
+        s = q * self.a.take(j)
+        s -= self.b.take(j)
+        return _horner(self.coef, self.cols, j, s)
 
 
 class FastPredictor:
@@ -110,6 +157,13 @@ class FastPredictor:
     (about log2), so a stream hours after the training runs stays on the fast path. No table
     reaches farther than `horizon` (input units) beyond the centres: past it, and in any
     interval that failed its midpoint check, the exact windowed sum is used.
+
+    Every table is read the same way: an input's position u = t·mul − off (in main-table
+    intervals) falls in a piece [lo, hi) of one table, read as a cubic in
+    s = (u − start)·slope. A stream's inputs mostly share a piece, so past the training
+    runs a frame costs what it costs inside them: one interval's coefficients for the
+    frame (a bisection of the tail's nodes when it leaves the piece), then one Horner step
+    per input.
 
     Call it with a 1-D array of inputs in the model's input units, or `predict_list` with
     a few Python floats (the same bits, without numpy's per-call cost).
@@ -149,7 +203,8 @@ class FastPredictor:
         reach = float(horizon) / self.scale  # in scaled units, like c and σ
         means = a / b
         spread = float(means.max() - means.min())
-        self._end_values = (float(means[0]), float(means[-1]))
+        # (+ 0.0: never −0.0, so that a constant piece c0 + s·0 gives the same bits)
+        self._end_values = (float(means[0]) + 0.0, float(means[-1]) + 0.0)
         self._lattice = _lattice_step(c)
 
         def tail(end: int, nxt: int) -> float:
@@ -189,9 +244,11 @@ class FastPredictor:
         self._inv_step = 1.0 / step
         self._n_int = n_int
         # flat, for the small-call path: row i at 4i … 4i + 3, read as Python floats
-        self._coef_flat = memoryview(np.ascontiguousarray(coef)).cast("B").cast("d")
-        # u = t·_mul − _off: position in the table, in intervals (one expression for the
-        # array and the small-call paths, so both give bit-identical values).
+        self._coef = np.ascontiguousarray(coef)
+        self._coef_flat = memoryview(self._coef).cast("B").cast("d")
+        # u = t·_mul − _off: position in the table, in intervals; interval i is read at
+        # s = t·_mul − (_off + i). One expression each for the array and the small-call
+        # paths, so both give bit-identical values.
         self._mul = self._inv_step / self.scale
         self._off = x0 * self._inv_step
         # Columns of coef, contiguous, for np.take in the array path.
@@ -218,6 +275,9 @@ class FastPredictor:
             )
             for s in (0, 1)
         )
+        #: the constant pieces of the small-call path beyond each end, where the end value
+        #: is the answer: (lo, hi, start, slope, c0, c1, c2, c3) with slope 0
+        self._beyond = tuple(self._constant_piece(s) for s in (0, 1))
 
     # ---------------------------------------------------------------- build
 
@@ -301,7 +361,9 @@ class FastPredictor:
         self, origin: float, direction: float, length: float, proven: bool
     ) -> _TailTable | None:
         """Hermite table of ŷ at origin + direction·step·w for 0 ≤ w·step ≤ length,
-        uniform in z = _octave(w); beyond `length`, the end value when `proven`.
+        uniform in z = _octave(w); beyond `length`, the end value when `proven`. Its nodes
+        are then placed in the main table's coordinate u (w intervals past its end), where
+        each interval is affine in u (z is linear in w within an octave).
 
         None when the table cannot meet tol (those queries stay exact).
         """
@@ -326,10 +388,46 @@ class FastPredictor:
             if bad.mean() <= 1e-3 or dz <= 1.0 / 256.0:
                 if bad.any():
                     bad = bad | np.r_[False, bad[:-1]] | np.r_[bad[1:], False]
-                return _TailTable(
-                    origin, direction, 1.0 / dz, n_int, coef, bad if bad.any() else None, proven
+                return self._in_table_units(
+                    side, _octave_inverse(z), coef, bad if bad.any() else None, proven
                 )
             dz *= 0.5
+
+    def _in_table_units(self, side: int, w: np.ndarray, coef, bad, proven: bool) -> _TailTable:
+        """A tail table whose nodes lie w intervals past the main table's end `side`, with
+        its intervals in increasing u (the left tail's reversed)."""
+        if side:  # right: u = n_int + w, increasing with w
+            nodes = self._n_int + w
+            return _TailTable(
+                nodes, nodes[:-1], 1.0 / np.diff(nodes), coef, bad, proven, self._mul, self._off
+            )
+        nodes = -w  # left: u = −w, decreasing with w; s still runs outward from the table
+        slope = 1.0 / np.diff(nodes)  # negative
+        return _TailTable(
+            nodes[::-1],
+            nodes[:-1][::-1],
+            slope[::-1],
+            coef[::-1],
+            None if bad is None else bad[::-1],
+            proven,
+            self._mul,
+            self._off,
+        )
+
+    def _constant_piece(self, side: int) -> tuple | None:
+        """The small-call piece beyond end `side` where the end value is the answer (past
+        a main table whose tail bound covers it, or past a proven tail table), else None."""
+        end = self._end_values[side]
+        if self._clamp[side]:
+            edge = float(self._n_int) if side else 0.0
+        else:
+            table = self._tails[side]
+            if table is None or not table.proven:
+                return None
+            edge = table.bounds_list[-1] if side else table.bounds_list[0]
+        if side:  # s = q·0 − 0: the end value, whatever q
+            return (edge, math.inf, 0.0, 0.0, end, 0.0, 0.0, 0.0)
+        return (-math.inf, edge, 0.0, 0.0, end, 0.0, 0.0, 0.0)
 
     @staticmethod
     def _hermite(y: np.ndarray, dy: np.ndarray, step) -> np.ndarray:
@@ -353,36 +451,11 @@ class FastPredictor:
         q = np.asarray(t, dtype=np.float64) / self.scale
         return nw_1d(q, self._c, self._a, self._b, self.sigma)
 
-    def _eval_tail(self, side: int, q: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-        """ŷ at scaled inputs q beyond one end, and a mask of those left to exact (None:
-        none is)."""
-        table = self._tails[side]
-        # in intervals; _tail_position does the same steps for one number
-        p = _octave(np.maximum((q - table.origin) * table.direction, 0.0) / self._step)
-        p *= table.inv_dz
-        beyond = p >= table.n_int
-        i = np.minimum(p, table.n_int - 1).astype(np.intp)
-        out = _horner(table.cols, i, np.clip(p - i, 0.0, 1.0))
-        slow = None if table.bad is None else table.bad[i] & ~beyond
-        if beyond.any():
-            if table.proven:
-                out[beyond] = self._end_values[side]  # past the proven tail length
-            else:  # past the horizon
-                slow = beyond if slow is None else slow | beyond
-        return out, slow
-
-    def _tail_position(self, side: int, q: float) -> float:
-        """Where scaled input q falls in the tail table of `side`, in intervals: the
-        steps of _eval_tail for one number."""
-        table = self._tails[side]
-        m, e = math.frexp(1.0 + max((q - table.origin) * table.direction, 0.0) / self._step)
-        return (e + (2.0 * m - 2.0)) * table.inv_dz
-
     def __call__(self, t: Any, increasing: bool = False) -> np.ndarray:
         """ŷ(t) for a 1-D array of inputs in the model's input units. `increasing`: the
         caller guarantees the inputs finite and strictly increasing (a validated stream
-        frame), so the range check reads the two ends instead of reducing the array."""
-        if type(t) is not np.ndarray or t.dtype != np.float64:
+        frame), so the range checks read the two ends instead of reducing the array."""
+        if type(t) is not np.ndarray or (t.dtype is not _FLOAT64 and t.dtype != _FLOAT64):
             t = np.asarray(t, dtype=np.float64)
         if t.ndim != 1:
             raise ValueError(f"expected a 1-D array of inputs, got shape {t.shape}.")
@@ -390,106 +463,182 @@ class FastPredictor:
         if n == 0:
             return np.empty(0)
         if n <= SMALL_CALL:
-            small = self.predict_list(t.tolist())
+            small = self.predict_list(t.tolist(), increasing)
             if small is not None:
                 return np.array(small)  # Python floats: float64
-        u = t * self._mul
-        u -= self._off
-        if increasing:  # u = t·mul − off with mul > 0 keeps the order
-            u_min, u_max = float(u[0]), float(u[-1])
+        mul, off = self._mul, self._off
+        if increasing:  # u = t·mul − off with mul > 0 keeps the order: read the ends
+            u = None
+            u_min, u_max = float(t[0]) * mul - off, float(t[-1]) * mul - off
         else:
+            u = t * mul
+            u -= off
             u_min, u_max = float(np.minimum.reduce(u)), float(np.maximum.reduce(u))
         if not (math.isfinite(u_min) and math.isfinite(u_max)):
             raise ValueError("inputs must be finite.")
-        if u_min >= 0.0 and u_max < self._n_int:
+        if u_min >= 0.0 and u_max < self._n_int:  # the main table (the training range)
+            if increasing and int(u_min) == int(u_max):  # a frame inside one interval
+                i = int(u_min)
+                if self._bad is None or not self._bad[i]:
+                    s = t * mul
+                    s -= off + i
+                    return _horner_piece(self._coef_flat, 4 * i, s)
+            u = self._positions(t) if u is None else u
             i = u.astype(np.intp)
             # Only the intervals these queries use need to have passed the check.
             if self._bad is None or not self._bad[i].any():
-                return _horner(self._cols, i, u - i)
-        elif u_min >= self._n_int or u_max < 0.0:  # all on one side: a long stream
-            side = 0 if u_max < 0.0 else 1
-            if self._clamp[side]:
-                return np.full(n, self._end_values[side])
-            table = self._tails[side]
-            if table is not None:
-                # the input nearest the table past the proven tail: all of them are
-                near = float(np.minimum.reduce(t) if side else np.maximum.reduce(t))
-                if table.proven and self._tail_position(side, near / self.scale) >= table.n_int:
-                    return np.full(n, self._end_values[side])
-                out, slow = self._eval_tail(side, t / self.scale)
-                if slow is None or not slow.any():
-                    return out
-        i = np.clip(np.floor(u), 0, self._n_int - 1).astype(np.intp)
-        out = _horner(self._cols, i, np.clip(u - i, 0.0, 1.0))
+                return _horner(self._coef, self._cols, i, self._main_s(t, i))
+        elif u_min >= self._n_int or u_max < 0.0:  # all beyond one end: a long stream
+            side = 1 if u_min >= 0.0 else 0
+            out = self._one_side(side, t, u, u_min, u_max, increasing)
+            if out is not None:
+                return out
+        return self._mixed(t, self._positions(t) if u is None else u)
+
+    def _positions(self, t: np.ndarray) -> np.ndarray:
+        """u = t·mul − off: each input's position in the main table, in intervals."""
+        u = t * self._mul
+        u -= self._off
+        return u
+
+    def _main_s(self, t: np.ndarray, i: np.ndarray) -> np.ndarray:
+        """s = t·mul − (off + i): where inputs t fall in their main-table intervals i."""
+        s = t * self._mul
+        s -= i + self._off
+        return s
+
+    def _one_side(
+        self,
+        side: int,
+        t: np.ndarray,
+        u: np.ndarray | None,
+        u_min: float,
+        u_max: float,
+        increasing: bool,
+    ) -> np.ndarray | None:
+        """ŷ at inputs t (positions u_min … u_max; u, or None when only the ends were read)
+        all beyond end `side`, from the tables alone, or None when one of them needs the
+        exact sum."""
+        if self._clamp[side]:
+            return np.full(t.shape[0], self._end_values[side])
+        table = self._tails[side]
+        if table is None:
+            return None
+        if increasing:  # a frame inside one interval (a tail's grow with the distance)
+            j = bisect.bisect_right(table.bounds_list, u_min) - 1
+            if 0 <= j < table.n_int and u_max < table.bounds_list[j + 1]:
+                if table.bad is None or not table.bad[j]:
+                    s = t * table.a_list[j]
+                    s -= table.b_list[j]
+                    return _horner_piece(table.flat, 4 * j, s)
+            elif table.proven and (j >= table.n_int if side else u_max < table.bounds_list[0]):
+                return np.full(t.shape[0], self._end_values[side])  # all past the tail table
+        j = table.positions(self._positions(t) if u is None else u)
+        j_min, j_max = int(np.minimum.reduce(j)), int(np.maximum.reduce(j))
+        if j_min >= 0 and j_max < table.n_int:
+            if table.bad is None or not table.bad[j].any():
+                return table.evaluate(t, j)
+        elif table.proven and (j_min >= table.n_int if side else j_max < 0):
+            return np.full(t.shape[0], self._end_values[side])  # all past the tail table
+        return None
+
+    def _mixed(self, t: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """ŷ at inputs t (table positions u) anywhere: each from its own table, the end
+        values past the proven tails, the exact sum where no table holds."""
+        out = np.empty(u.shape[0])
+        slow = np.zeros(u.shape[0], dtype=bool)
         left, right = u < 0.0, u >= self._n_int
-        slow = np.zeros(n, dtype=bool)
+        main = ~(left | right)
+        if main.any():
+            i = u[main].astype(np.intp)
+            out[main] = _horner(self._coef, self._cols, i, self._main_s(t[main], i))
+            if self._bad is not None:
+                slow[main] = self._bad[i]
         for side, mask in ((0, left), (1, right)):
             if not mask.any():
                 continue
             if self._clamp[side]:
                 out[mask] = self._end_values[side]
-            elif self._tails[side] is not None:
-                values, tail_slow = self._eval_tail(side, t[mask] / self.scale)
-                out[mask] = values
-                if tail_slow is not None:
-                    slow[np.flatnonzero(mask)[tail_slow]] = True
-            else:
+                continue
+            table = self._tails[side]
+            if table is None:
                 slow |= mask
-        if self._bad is not None:
-            slow |= self._bad[i] & ~left & ~right
+                continue
+            j = table.positions(u[mask])
+            inside = (j >= 0) & (j < table.n_int)
+            values = table.evaluate(t[mask], np.clip(j, 0, table.n_int - 1))
+            past = ~inside
+            part = np.zeros(values.shape[0], dtype=bool)
+            if table.proven:
+                values[past] = self._end_values[side]
+            else:  # past the horizon
+                part |= past
+            if table.bad is not None:
+                part |= inside & table.bad[np.clip(j, 0, table.n_int - 1)]
+            out[mask] = values
+            slow[mask] = part
         if slow.any():
             out[slow] = self.exact(t[slow])
         return out
 
-    def predict_list(self, t: Sequence[float]) -> list[float] | None:
+    def _piece(self, u: float) -> tuple | None:
+        """The table piece holding position u, for the small-call path: (lo, hi, a, b, c0,
+        c1, c2, c3), read as c0 + s(c1 + s(c2 + s c3)) with s = q·a − b (q the input) for
+        lo <= u < hi; None when u needs the exact sum (an interval left exact, past the
+        horizon, not finite)."""
+        if 0.0 <= u < self._n_int:  # so finite: NaN and ±inf fail the comparison
+            i = int(u)
+            if self._bad is not None and self._bad[i]:
+                return None
+            coef, j = self._coef_flat, 4 * i
+            lo = float(i)  # s = q·mul − (off + i), as _main_s
+            c0, c1, c2, c3 = coef[j], coef[j + 1], coef[j + 2], coef[j + 3]
+            return (lo, lo + 1.0, self._mul, self._off + i, c0, c1, c2, c3)
+        if not math.isfinite(u):
+            return None
+        side = 0 if u < 0.0 else 1
+        beyond = self._beyond[side]
+        if beyond is not None and beyond[0] <= u < beyond[1]:
+            return beyond
+        table = self._tails[side]
+        if table is None:
+            return None
+        j = bisect.bisect_right(table.bounds_list, u) - 1  # as np.searchsorted(side="right")
+        if not 0 <= j < table.n_int or (table.bad is not None and table.bad[j]):
+            return None  # past the horizon, or an interval left exact
+        coef, k = table.flat, 4 * j
+        bounds = table.bounds_list
+        c0, c1, c2, c3 = coef[k], coef[k + 1], coef[k + 2], coef[k + 3]
+        return (bounds[j], bounds[j + 1], table.a_list[j], table.b_list[j], c0, c1, c2, c3)
+
+    def predict_list(self, t: Sequence[float], increasing: bool = False) -> list[float] | None:
         """ŷ at a few inputs given as Python floats, computed in plain Python, where
         numpy's per-call cost would dominate (a stream's frame of ten samples). The same
         operations in the same order as the array path, so the same bits. None when an
         input needs more than the tables or an end value (an interval left exact, an input
-        past the horizon, a non-finite input): then call the predictor with an array."""
-        mul, off, n_int, bad = self._mul, self._off, self._n_int, self._bad
-        coef = self._coef_flat
+        past the horizon, a non-finite input): then call the predictor with an array.
+        `increasing`: the caller guarantees finite, strictly increasing inputs (a
+        validated frame), so inputs between two in one piece are in it too."""
+        mul, off = self._mul, self._off
+        if increasing and t:
+            piece = self._piece(t[0] * mul - off)
+            if piece is not None and t[-1] * mul - off < piece[1]:  # one piece holds them
+                _, _, a, b, c0, c1, c2, c3 = piece
+                # the loop's steps below, for every input
+                return [c0 + (s := q * a - b) * (c1 + s * (c2 + s * c3)) for q in t]
         out = []
         append = out.append
-        # A frame's inputs mostly share an interval (the table's step is at most σ/16):
-        # the interval whose coefficients c0 … c3 are held is [lo, lo + 1) in u, and an
-        # input inside it is one Horner step (as _horner: s = u − i, then c0 + s(c1 + …)).
+        # A frame's inputs mostly share a table interval (the main table's step is at most
+        # σ/16, a tail's grows with the distance): the piece [lo, hi) in u whose
+        # coefficients are held costs one comparison and one Horner step per input.
         lo = hi = 0.0  # none held yet
         for q in t:
             u = q * mul - off
             if not lo <= u < hi:
-                if 0.0 <= u < n_int:  # so finite: NaN and ±inf fail the comparison
-                    i = int(u)
-                    if bad is not None and bad[i]:
-                        return None
-                    j = 4 * i
-                    c0, c1, c2, c3 = coef[j], coef[j + 1], coef[j + 2], coef[j + 3]
-                    lo, hi = float(i), i + 1.0
-                elif not math.isfinite(u):
+                piece = self._piece(u)
+                if piece is None:
                     return None
-                else:  # beyond the main table: _eval_tail's steps for one input (the
-                    # clips are comparisons), so the same bits
-                    side = 0 if u < 0.0 else 1
-                    if self._clamp[side]:
-                        append(self._end_values[side])
-                        continue
-                    table = self._tails[side]
-                    if table is None:
-                        return None
-                    p = self._tail_position(side, q / self.scale)
-                    if p >= table.n_int:
-                        if not table.proven:
-                            return None
-                        append(self._end_values[side])
-                        continue
-                    k = int(p) if p < table.n_int - 1 else table.n_int - 1
-                    if table.bad is not None and table.bad[k]:
-                        return None
-                    s = p - k
-                    s = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
-                    c, j = table.flat, 4 * k
-                    append(c[j] + s * (c[j + 1] + s * (c[j + 2] + s * c[j + 3])))
-                    continue
-            s = u - lo
+                lo, hi, a, b, c0, c1, c2, c3 = piece
+            s = q * a - b
             append(c0 + s * (c1 + s * (c2 + s * c3)))
         return out

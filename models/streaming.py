@@ -2,8 +2,10 @@
 
 A `StreamCompensator` holds one device stream's state: the time of the last sample, the
 turn-on anchor window, and, when the stream is denoised, a bounded buffer of raw samples.
-A frame goes in as one array of rows (`push_rows`: [t, each axis (mg), temperature]) or as
-named columns (`push`, which makes the rows); whatever is ready comes out. Denoise modes:
+A frame goes in as one array of rows (`push_rows`: [t, each axis (mg), temperature when the
+stream carries it]) or as named columns (`push`, which makes the rows); whatever is ready
+comes out. A stream carries temperature when the model uses it, or when it says so
+(`temperature=True`: a model switch may then go either way). Denoise modes:
 
 - ``off``: every sample is answered at once; the output equals `DriftModel.compensate` on
   the same samples, bit for bit, however the stream is cut into frames.
@@ -24,6 +26,8 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from itertools import repeat
+from operator import sub as _sub
 
 import numpy as np
 
@@ -31,6 +35,7 @@ from models.drift import DriftModel
 from models.fast_predictor import SMALL_CALL
 
 DENOISE_MODES = ("off", "causal", "lag")
+_FLOAT64 = np.dtype(np.float64)  # (an identity test: cheaper than comparing dtypes)
 MIN_LAG = 694  # (2**6 - 1) * (12 - 1) + 1: support of a level-6 sym6 atom
 
 
@@ -96,6 +101,8 @@ class StreamCompensator:
     denoise: "off" | "causal" | "lag". anchor_s: the stream's first `anchor_s` seconds are
     static at the training input and give the device's own turn-on offset (§7).
     lag: G for "lag" (≥ 694). window: raw samples of history for "causal" (≥ 12).
+    temperature: whether every frame carries temperature (the rows' last column); None: as
+    the model needs. A model that uses temperature needs a stream that carries it.
     """
 
     def __init__(
@@ -106,6 +113,7 @@ class StreamCompensator:
         anchor_s: float | None = None,
         lag: int = MIN_LAG,
         window: int = 1024,
+        temperature: bool | None = None,
     ) -> None:
         if denoise not in DENOISE_MODES:
             raise ValueError(f"denoise must be one of {list(DENOISE_MODES)}, got {denoise!r}")
@@ -123,14 +131,17 @@ class StreamCompensator:
         self.lag = int(lag)
         self.window = int(window)
         self.lag_samples = self.lag if denoise == "lag" else 0
+        #: whether the rows carry temperature (their last column)
+        self.temperature = bool(model.has_temperature_ if temperature is None else temperature)
         self._use_model(model)
-        self.n_columns = 1 + len(self.axes) + (1 if model.has_temperature_ else 0)
+        self.n_columns = 1 + len(self.axes) + (1 if self.temperature else 0)
         self._last_t = -np.inf
         self._t0: float | None = None
         # Anchor: raw window samples, kept so a model switch can re-derive the offset.
         self._anchor_parts: list[_Block] = []
         self._anchor_done = anchor_s is None
         self._own_offset: dict[str, float] = {}
+        self._refresh_small()
         empty = self._empty_block()
         self._pending = empty  # lag: received, not yet emitted
         self._context = empty  # lag: the last G emitted raw samples; causal: history
@@ -139,25 +150,25 @@ class StreamCompensator:
     # ------------------------------------------------------------ public
 
     def set_model(self, model: DriftModel) -> None:
-        """Use `model` from the next frame on (the stream's axes must be in it)."""
+        """Use `model` from the next frame on (the stream's axes must be in it, and its
+        temperature when it uses it)."""
         _check_axes(model, self.axes)
-        if model.has_temperature_ != self.model.has_temperature_:
-            raise ValueError("the new model differs in its use of temperature")
         self._use_model(model)
         if self._anchor_done and self.anchor_s is not None:
             self._own_offset = self._offsets_from(_concat(self._anchor_parts))
+        self._refresh_small()
 
     def push_rows(self, rows: np.ndarray) -> np.ndarray:
         """Take one frame as float64 rows [t, each axis (mg) in the stream's order,
-        temperature (°C) when the model uses it]; return rows [t, each compensated axis]
+        temperature (°C) when the stream carries it]; return rows [t, each compensated axis]
         of the samples ready now. The one entry point of a frame: `push` and the service
         come through here."""
-        if type(rows) is not np.ndarray or rows.dtype != np.float64:
+        if type(rows) is not np.ndarray or (rows.dtype is not _FLOAT64 and rows.dtype != _FLOAT64):
             rows = np.asarray(rows, dtype=np.float64)
         if rows.ndim != 2 or rows.shape[1] != self.n_columns:
             raise ValueError(
                 f"a frame's rows have {self.n_columns} columns "
-                f"[t_s, {', '.join(self.axes)}{', temperature_c' if self._temp else ''}], "
+                f"[t_s, {', '.join(self.axes)}{', temperature_c' if self.temperature else ''}], "
                 f"got shape {rows.shape}"
             )
         n = rows.shape[0]
@@ -168,17 +179,55 @@ class StreamCompensator:
             self._t0 = first
         self._last_t = last
         t = rows[:, 0]
-        temp = rows[:, -1] if self._temp else None
+        temp = rows[:, -1] if self.temperature else None
         if self.denoise == "off":
+            steady = self._steady
+            if steady is not None:  # past the anchor window: one offset per axis
+                out = (rows[:, : 1 + len(self.axes)] if self.temperature else rows).copy()
+                for k, (shape, _, offset) in enumerate(steady, 1):
+                    column = out[:, k]
+                    column -= shape(t, temp)
+                    column -= offset
+                return out
             if not self._anchor_done:
                 self._update_anchor(self._block(rows, t, temp))
-            signal = rows[:, : 1 + len(self.axes)] if self._temp else rows
+            signal = rows[:, : 1 + len(self.axes)] if self.temperature else rows
             return self._compensate(t, signal.copy(), temp)
         block = self._block(rows, t, temp)
         self._update_anchor(block)
         if self.denoise == "causal":
             return self._push_causal(block)
         return self._push_lag(block)
+
+    def push_values(self, values: Sequence[float]) -> list[float] | None:
+        """`push_rows` for a small frame (at most SMALL_CALL rows) given as Python floats,
+        row after row, in plain Python, where numpy's per-call cost would be most of the
+        work (frames of ten samples): the same checks, the same offset rule and the same
+        bits. The rows of the answer come back flattened the same way; None, with nothing
+        changed, when the frame needs push_rows: a denoised stream, an anchor window still
+        open, a shape with no plain-Python path, a frame that fails a check (push_rows
+        says which)."""
+        small = self._small
+        width = self.n_columns
+        times = values[::width]
+        if small is None or not 0 < len(times) <= SMALL_CALL or len(values) % width:
+            return None
+        if not self._small_ok(values, times):
+            return None
+        stride = 1 + len(self.axes)
+        out = [0.0] * (len(times) * stride)
+        out[::stride] = times
+        for k, (_, shape, offset) in enumerate(small, 1):
+            drift = shape(times)
+            if drift is None:
+                return None
+            # x − ĝ_rel(t) − offset, elementwise, as _compensate does it in numpy (map: no
+            # Python frame per sample)
+            out[k::stride] = map(_sub, map(_sub, values[k::width], drift), repeat(offset))
+        if self._t0 is None:
+            self._t0 = times[0]
+        self._last_t = times[-1]
+        return out
 
     def push(self, t_s, values: Mapping[str, np.ndarray], temperature_c=None) -> StreamOutput:
         """`push_rows` for a frame given as times, values per axis (mg) and temperature."""
@@ -197,9 +246,9 @@ class StreamCompensator:
             if v.ndim != 1 or len(v) != len(t):
                 raise ValueError(f"axis {axis!r} has {v.size} values for {len(t)} timestamps")
             rows[:, k] = v
-        if self._temp:
+        if self.temperature:
             if temperature_c is None:
-                raise ValueError("this model uses temperature: every frame needs temperature_c")
+                raise ValueError("this stream carries temperature: every frame needs temperature_c")
             temp = np.asarray(temperature_c, dtype=np.float64)
             if temp.ndim != 1 or len(temp) != len(t):
                 raise ValueError(f"temperature_c has {temp.size} values for {len(t)} timestamps")
@@ -225,11 +274,44 @@ class StreamCompensator:
     # ----------------------------------------------------------- helpers
 
     def _use_model(self, model: DriftModel) -> None:
+        if model.has_temperature_ and not self.temperature:
+            raise ValueError("the model uses temperature, and this stream's frames carry none")
         self.model = model
-        self._temp = bool(model.has_temperature_)
         # resolved once per model: a frame calls them directly (a validated frame's times
         # are finite and increasing)
         self._shapes = {a: model.shape_function(a, increasing=True) for a in self.axes}
+
+    def _refresh_small(self) -> None:
+        """A frame's work once the anchor window is behind (or there is none), per axis:
+        (its shape, its shape for Python floats or None, the offset of every sample from
+        now on: the one offset rule, DriftModel.sample_offsets, for a sample after the
+        window). `_steady` is None while a frame needs more (a denoised stream, an anchor
+        window not complete yet); `_small`, for push_values, also when an axis's shape has
+        no plain-Python path (temperature)."""
+        self._steady = self._small = None
+        if self.denoise != "off" or not self._anchor_done:
+            return
+        after = None if self.anchor_s is None else np.zeros(1, dtype=bool)  # past the window
+        steady = []
+        for axis in self.axes:
+            offset = self.model.sample_offsets(axis, after, self._own_offset.get(axis))
+            shape_list = self.model.shape_list_function(axis)
+            steady.append(
+                (self._shapes[axis], shape_list, float(np.asarray(offset).reshape(-1)[0]))
+            )
+        self._steady = tuple(steady)
+        if all(shape_list is not None for _, shape_list, _ in steady):
+            self._small = self._steady
+
+    def _small_ok(self, values: Sequence[float], times: Sequence[float]) -> bool:
+        """Whether a small frame's values are all finite and its times increase from the
+        last frame's on: the times in order (NaN fails every comparison) up to a finite
+        last one, and a finite sum (NaN and ±inf propagate)."""
+        return (
+            _increasing(times, self._last_t)
+            and math.isfinite(times[-1])
+            and math.isfinite(sum(values))
+        )
 
     def _block(self, rows: np.ndarray, t: np.ndarray, temp: np.ndarray | None) -> _Block:
         """A frame's rows as a block of columns (views)."""
@@ -241,7 +323,7 @@ class StreamCompensator:
 
     def _empty_block(self) -> _Block:
         empty = np.empty(0, dtype=np.float64)
-        temp = empty if self._temp else None
+        temp = empty if self.temperature else None
         return _Block(empty, {a: empty for a in self.axes}, temp)
 
     def _check(self, rows: np.ndarray) -> tuple[float, float]:
@@ -254,15 +336,19 @@ class StreamCompensator:
         if rows.shape[0] <= SMALL_CALL:
             values = rows.ravel().tolist()  # row after row
             times = values[:: self.n_columns]
-            increasing = _increasing(times, self._last_t) and math.isfinite(times[-1])
-            if increasing and math.isfinite(sum(values)):
+            if self._small_ok(values, times):
                 return times[0], times[-1]
+            increasing = _increasing(times, self._last_t) and math.isfinite(times[-1])
         else:
             t = rows[:, 0]
-            increasing = bool(t[0] > self._last_t) and bool(np.greater(t[1:], t[:-1]).all())
-            increasing = increasing and math.isfinite(t[-1])
+            first, last = t.item(0), t.item(-1)
+            increasing = (
+                first > self._last_t
+                and math.isfinite(last)
+                and bool(np.greater(t[1:], t[:-1]).all())
+            )
             if increasing and math.isfinite(np.add.reduce(rows, axis=None)):
-                return float(t[0]), float(t[-1])
+                return first, last
         # then each check in its order, for its error
         if not increasing:
             if not np.isfinite(rows[:, 0]).all():
@@ -271,7 +357,7 @@ class StreamCompensator:
         for k, axis in enumerate(self.axes, 1):
             if not np.isfinite(rows[:, k]).all():
                 raise ValueError(f"axis {axis!r} contains NaN or infinite values")
-        if self._temp and not np.isfinite(rows[:, -1]).all():
+        if self.temperature and not np.isfinite(rows[:, -1]).all():
             raise ValueError("temperature_c contains NaN or infinite values")
         return float(rows[0, 0]), float(rows[-1, 0])  # finite values whose sum overflowed
 
@@ -283,6 +369,7 @@ class StreamCompensator:
         if not inside.all():  # a sample past the window arrived: the window is complete
             self._anchor_done = True
             self._own_offset = self._offsets_from(_concat(self._anchor_parts))
+            self._refresh_small()
 
     def _offsets_from(self, window: _Block) -> dict[str, float]:
         """The device's own offset of each anchored axis, from its anchor window."""

@@ -9,6 +9,7 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 
+from service import dataplane
 from service.api import compensate, dashboard, devices, jobs, ops, runs, stream, versions
 from service.api.openapi import install_openapi
 from service.platform.db import make_engine, make_session_factory
@@ -46,11 +47,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.session_factory = make_session_factory(engine)
         app.state.upload_limits = UploadLimits.for_settings(settings)
         await serving.start(app)
+        await dataplane.start(app)
         worker.start(app)
         logger.info("app started (database %s)", engine.url.render_as_string(hide_password=True))
         try:
             yield
         finally:
+            await dataplane.stop(app)
             await worker.stop(app)
             await serving.stop(app)
             engine.dispose()

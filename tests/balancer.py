@@ -10,7 +10,7 @@ from pathlib import Path
 
 import httpx
 
-from tests.processes import LoggedProcess, free_port, wait_until
+from tests.processes import LoggedProcess, free_ports, wait_until
 from tests.skips import unavailable
 
 ROOT = Path(__file__).parents[1]
@@ -31,19 +31,35 @@ def haproxy_executable() -> str:
     unavailable("HAProxy", "haproxy is not installed (apt-get install haproxy)")
 
 
-def balancer_env(bind: str, api_a: str, api_b: str, admin: str) -> dict[str, str]:
+def balancer_env(
+    bind: str, api_a: str, api_b: str, admin: str, stream_a: str, stream_b: str
+) -> dict[str, str]:
     """The environment the config reads its addresses from (host:port each)."""
-    return {**os.environ, "LB_BIND": bind, "LB_API_A": api_a, "LB_API_B": api_b, "LB_ADMIN": admin}
+    return {
+        **os.environ,
+        "LB_BIND": bind,
+        "LB_API_A": api_a,
+        "LB_API_B": api_b,
+        "LB_ADMIN": admin,
+        "LB_STREAM_A": stream_a,
+        "LB_STREAM_B": stream_b,
+    }
 
 
 class Balancer(LoggedProcess):
     """`haproxy -db -f deploy/haproxy.cfg` in the foreground, its log in a file."""
 
-    def __init__(self, workdir: Path, replica_urls: list[str]) -> None:
+    def __init__(
+        self, workdir: Path, replica_urls: list[str], stream_urls: list[str] | None = None
+    ) -> None:
+        """`stream_urls`: where the replicas' streams go (default: their API ports)."""
         hostports = [url.removeprefix("http://") for url in replica_urls]
-        port, self.admin_port = free_port(), free_port()
+        streams = [url.removeprefix("http://") for url in stream_urls or replica_urls]
+        port, self.admin_port = free_ports(2)
         self.url = f"http://127.0.0.1:{port}"
-        env = balancer_env(f"127.0.0.1:{port}", *hostports, f"127.0.0.1:{self.admin_port}")
+        env = balancer_env(
+            f"127.0.0.1:{port}", *hostports, f"127.0.0.1:{self.admin_port}", *streams
+        )
         command = [haproxy_executable(), "-db", "-f", str(HAPROXY_CONFIG)]
         super().__init__(command, env, workdir / "haproxy.log")
 

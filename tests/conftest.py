@@ -12,6 +12,7 @@ from sqlalchemy.engine import make_url
 
 from tests.processes import ADMIN_TOKEN, drift_serve_process
 from tests.skips import unavailable
+from tests.streams import PORTS, connect
 
 DEFAULT_PG_URL = "postgresql+psycopg://postgres@127.0.0.1:5432/test"
 
@@ -93,11 +94,14 @@ def row_counts(db_engine: Engine) -> Callable[[], dict[str, int]]:
 
 @pytest.fixture
 def settings(db_url: str, db_engine: Engine):
-    """Settings for the test database, with the admin token and an in-process worker."""
+    """Settings for the test database, with the admin token, an in-process worker and a data
+    plane on a free port."""
     from service.platform.settings import Settings
 
     _empty_tables(db_engine)
-    yield Settings(database_url=db_url, admin_token=ADMIN_TOKEN, in_process_worker=True)
+    yield Settings(
+        database_url=db_url, admin_token=ADMIN_TOKEN, in_process_worker=True, stream_port=0
+    )
     _empty_tables(db_engine)
 
 
@@ -116,6 +120,19 @@ def client(app):
 
     with TestClient(app) as test_client:
         yield test_client
+
+
+@pytest.fixture(params=PORTS)
+def port(request) -> str:
+    """The port a stream test runs against: "api" or "dataplane" (tests/streams.py)."""
+    return request.param
+
+
+@pytest.fixture
+def open_ws(port):
+    """open_ws(client, url, headers=None): a WebSocket to the client's app on `port`, with
+    the test client's interface."""
+    return lambda client, url, headers=None: connect(client, url, port, headers)
 
 
 @pytest.fixture

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import httpx
 
-from bench.loadgen.servers import free_port
+from bench.loadgen.servers import free_port, free_ports  # noqa: F401 - free_port for the tests
 
 ADMIN_TOKEN = "test-admin-token"
 
@@ -90,25 +90,50 @@ class LoggedProcess:
 class Proc(LoggedProcess):
     """A `drift serve` or `drift worker` child process with its log file."""
 
-    def __init__(self, args: list[str], env: dict[str, str], log_path: Path, url: str | None):
+    def __init__(
+        self,
+        args: list[str],
+        env: dict[str, str],
+        log_path: Path,
+        url: str | None,
+        stream_url: str | None = None,
+    ):
         self.args, self.env, self.url = args, env, url
+        #: the data plane's base URL (http://…, like `url`), when it runs one
+        self.stream_url = stream_url
         self.db_url = env["DRIFT_DATABASE_URL"]
         super().__init__([*drift_command(), *args], env, log_path)
 
     @classmethod
     def serve(cls, workdir: Path, name: str, database_url: str | None = None, **settings) -> Proc:
-        """`drift serve` on a free port; on `database_url`, else its own SQLite file
-        `workdir/<name>.db`."""
-        port = free_port()
+        """`drift serve` on a free port, and its data plane on another; on `database_url`,
+        else its own SQLite file `workdir/<name>.db`."""
+        port, stream_port = free_ports(2)
         env = drift_env(database_url or f"sqlite:///{workdir / f'{name}.db'}", **settings)
         args = ["serve", "--host", "127.0.0.1", "--port", str(port)]
-        return cls(args, env, workdir / f"{name}-serve.log", f"http://127.0.0.1:{port}")
+        args += ["--stream-port", str(stream_port)]
+        return cls(
+            args,
+            env,
+            workdir / f"{name}-serve.log",
+            f"http://127.0.0.1:{port}",
+            f"http://127.0.0.1:{stream_port}",
+        )
 
     @classmethod
     def worker(cls, workdir: Path, name: str, database_url: str, **settings) -> Proc:
         """`drift worker` on `database_url` (PostgreSQL: the API runs no worker of its own)."""
         env = drift_env(database_url, **settings)
         return cls(["worker"], env, workdir / f"{name}-worker.log", None)
+
+    def base(self, port: str) -> str:
+        """The base URL that answers streams on `port`: "api" or "dataplane"
+        (tests/streams.py PORTS)."""
+        if port == "api":
+            return self.url
+        if port == "dataplane" and self.stream_url is not None:
+            return self.stream_url
+        raise ValueError(f"no {port!r} port here")
 
     def wait_healthy(self, timeout: float = 40.0) -> None:
         def healthy() -> bool:
@@ -136,6 +161,7 @@ def drift_serve_process(workdir: Path, **settings) -> Iterator[dict]:
         proc.wait_healthy(timeout=30)
         yield {
             "url": proc.url,
+            "stream_url": proc.stream_url,
             "database_url": proc.db_url,
             "env": proc.env,
             "log_path": proc.log_path,

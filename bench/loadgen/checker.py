@@ -22,8 +22,14 @@ class AnswerChecker(FrameCodec):
         self.r = StreamResult(sid)
         self.next_answer_seq = 0
         self.keep_whole = spec.denoise != "off" and sid < spec.verify_streams and not spec.echo
-        # mode off: every keep_every-th answer is kept for the /compensate check (0: none)
+        # mode off: every keep_every-th answer is kept for the /compensate check (0: none),
+        # from a phase of its own, so that the streams keep theirs at different times (not
+        # all at seq 0, a burst of the generator's work that would show in round trips)
         self.keep_every = spec.verify_every if spec.denoise == "off" and not spec.echo else 0
+        frames = self.keep_every
+        if spec.rate_hz:  # a paced stream sends about this many frames in the run
+            frames = min(frames, max(1, int(spec.duration_s * spec.rate_hz / spec.frame)))
+        self.keep_phase = sid % max(1, frames)
         self.whole_counts: list[int] = []
         self.whole_out: list[np.ndarray] = []
         self.times = SAMPLE_TIMES
@@ -53,6 +59,6 @@ class AnswerChecker(FrameCodec):
             r.samples_answered += n
         if self.keep_whole:
             self.whole_out.append(column_array(x))
-        elif self.keep_every and not final and seq % self.keep_every == 0:
+        elif self.keep_every and not final and seq % self.keep_every == self.keep_phase:
             _, sent_x = self.frame_samples(seq)
             r.kept.append((seq, sent_x.tolist(), column_array(x).tolist()))

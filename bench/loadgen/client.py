@@ -24,6 +24,7 @@ class GeneratedStream(AnswerChecker):
         super().__init__(spec, sid, pool)
         self.sent_at: dict[int, float] = {}
         self.rtts: list[float] = []
+        self.rtt_sent: list[float] = []  # when each timed frame was sent (perf_counter)
 
     async def run(self, conn: WsClient, t_start: float, deadline: float) -> None:
         """Send frames until `deadline` and check every answer, then stop the stream.
@@ -100,6 +101,7 @@ class GeneratedStream(AnswerChecker):
                 sent = self.sent_at.pop(seq, None)
                 if sent is not None:
                     self.rtts.append(time.perf_counter() - sent)
+                    self.rtt_sent.append(sent)
                 self.check_answer(seq, t, x, final=False)
                 self.r.last_answer = time.monotonic()
                 state["in_flight"] -= 1
@@ -126,6 +128,10 @@ class GeneratedStream(AnswerChecker):
         else:
             schedule_next()
         await done
+        # stop once every stream of the load has sent its last frame (a frame interval after
+        # the deadline), so that the streams' ends, all within one interval, are not in the
+        # round trips of the frames still being answered: a fleet does not stop at once
+        await asyncio.sleep(max(0.0, deadline + (interval or 0.0) - loop.time()))
         # stop: the server flushes what it holds back (lag), then closes 1000
         finals: list[bytes | str] = []
         conn.on_message = finals.append
@@ -181,6 +187,8 @@ async def _client_async(spec: LoadSpec, url: str, token: str, sids, start_event,
                     ws.transport.close()
 
     await asyncio.gather(*(open_one(s) for s in streams))
+    for s in streams:  # each stream's first frames encoded now, not all in the first second
+        s.encode(0)
     conn.send(("connected", len(sockets)))
     # wait for the parent's go (all processes connected); the start time is shared
     t_wall_start = await loop.run_in_executor(None, start_event.get)
@@ -214,7 +222,10 @@ async def _client_async(spec: LoadSpec, url: str, token: str, sids, start_event,
         gc.enable()
         probe.stop()
     rtts = np.concatenate([np.asarray(s.rtts, dtype=np.float64) for s in streams] or [[]])
-    conn.send(("done", [asdict(s.r) for s in streams], rtts, np.asarray(lags)))
+    # when each was sent, in seconds after the start (the slow frames' place in the run)
+    perf_start = time.perf_counter() - (loop.time() - t_start)
+    sent = np.concatenate([np.asarray(s.rtt_sent, dtype=np.float64) for s in streams] or [[]])
+    conn.send(("done", [asdict(s.r) for s in streams], rtts, np.asarray(lags), sent - perf_start))
 
 
 def client_main(spec: LoadSpec, url: str, token: str, sids, start_queue, conn) -> None:

@@ -64,6 +64,9 @@ class LoadResult:
     #: The server's full garbage collections during the run (its /metrics; drift only):
     #: how many, their total seconds, and the bucket bound of the longest (s).
     gc_full: tuple[int, float, float] | None = None
+    #: The worst second of the run by its p99 round trip: (its start, s after the load's
+    #: start; that p99, ms), where the slow frames were.
+    worst_second: tuple[int, float] | None = None
 
     @property
     def samples_per_s(self) -> float:
@@ -99,6 +102,11 @@ class LoadResult:
             f"ref {self.speed_ref_us:.0f} µs, wake-up send {self.wake_send_us:.0f} µs"
             f"{gc_text(self.gc_full)}, generator loop lag p99 "
             f"{self.client_lag_ms.get('p99', math.nan):.1f} ms"
+            + (
+                f", worst second {self.worst_second[0]} s in (p99 {self.worst_second[1]:.1f} ms)"
+                if self.worst_second
+                else ""
+            )
         )
 
 
@@ -165,6 +173,7 @@ def run_load(server: Server, spec: LoadSpec, serial: str = "LOAD-1") -> LoadResu
         q.put(t_start_wall)
     results: list[dict] = []
     rtts: list[np.ndarray] = []
+    rtt_sent: list[np.ndarray] = []
     client_lags: list[np.ndarray] = []
     timeout = spec.duration_s + 120
     for (r, _), proc in zip(pipes, procs, strict=True):
@@ -175,6 +184,7 @@ def run_load(server: Server, spec: LoadSpec, serial: str = "LOAD-1") -> LoadResu
         results.extend(message[1])
         rtts.append(message[2])
         client_lags.append(message[3])
+        rtt_sent.append(message[4])
     cpu1 = sum(sum(p.cpu_times()[:2]) for p in family)
     ccpu1 = ccpu0
     with contextlib.suppress(psutil.Error):
@@ -212,6 +222,7 @@ def run_load(server: Server, spec: LoadSpec, serial: str = "LOAD-1") -> LoadResu
         steal_pct=steal_between(stat0, stat1),
         steal_peak_pct=steal_peak[0],
         gc_full=gc_full_between(gc_before, gc_pause_counts(server)) if count_gc else None,
+        worst_second=_worst_second(rtts, rtt_sent),
         speed_ref_us=speed_ref,
         wake_send_us=wake_ref,
     )
@@ -231,6 +242,19 @@ def _report(conn, proc, timeout_s: float, stage: str) -> tuple:
     except EOFError:
         proc.join(timeout=5)
         return ("failed", f"pid {proc.pid} exited with code {proc.exitcode} before it {stage}")
+
+
+def _worst_second(rtts: list[np.ndarray], sent: list[np.ndarray]) -> tuple[int, float] | None:
+    """(second after the start, its p99 ms) of the second whose frames' p99 was worst."""
+    if not rtts:
+        return None
+    rtt, at = np.concatenate(rtts) * 1e3, np.floor(np.concatenate(sent)).astype(np.int64)
+    worst = None
+    for second in np.unique(at):
+        p99 = float(np.percentile(rtt[at == second], 99))
+        if worst is None or p99 > worst[1]:
+            worst = (int(second), p99)
+    return worst
 
 
 def _percentiles(values_ms: np.ndarray) -> dict[str, float]:

@@ -1,8 +1,9 @@
-"""Server control: a `drift serve` (or the echo ceiling) on a free port, until ready."""
+"""Server control: a `drift serve` (or an echo ceiling) on a free port, until ready."""
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import os
 import socket
 import subprocess
@@ -19,9 +20,16 @@ TOKEN = "bench-load-admin-token"
 
 def free_port() -> int:
     """A TCP port that is free right now on 127.0.0.1."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    return free_ports(1)[0]
+
+
+def free_ports(n: int) -> list[int]:
+    """`n` distinct TCP ports that are free right now on 127.0.0.1."""
+    with contextlib.ExitStack() as stack:
+        sockets = [stack.enter_context(socket.socket()) for _ in range(n)]
+        for s in sockets:
+            s.bind(("127.0.0.1", 0))
+        return [s.getsockname()[1] for s in sockets]
 
 
 @dataclass
@@ -33,10 +41,22 @@ class Server:
     database_url: str | None = None
     token: str = TOKEN
     processes: int = 1  # API processes (DRIFT_PROCESSES); /metrics is one process's
+    #: the data plane's base URL (drift serve's --stream-port), when it runs one
+    stream_base: str | None = None
+    #: where the load's streams go: "api" (the API port) or "dataplane"
+    port: str = "api"
 
     @property
     def ws_base(self) -> str:
-        return self.base.replace("http://", "ws://")
+        """ws://… of the port the streams go to."""
+        base = self.stream_base if self.port == "dataplane" else self.base
+        return base.replace("http://", "ws://")
+
+    def via(self, port: str) -> Server:
+        """This server with its streams sent to `port` ("api" or "dataplane")."""
+        if port == "dataplane" and self.stream_base is None:
+            raise ValueError("this server runs no data plane")
+        return dataclasses.replace(self, port=port)
 
     @property
     def pid(self) -> int:
@@ -161,7 +181,7 @@ def drift_server(
     after `drift migrate`. `uvicorn_args` (experiments only): drift serve's uvicorn command
     with these options added.
     """
-    port = free_port()
+    port, stream_port = free_ports(2)
     url = database_url or f"sqlite:///{Path(workdir) / 'load.db'}"
     full_env = {
         **os.environ,
@@ -175,15 +195,19 @@ def drift_server(
     bindir = Path(sys.executable).parent
     if server is None and uvicorn_args is None:
         cmd = [str(bindir / "drift"), "serve", "--host", "127.0.0.1", "--port", str(port)]
+        cmd += ["--stream-port", str(stream_port)]
+        stream_base = f"http://127.0.0.1:{stream_port}"
     else:  # another server, or drift serve's with extra options (the last one given wins)
         subprocess.run([str(bindir / "drift"), "migrate"], env=full_env, check=True)
         cmd = _server_command(server or DRIFT_SERVE, port) + (uvicorn_args or [])
+        stream_base = None
     out = open(log_path, "ab") if log_path else subprocess.DEVNULL  # noqa: SIM115
     proc = subprocess.Popen(cmd, env=full_env, stdout=out, stderr=out)
     base = f"http://127.0.0.1:{port}"
     try:
         _wait_ready(base, proc, "/readyz")
-        yield Server(base, proc, url, processes=int(full_env.get("DRIFT_PROCESSES", "1")))
+        processes = int(full_env.get("DRIFT_PROCESSES", "1"))
+        yield Server(base, proc, url, processes=processes, stream_base=stream_base)
     finally:
         _stop(proc)
         if log_path:
@@ -192,7 +216,9 @@ def drift_server(
 
 @contextlib.contextmanager
 def echo_server(extra_args: list[str] | None = None) -> Iterator[Server]:
-    """bench/echo_server.py under uvicorn with `drift serve`'s settings, on a free port."""
+    """bench/echo_server.py on a free port: the Starlette echo under uvicorn with `drift
+    serve`'s settings, or with `["--stack", "picows"]` the picows echo (the data plane's
+    WebSocket stack on the same event loop)."""
     port = free_port()
     proc = subprocess.Popen(
         [sys.executable, "-m", "bench.echo_server", "--port", str(port), *(extra_args or [])],

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from models.shapes.base import Evaluator, FittedShape
+from models.shapes.base import Evaluator, FittedShape, ListEvaluator
 from models.shapes.constant import ConstantShape, NoShape
 from models.shapes.grnn import FEATURE_SCALES, GrnnShape, design
 from models.shapes.polynomial import PolynomialShape, PolynomialSums, supported_degree
@@ -34,6 +34,7 @@ __all__ = [
     "Evaluator",
     "FittedShape",
     "GrnnShape",
+    "ListEvaluator",
     "NoShape",
     "PolynomialShape",
     "PolynomialSums",

@@ -19,6 +19,9 @@ from models.folds import Unit, fold_errors
 
 #: (t, temperature or None) -> the shape at those samples, mg.
 Evaluator = Callable[[np.ndarray, np.ndarray | None], np.ndarray]
+#: A shape of time alone for a few increasing Python floats (a stream's small frame), with
+#: the bits of its array form; None where it needs that form after all.
+ListEvaluator = Callable[[list[float]], "list[float] | None"]
 
 
 class FittedShape(ABC):
@@ -42,6 +45,11 @@ class FittedShape(ABC):
         GRNN on time's table, returns that). `increasing`: the caller passes finite,
         strictly increasing times."""
         return self.predict
+
+    def list_evaluator(self) -> ListEvaluator | None:
+        """`evaluator(increasing=True)` in plain Python for a few floats (see
+        `ListEvaluator`); None for a shape with no such path (one that reads temperature)."""
+        return None
 
     def exact(self, t: np.ndarray, temperature: np.ndarray | None = None) -> np.ndarray:
         """The shape computed without any table (the same as `predict` unless the shape

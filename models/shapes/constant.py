@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from models.shapes.base import FittedShape, ShapeSearch
+from models.shapes.base import FittedShape, ListEvaluator, ShapeSearch
 
 
 class NoShape(FittedShape):
@@ -21,6 +21,9 @@ class NoShape(FittedShape):
 
     def predict(self, t: np.ndarray, temperature: np.ndarray | None = None) -> np.ndarray:
         return np.zeros(np.shape(t))
+
+    def list_evaluator(self) -> ListEvaluator:
+        return lambda t: [0.0] * len(t)
 
     def to_state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         return {"kind": self.kind}, {}
@@ -38,6 +41,10 @@ class ConstantShape(FittedShape):
 
     def predict(self, t: np.ndarray, temperature: np.ndarray | None = None) -> np.ndarray:
         return np.full(np.shape(t), self.value_mg)
+
+    def list_evaluator(self) -> ListEvaluator:
+        value = self.value_mg
+        return lambda t: [value] * len(t)
 
     def summary(self) -> dict[str, Any]:
         return {**super().summary(), "value_mg": self.value_mg}

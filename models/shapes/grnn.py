@@ -7,6 +7,7 @@ Its streaming form, for a GRNN on time alone, is the tabulated `FastPredictor` (
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
@@ -17,7 +18,7 @@ from models.fast_predictor import FastPredictor
 from models.folds import fold_errors
 from models.grnn import GRNN, LatticeCV, choose_sigma, cv_steps, sigma_lattice
 from models.jsonable import jsonable
-from models.shapes.base import Evaluator, FittedShape, ShapeSearch, temperatures
+from models.shapes.base import Evaluator, FittedShape, ListEvaluator, ShapeSearch, temperatures
 
 #: Input scales of the GRNN features: σ is reported in seconds and °C.
 FEATURE_SCALES = {"t": 1.0, "temperature": 1.0}
@@ -65,6 +66,10 @@ class GrnnShape(FittedShape):
         if fast is None:
             return self.exact
         return lambda t, temperature=None: fast(t, increasing)
+
+    def list_evaluator(self) -> ListEvaluator | None:
+        fast = self.fast_predictor()
+        return None if fast is None else functools.partial(fast.predict_list, increasing=True)
 
     def fast_predictor(self) -> FastPredictor | None:
         """The table of a GRNN on time alone (built on first use), else None."""

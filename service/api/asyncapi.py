@@ -4,6 +4,8 @@ models of service.schemas.stream (served at `/asyncapi.json`).
 The document describes the service: it *receives* the client's messages and *sends* its
 answers. Binary frames are `application/octet-stream` messages whose layout is given in
 their description and, for tools, in `x-layout`; the close codes are in `x-close-codes`.
+Two servers speak it: the API port (`api`) and, when the process runs one, the data plane
+(`dataPlane`, service.dataplane), the same channel on its own port.
 """
 
 from __future__ import annotations
@@ -43,7 +45,10 @@ CLIENT_MESSAGES: dict[str, tuple[type[BaseModel], str]] = {
 SERVER_MESSAGES: dict[str, tuple[type[BaseModel], str]] = {
     "ready": (ReadyMessage, "the stream is open"),
     "compensated": (CompensatedMessage, "the answer to a JSON data frame or a flush"),
-    "model": (ModelMessage, "the stream switched to a newly activated version"),
+    "model": (
+        ModelMessage,
+        "the stream switched to a newly activated version, or (with `detail`) stays on its own",
+    ),
     "error": (ErrorMessage, "why the stream closes (then the close code)"),
 }
 
@@ -166,7 +171,7 @@ def _document() -> dict[str, Any]:
         "announceModel": {
             "action": "send",
             "channel": channel_ref,
-            "summary": "the stream follows a newly activated version",
+            "summary": "the stream follows a newly activated version, or says why it cannot",
             "messages": [_ref("model")],
         },
         "reportError": {
@@ -191,13 +196,31 @@ def _document() -> dict[str, Any]:
     }
 
 
-def asyncapi_document(host: str | None = None, secure: bool = False) -> dict[str, Any]:
-    """The document; with `host` (as in `127.0.0.1:8000`), a server entry for it."""
+#: The servers of the document, by name: what each one is for.
+SERVERS = {
+    "api": "the API port: the stream beside the HTTP API (browsers, the dashboard, simple clients)",
+    "dataPlane": "the data plane: the stream alone on its own port, the same protocol, for "
+    "fleets (behind the balancer, the stream's path reaches it on the balancer's port)",
+}
+
+
+def asyncapi_document(
+    host: str | None = None, secure: bool = False, stream_port: int | None = None
+) -> dict[str, Any]:
+    """The document; with `host` (as in `127.0.0.1:8000`), a server entry for it, and with
+    `stream_port` one for the data plane on that port of the same host."""
     document = copy.deepcopy(_document())
     if host:
-        document["servers"] = {
-            "service": {"host": host, "protocol": "wss" if secure else "ws"},
-        }
+        protocol = "wss" if secure else "ws"
+        servers = {"api": {"host": host, "protocol": protocol, "description": SERVERS["api"]}}
+        if stream_port:
+            name = host.rsplit(":", 1)[0] if not host.endswith("]") else host
+            servers["dataPlane"] = {
+                "host": f"{name}:{stream_port}",
+                "protocol": protocol,
+                "description": SERVERS["dataPlane"],
+            }
+        document["servers"] = servers
         for channel in document["channels"].values():
-            channel["servers"] = [{"$ref": "#/servers/service"}]
+            channel["servers"] = [{"$ref": f"#/servers/{name}"} for name in servers]
     return document

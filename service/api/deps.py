@@ -29,6 +29,7 @@ from service.queries import devices as device_queries
 from service.queries.keys import authenticate
 from service.serving.cache import ModelCache
 from service.streaming.registry import StreamRegistry
+from service.streaming.services import StreamServices
 from service.training.waiters import JobWaiters
 from service.upload.body import UploadLimits
 
@@ -71,6 +72,10 @@ def upload_limits_of(conn: HTTPConnection) -> UploadLimits:
     return conn.app.state.upload_limits
 
 
+def stream_services_of(conn: HTTPConnection) -> StreamServices:
+    return StreamServices.of(conn.app.state)
+
+
 SettingsDep = Annotated[Settings, Depends(settings_of)]
 MetricsDep = Annotated[Metrics, Depends(metrics_of)]
 ModelCacheDep = Annotated[ModelCache, Depends(model_cache_of)]
@@ -78,6 +83,7 @@ RateLimiterDep = Annotated[RateLimiter, Depends(rate_limiter_of)]
 SessionFactoryDep = Annotated[sessionmaker, Depends(session_factory_of)]
 EngineDep = Annotated[Engine, Depends(engine_of)]
 JobWaitersDep = Annotated[JobWaiters, Depends(job_waiters_of)]
+StreamServicesDep = Annotated[StreamServices, Depends(stream_services_of)]
 UploadLimitsDep = Annotated[UploadLimits, Depends(upload_limits_of)]
 
 

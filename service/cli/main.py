@@ -104,7 +104,8 @@ def serve_app() -> FastAPI:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    """Apply migrations, then serve the API with uvicorn in `processes` processes."""
+    """Apply migrations, then serve the API with uvicorn in `processes` processes, and the
+    stream's data plane beside it in each when a stream port is given."""
     settings: Settings = args.settings
     import uvicorn
 
@@ -112,10 +113,18 @@ def cmd_serve(args: argparse.Namespace) -> int:
     host = args.host or settings.host
     port = args.port or settings.port
     processes = args.processes if args.processes is not None else settings.processes
+    stream_port = args.stream_port if args.stream_port is not None else settings.stream_port
+    # every process builds its app from the environment (serve_app): the options go there
+    os.environ["DRIFT_HOST"] = host
+    os.environ["DRIFT_PROCESSES"] = str(processes)
+    if stream_port is not None:
+        os.environ["DRIFT_STREAM_PORT"] = str(stream_port)
+    get_settings.cache_clear()
     announce.info(
-        "serving on http://%s:%s (dashboard /dashboard, API docs /docs) with %d process%s%s",
+        "serving on http://%s:%s (dashboard /dashboard, API docs /docs)%s with %d process%s%s",
         host,
         port,
+        "" if stream_port is None else f", streams also on ws://{host}:{stream_port}",
         processes,
         "" if processes == 1 else "es",
         "" if settings.log_level else "; -v or DRIFT_LOG_LEVEL=INFO for the request log",
@@ -341,6 +350,13 @@ def build_parser() -> argparse.ArgumentParser:
         type=_positive_int,
         default=None,
         help="API server processes on the port (default DRIFT_PROCESSES or 1)",
+    )
+    p.add_argument(
+        "--stream-port",
+        type=int,
+        default=None,
+        help="the stream's data plane port, in every process (default DRIFT_STREAM_PORT; "
+        "none: streams on the API port only)",
     )
     p.set_defaults(func=cmd_serve)
 

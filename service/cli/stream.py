@@ -5,9 +5,12 @@
         [--version N] [--retries 5]
 
 The CSV has a header `t_s,<axes>[,temp_c]` (axes x, y, z; the MPU6050 names ax_g, ay_g,
-az_g are read as x, y, z in g); `--axes` streams some of them (default: all). The CSV's
-temperature is sent when the model uses it. `--url` is the server's base URL (ws://,
-wss://, http:// or https://) or the full stream URL.
+az_g are read as x, y, z in g); `--axes` streams some of them (default: all). The start
+declares whether frames carry temperature: they do exactly when the CSV has it, so a model
+that needs temperature the CSV lacks refuses the stream at once, and a version activated
+later that needs it is not switched to (the server says why; printed as a warning). `--url`
+is the server's base URL (ws://, wss://, http:// or https://: the API port or the data
+plane's) or the full stream URL.
 
 When the connection drops or the server restarts (close 1012, 1001; through a balancer,
 the device is then routed to another replica), the replay reconnects, starts again on the
@@ -95,7 +98,10 @@ def _receive_answer(ws, fmt: str, axes: list[str], result: Result) -> None:
             return
         doc = json.loads(message)
         if doc["type"] == "model":
-            result.versions.append(doc["model_version"])
+            if doc.get("detail"):  # the stream stays on its version
+                print(f"drift stream: warning: {doc['detail']}", file=sys.stderr)
+            else:
+                result.versions.append(doc["model_version"])
         elif doc["type"] == "error":
             raise RuntimeError(f"server error {doc['status']}: {doc['detail']}")
         elif doc["type"] == "compensated":
@@ -210,6 +216,7 @@ def replay(
         "version": version,
         "denoise": denoise,
         "format": fmt,
+        "temperature": data.temperature is not None,
     }
     n = len(data.t_s)
     slices = [slice(lo, min(n, lo + frame)) for lo in range(0, n, frame)]
@@ -230,11 +237,11 @@ def replay(
                     ready = _open(ws, resume_start(start, result.versions))
                     if ready["model_version"] != result.versions[-1]:
                         raise RuntimeError(f"resumed on another model version: {ready}")
-                temperature = data.temperature if ready.get("temperature") else None
-                if ready.get("temperature") and temperature is None:
-                    raise RuntimeError(
-                        "the model uses temperature, and the CSV has no temp_c column"
-                    )
+                temperature = data.temperature
+                columns = ready.get("columns_in")
+                expected = ["t_s", *axes] + (["temp_c"] if temperature is not None else [])
+                if columns != expected:  # what the start declared
+                    raise RuntimeError(f"the server reads rows as {columns}, not {expected}")
                 for seq in unanswered(range(len(slices)), answered):
                     sl = slices[seq]
                     if rate_hz:

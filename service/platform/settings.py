@@ -19,6 +19,10 @@ class Settings(BaseSettings):
     admin_token: SecretStr | None = None
     host: str = "127.0.0.1"
     port: int = 8000
+    #: The data plane's port (service.dataplane): the stream alone, on its own lean server,
+    #: in the API's process and event loop. None: no data plane (the API port still answers
+    #: streams); 0: a free port of the system's choosing (tests).
+    stream_port: int | None = Field(default=None, ge=0, le=65535)
     #: API server processes of `drift serve` (uvicorn workers on one port). Each has its
     #: own event loop, model cache, stream and rate limits and metrics.
     processes: int = Field(default=1, ge=1)

@@ -3,8 +3,8 @@ AsyncAPI document (`/asyncapi.json`) is generated from, the binary frame layout 
 close codes.
 
 The start message is validated with its model; data frames (`samples`, binary) are parsed by
-hand in service.api.stream for speed, and the answers to them built there as plain dicts; a
-test holds real traffic, both ways, to these schemas.
+hand in service.streaming.session for speed, and the answers to them built there as plain
+dicts; a test holds real traffic, both ways, to these schemas.
 """
 
 from __future__ import annotations
@@ -22,6 +22,9 @@ Axis = Literal["x", "y", "z"]
 Unit = Literal["g", "mg", "m/s2", "lsb"]
 Seq = Annotated[int, Field(ge=0, lt=2**64, description="the frame's sequence number, echoed")]
 Values = Annotated[list[float], Field(description="one value per timestamp, in the unit")]
+#: A column of a binary row (JSON frames carry the same, `temp_c` as `temperature_c`).
+Column = Literal["t_s", "x", "y", "z", "temp_c"]
+TIME_COLUMN, TEMPERATURE_COLUMN = "t_s", "temp_c"
 
 
 class CloseCode(IntEnum):
@@ -32,6 +35,7 @@ class CloseCode(IntEnum):
     INVALID = 1007
     POLICY = 1008
     TOO_BIG = 1009
+    INTERNAL = 1011
     RESTART = 1012
     OVERLOADED = 1013
 
@@ -44,9 +48,11 @@ CLOSE_MEANINGS = {
     CloseCode.INVALID: "invalid data: not JSON, an invalid start, non-finite values, time "
     "not increasing across frames, wrong shape",
     CloseCode.POLICY: "authentication or authorisation failed, unknown device, no model, "
-    "axes or time base the model cannot serve, no start message within 30 s",
+    "a start whose axes or declared columns the model cannot serve (a model that uses "
+    "temperature and `temperature: false`), no start message within 30 s",
     CloseCode.TOO_BIG: "a frame larger than the server's limit",
-    CloseCode.RESTART: "the server is shutting down (uvicorn, on SIGTERM): reconnect",
+    CloseCode.INTERNAL: "a fault of the server (logged); reconnect",
+    CloseCode.RESTART: "the server is shutting down (on SIGTERM): reconnect",
     CloseCode.OVERLOADED: "too many open streams, the key's rate limit reached (429, with "
     "`retry_after_s`), or the database unreachable at start; retry later",
 }
@@ -76,6 +82,13 @@ class StartMessage(BaseModel):
         None, description="the first anchor_s seconds are static: the turn-on offset"
     )
     format: Literal["json", "binary"] = Field("json", description="how data frames travel")
+    temperature: bool | None = Field(
+        None,
+        description="whether every frame carries temperature (`temp_c`, a binary row's last "
+        "column; `temperature_c` in JSON): true, a model switch may go to or from a model "
+        "that uses it; false, a model that uses it is refused (error, close 1008); null, "
+        "as the start's model needs (`ready.columns_in` says)",
+    )
     token: str | None = Field(
         None, description="the API key, for clients that cannot set the Authorization header"
     )
@@ -138,6 +151,14 @@ class ReadyMessage(BaseModel):
     temperature: bool = Field(
         description="whether frames carry temperature (binary: a row's last column)"
     )
+    columns_in: list[Column] = Field(
+        description="the columns of a client's rows, in order: t_s, the axes, temp_c when "
+        "frames carry temperature (a binary row; a JSON frame's fields, temp_c as "
+        "temperature_c)"
+    )
+    columns_out: list[Column] = Field(
+        description="the columns of the server's rows, in order: t_s, the compensated axes"
+    )
 
 
 class CompensatedMessage(BaseModel):
@@ -155,12 +176,18 @@ class CompensatedMessage(BaseModel):
 
 
 class ModelMessage(BaseModel):
-    """Sent before the first answer computed with a newly activated version."""
+    """Sent before the first answer computed with a newly activated version; or, with
+    `detail`, when the stream cannot use the newly activated version (it lacks an axis of
+    the stream, or uses columns the stream does not send): the stream stays on
+    `model_version`, its current one."""
 
     model_config = ConfigDict(title="model", extra="forbid")
 
     type: Literal["model"]
     model_version: ModelVersion
+    detail: str | None = Field(
+        None, description="why the stream stays on model_version (absent: it switched to it)"
+    )
 
 
 class ErrorMessage(BaseModel):
@@ -179,10 +206,11 @@ class ErrorMessage(BaseModel):
 #: Binary data frames: a little-endian uint64 `seq`, then rows of little-endian float64.
 BINARY_HEADER = wire.SEQ.format
 BINARY_ROW_ITEM = wire.ROW_STRUCT
-#: Columns of a row, client → server and server → client.
+#: Columns of a row, client → server and server → client (a stream's own: ready.columns_in
+#: and ready.columns_out).
 BINARY_CLIENT_COLUMNS = [
     "t_s",
     "<each axis of start.axes, in order>",
-    "temp_c (when ready.temperature)",
+    "temp_c (when ready.temperature; ready.columns_in lists them)",
 ]
 BINARY_SERVER_COLUMNS = ["t_s", "<each compensated axis of start.axes, in order>"]

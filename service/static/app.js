@@ -32,6 +32,7 @@
     evalVersion: null,
     job: null,
     charts: { run: null, sigma: null, live: null },
+    streamHosts: {}, // where streams go besides this page's port (findStreamHosts)
     runPlot: null,
     live: null,
   };
@@ -875,6 +876,23 @@
 
   // ------------------------------------------------------------------ live stream
 
+  /** The hosts that answer the stream, from the open AsyncAPI document: this page's (the
+   *  API port) and, when the server runs one, its data plane (same protocol, own port). */
+  async function findStreamHosts() {
+    state.streamHosts = {};
+    try {
+      const r = await fetch("/asyncapi.json");
+      const doc = r.ok ? await r.json() : {};
+      const plane = doc.servers && doc.servers.dataPlane;
+      if (plane && plane.host) {
+        state.streamHosts.dataPlane = plane.host;
+        $("live-via").querySelector("option[value='dataPlane']").disabled = false;
+      }
+    } catch (_e) {
+      // no document: the page's own port answers streams anyway
+    }
+  }
+
   /** A simulated 1 Hz device: turn-on drift + white noise + rare spikes (mg). */
   function simulate(t) {
     let u = 0, v = 0;
@@ -921,10 +939,14 @@
       serial, axis, denoise, perFrame, ws: null, timer: null, seq: 0, answered: 0,
       t: [], raw: [], comp: [], compIdx: 0, nextT: 0, sent: 0, received: 0, nonFinite: 0,
       modelVersion: null, lag: 0, closed: null, switches: [], drawPending: false, replay,
+      via: "api", kept: null,
     };
     state.live = live;
     const proto = location.protocol === "https:" ? "wss:" : "ws:";
-    const ws = new WebSocket(`${proto}//${location.host}${devPath(serial)}/stream`);
+    const via = $("live-via").value;
+    const host = (via === "dataPlane" && state.streamHosts.dataPlane) || location.host;
+    live.via = via;
+    const ws = new WebSocket(`${proto}//${host}${devPath(serial)}/stream`);
     live.ws = ws;
     setLiveButtons(true);
     $("live-stats").textContent = "Connecting…";
@@ -933,6 +955,7 @@
         type: "start", axes: [axis], unit: "mg", version: null, denoise,
         anchor_s: model && model.params.anchor_s ? model.params.anchor_s : null,
         format: "json", token: state.token,
+        temperature: false, // the page sends no temperature: a model that needs it refuses at once
       }));
     };
     ws.onmessage = (msg) => onLiveMessage(live, msg);
@@ -965,8 +988,12 @@
       live.received += vals.length;
       scheduleLiveDraw(live);
     } else if (m.type === "model") {
-      live.switches.push(m.model_version);
-      live.modelVersion = m.model_version;
+      if (m.detail) {
+        live.kept = m.detail; // a newly active version this stream cannot use: it stays
+      } else {
+        live.switches.push(m.model_version);
+        live.modelVersion = m.model_version;
+      }
     } else if (m.type === "error") {
       showError(new ApiError(m.status, "Stream error", m.detail || ""), "Live stream");
     }
@@ -1031,6 +1058,8 @@
     if (live.lag) parts.push(`lag ${live.lag} samples`);
     if (live.nonFinite) parts.push(`${live.nonFinite} non-finite values!`);
     if (live.switches.length) parts.push(`switched to v${live.switches[live.switches.length - 1]}`);
+    if (live.kept) parts.push(live.kept);
+    if (live.via === "dataPlane") parts.push("via the data plane");
     const el = $("live-stats");
     el.textContent = parts.join(" · ");
     el.dataset.received = String(live.received);
@@ -1144,6 +1173,7 @@
     $("sigma-axis").addEventListener("change", drawSigma);
     $("live-form").addEventListener("submit", startLive);
     $("live-stop").addEventListener("click", stopLive);
+    findStreamHosts();
     let resizeTimer = null;
     window.addEventListener("resize", () => {
       clearTimeout(resizeTimer);

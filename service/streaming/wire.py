@@ -67,6 +67,33 @@ def column_views(data: bytes, n_columns: int) -> tuple[int, list[memoryview]]:
     return SEQ.unpack_from(data)[0], [items[k::n_columns] for k in range(n_columns)]
 
 
+#: Structs of a seq and n values, by n, for the small frames of `decode_values`.
+_VALUES: dict[int, struct.Struct] = {}
+_CACHED_VALUES = 256
+
+
+def _values_struct(n: int) -> struct.Struct:
+    packer = _VALUES.get(n)
+    if packer is None:
+        packer = struct.Struct(f"<Q{n}d")
+        if n <= _CACHED_VALUES:
+            _VALUES[n] = packer
+    return packer
+
+
+def decode_values(data: bytes, n_columns: int) -> tuple[int, tuple[float, ...]]:
+    """(seq, values): the rows as Python floats, row after row (a small frame, read
+    without numpy's per-call cost); FrameError unless whole rows."""
+    fields = _values_struct(_n_rows(data, n_columns) * n_columns).unpack_from(data)
+    return fields[0], fields[1:]
+
+
+def encode_values(seq: int, values: Sequence[float]) -> bytes:
+    """The frame of `seq` and rows given as floats, row after row (`decode_values`'s
+    inverse; the same bytes as `encode` of those rows)."""
+    return _values_struct(len(values)).pack(seq, *values)
+
+
 def decode_seq(data: bytes) -> int:
     """The seq of a frame (at least its header), without reading the rows."""
     return SEQ.unpack_from(data)[0]

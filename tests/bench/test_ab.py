@@ -36,7 +36,7 @@ def test_an_ab_of_this_tree_against_head_runs_both_and_cleans_up(capsys):
     assert ab.main(["HEAD", "--only", "handler", "--quick", "--rounds", "1"]) == 0
     table = capsys.readouterr().out
     rows = [line for line in table.splitlines() if line.startswith("| stream handler")]
-    assert len(rows) == 3 and all("µs per frame" in line and "× " in line for line in rows)
+    assert len(rows) >= 3 and all("µs per frame" in line and "× " in line for line in rows)
     after = subprocess.run(
         ["git", "-C", str(ab.ROOT), "worktree", "list"], capture_output=True, text=True
     ).stdout

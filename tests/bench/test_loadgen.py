@@ -63,10 +63,10 @@ FORMATS = pytest.mark.parametrize("fmt", ["binary", "json"])
 @FORMATS
 def test_answers_in_order_pass(fmt):
     s = _stream(fmt=fmt)
-    for seq in range(3):
+    for seq in range(5):
         _feed(s, seq, *s.frame_samples(seq))
-    assert (s.r.frames_answered, s.r.samples_answered) == (3, 12)
-    assert [k[0] for k in s.r.kept] == [0]  # verify_every=16: frame 0 is kept
+    assert (s.r.frames_answered, s.r.samples_answered) == (5, 20)
+    assert [k[0] for k in s.r.kept] == [3]  # verify_every=16: stream 3 keeps frame 3, 19, …
 
 
 @FORMATS
@@ -168,10 +168,18 @@ def test_kept_values_are_the_answered_ones(fmt):
         x = -2.0 * x + 0.1  # "compensated"
         answered.append(x)
         _feed(s, seq, t, x)
-    assert [k[0] for k in s.r.kept] == [0, 2, 4]
+    assert [k[0] for k in s.r.kept] == [1, 3]  # stream 3: the odd frames
     for seq, sent, got in s.r.kept:
         assert sent == s.frame_samples(seq)[1].tolist()
         assert got == answered[seq].tolist()
+
+
+def test_streams_keep_their_frames_at_different_times():
+    # a paced load's streams each keep one of the frames the run sends, spread over the run
+    # (not all at its first frame: a burst of the generator's work at the start)
+    spec = {"verify_every": 64, "rate_hz": 100.0, "frame": 100, "duration_s": 10.0}
+    phases = [_stream(sid=sid, **spec).keep_phase for sid in range(20)]
+    assert sorted(set(phases)) == list(range(10))  # 10 frames sent: each is someone's
 
 
 @FORMATS
@@ -227,10 +235,11 @@ def server(tmp_path_factory):
         yield srv
 
 
+@pytest.mark.parametrize("port", ["api", "dataplane"])
 @pytest.mark.parametrize("fmt", ["binary", "json"])
-def test_small_load_is_answered_exactly(server, fmt):
+def test_small_load_is_answered_exactly(server, fmt, port):
     spec = LoadSpec(streams=4, frame=32, fmt=fmt, duration_s=1.0, processes=2, verify_every=4)
-    res = run_load(server, spec)
+    res = run_load(server.via(port), spec)
     assert res.ok, res.errors + res.mismatches
     assert res.frames == res.frames_sent > 0
     assert res.samples == res.samples_sent == 32 * res.frames
@@ -272,21 +281,26 @@ def test_a_wrong_number_is_reported(server):
     assert res.mismatches and "stream 0: sample 0" in res.mismatches[0]
 
 
-def test_echo_ceiling_small_load():
-    with echo_server() as echo:
+@pytest.mark.parametrize("stack", ["starlette", "picows"])
+def test_echo_ceiling_small_load(stack):
+    with echo_server(["--stack", stack]) as echo:
         res = run_load(echo, LoadSpec(streams=2, frame=64, duration_s=0.5, echo=True))
     assert res.ok, res.errors
     assert res.frames == res.frames_sent > 0
 
 
 def test_handler_benchmark_answers_every_frame():
-    # bench/bench_handler.py drives the WebSocket handler on a fake socket; it asserts that
-    # every frame was answered, and here that its rows are well formed (no figure is judged).
-    from bench.bench_handler import rows
+    # bench/bench_handler.py drives StreamSession and the data plane's adapter without a
+    # socket; it asserts that every frame was answered, and here that its rows are well
+    # formed (what it judges, the tail against power-on, is the benchmark's, not a test's)
+    from bench.bench_handler import START_S, rows
 
     out = rows(quick=True)
-    assert [r["benchmark"].split(",")[0] for r in out] == ["stream handler"] * 3
-    assert all(r["measured"] > 0 and r["ok"] is None for r in out)
+    kinds = [r["benchmark"].split(",")[0] for r in out]
+    assert kinds == ["stream handler"] * 3 * len(START_S) + ["data plane adapter"] * 2
+    assert all(r["measured"] > 0 and r["unit"] == "µs per frame" for r in out)
+    judged = [r for r in out if r["ok"] is not None]
+    assert len(judged) == 3 * (len(START_S) - 1)  # each tail row against its power-on row
 
 
 def test_full_gcs_between_two_readings():

@@ -51,6 +51,7 @@ class Server:
     """A running `drift serve` and how to reach it."""
 
     url: str
+    stream_url: str  # the data plane's
     database_url: str
     env: dict[str, str]
     log_path: Path
@@ -87,6 +88,7 @@ def server(tmp_path_factory) -> Iterator[Server]:
     with drift_serve_process(tmp_path_factory.mktemp("dashboard")) as proc:
         yield Server(
             url=proc["url"],
+            stream_url=proc["stream_url"],
             database_url=proc["database_url"],
             env=proc["env"],
             log_path=proc["log_path"],

@@ -112,10 +112,13 @@ def test_dashboard_end_to_end(page, server: Server, seeded: dict, shot) -> None:
     # 4. plot a run: the chart holds raw, denoised and compensated series with data, the band
     # of ±2σ the version's error model puts around the compensated trace, and drew ink
     page.get_by_role("button", name="Plot run line 3 run 2").click()
+    # (the device's first run was plotted when it opened: wait for this one's note, which
+    # is written once its samples and compensation have arrived, with its chart)
     page.wait_for_function(
         "() => { const u = window.driftDashboard.charts.run;"
         " return u && u.data.length === 6 && document.querySelector('#run-plot-name')"
-        ".textContent === 'line 3 run 2'; }"
+        ".textContent === 'line 3 run 2' && document.querySelector('#run-plot-note')"
+        ".textContent !== 'Loading…'; }"
     )
     lengths = page.evaluate(
         "() => window.driftDashboard.charts.run.data.map("
@@ -193,34 +196,44 @@ def test_dashboard_end_to_end(page, server: Server, seeded: dict, shot) -> None:
     assert page.get_by_role("button", name="Activate version 1").is_visible()
     shot(page, "07-activated")
 
-    # 8. live: by default a run of this device is replayed over the WebSocket, and what
-    # comes back holds less drift than what went out
+    # 8. live: by default a run of this device is replayed over the WebSocket, on the page's
+    # port and on the data plane (which /asyncapi.json names), and what comes back holds
+    # less drift than what went out
     assert page.locator("#live-source").input_value() == "replay"
-    page.get_by_role("button", name="Start").click()
-    page.wait_for_function(
-        "() => window.driftDashboard.live && window.driftDashboard.live.received >= 100"
-    )
-    live = page.evaluate(
-        """() => { const l = window.driftDashboard.live;
-                   return {received: l.received, nonFinite: l.nonFinite, version: l.modelVersion,
-                           replay: l.replay && l.replay.run, ref: l.replay && l.replay.ref,
-                           raw: l.raw.slice(0, l.compIdx), values: l.comp.slice(0, l.compIdx)}; }"""
-    )
-    assert live["received"] >= 100 and live["nonFinite"] == 0
-    assert live["version"] == 2 and live["replay"]
-    assert live["values"] and all(math.isfinite(v) for v in live["values"])
+    for via, name in (("api", "08-live"), ("dataPlane", "08-live-data-plane")):
+        page.select_option("#live-via", via)
+        page.get_by_role("button", name="Start").click()
+        page.wait_for_function(
+            "(via) => { const l = window.driftDashboard.live;"
+            " return l && l.via === via && l.received >= 100; }",
+            arg=via,
+        )
+        live = page.evaluate(
+            """() => { const l = window.driftDashboard.live;
+                       return {received: l.received, nonFinite: l.nonFinite, via: l.via,
+                               version: l.modelVersion, url: l.ws.url,
+                               replay: l.replay && l.replay.run, ref: l.replay && l.replay.ref,
+                               raw: l.raw.slice(0, l.compIdx),
+                               values: l.comp.slice(0, l.compIdx)}; }"""
+        )
+        assert live["received"] >= 100 and live["nonFinite"] == 0
+        assert live["version"] == 2 and live["replay"]
+        assert live["values"] and all(math.isfinite(v) for v in live["values"])
+        port = server.url if via == "api" else server.stream_url
+        assert live["url"].startswith(port.replace("http://", "ws://")), live["url"]
 
-    def rms(values):
-        return math.sqrt(sum((v - live["ref"]) ** 2 for v in values) / len(values))
+        def rms(values, ref=live["ref"]):
+            return math.sqrt(sum((v - ref) ** 2 for v in values) / len(values))
 
-    assert rms(live["values"]) < rms(live["raw"]), (rms(live["values"]), rms(live["raw"]))
-    assert "RMS error raw" in page.text_content("#live-stats")
-    page.get_by_role("button", name="Stop").click()
-    page.wait_for_function("() => window.driftDashboard.live.closed !== null")
-    assert page.evaluate("() => window.driftDashboard.live.closed.code") == 1000
-    assert int(page.get_attribute("#live-stats", "data-received")) >= 100
-    page.locator("#live-chart").scroll_into_view_if_needed()
-    shot(page, "08-live")
+        assert rms(live["values"]) < rms(live["raw"]), (rms(live["values"]), rms(live["raw"]))
+        assert "RMS error raw" in page.text_content("#live-stats")
+        page.get_by_role("button", name="Stop").click()
+        page.wait_for_function("() => window.driftDashboard.live.closed !== null")
+        assert page.evaluate("() => window.driftDashboard.live.closed.code") == 1000
+        assert int(page.get_attribute("#live-stats", "data-received")) >= 100
+        page.locator("#live-chart").scroll_into_view_if_needed()
+        shot(page, name)
+    page.select_option("#live-via", "api")
 
     # 9. a long run is drawn from the min/max envelope (max_points=2000), never every sample
     from models.simulate import simulate_runs

@@ -1,6 +1,8 @@
 """HAProxy (Debian's package, the project's deploy/haproxy.cfg) in front of two `drift serve`
 on PostgreSQL: requests and streams pass through it, a device stays on one replica, and
-when that replica stops its streams resume on the other with nothing lost or repeated."""
+when that replica stops its streams resume on the other with nothing lost or repeated.
+Each test runs twice: the config's stream backend pointed at the replicas' data planes (as
+deployed) and at their API ports."""
 
 from __future__ import annotations
 
@@ -18,6 +20,7 @@ from websockets.sync.client import connect
 
 from service.cli.stream import Replay, Result, replay, stream_url
 from tests.balancer import REPLICA_HEADER, SERVERS, Balancer, haproxy_executable
+from tests.conftest import _empty_tables
 from tests.processes import ADMIN_TOKEN, Proc, wait_until
 from tests.service.helpers import run_body, sim_runs
 
@@ -36,11 +39,14 @@ class Stack:
 
 
 @pytest.fixture
-def stack(tmp_path: Path, _pg_database: str) -> Iterator[Stack]:
+def stack(tmp_path: Path, _pg_database: str, port: str) -> Iterator[Stack]:
     haproxy_executable()  # skip (or fail in CI) before starting anything
-    from service.platform.db import upgrade
+    from service.platform.db import make_engine, upgrade
 
     upgrade(_pg_database)  # once, before two replicas would both migrate
+    engine = make_engine(_pg_database)
+    _empty_tables(engine)  # the session's database: each run of a test starts empty
+    engine.dispose()
     replicas = {
         name: Proc.serve(tmp_path, name, _pg_database, in_process_worker="true") for name in SERVERS
     }
@@ -48,7 +54,11 @@ def stack(tmp_path: Path, _pg_database: str) -> Iterator[Stack]:
     try:
         for proc in replicas.values():
             proc.wait_healthy()
-        lb = Balancer(tmp_path, [replicas[name].url for name in SERVERS])
+        lb = Balancer(
+            tmp_path,
+            [replicas[name].url for name in SERVERS],
+            [replicas[name].base(port) for name in SERVERS],  # where streams go
+        )
         lb.wait_ready()
         yield Stack(lb, replicas)
     finally:
@@ -102,14 +112,18 @@ def test_requests_and_streams_pass_through_and_a_device_stays_on_one_replica(sta
             assert json.loads(ws.recv())["x"] == expected
             ws.send('{"type": "stop"}')
 
-    # an operator drains the device's replica (runtime API): its requests go to the other,
-    # and come back when it is ready again (consistent hashing: to the same one)
+    # an operator drains the device's replica (runtime API): its requests and streams go to
+    # the other, and come back when it is ready again (consistent hashing: to the same one)
     (other,) = set(SERVERS) - {owner[serial]}
     with stack.http() as http:
         for state, expected_replica in (("drain", other), ("ready", owner[serial])):
             assert stack.lb.runtime(f"set server api/{owner[serial]} state {state}").strip() == ""
             r = http.get(f"/v1/devices/{serial}/runs")
             assert r.status_code == 200 and r.headers[REPLICA_HEADER] == expected_replica
+            with connect(url, additional_headers=HEADERS) as ws:  # its stream moves too
+                assert ws.response.headers[REPLICA_HEADER] == expected_replica
+                ws.send('{"type": "start", "axes": ["x"]}')
+                assert json.loads(ws.recv())["type"] == "ready"
 
 
 class Recorder:
@@ -183,7 +197,7 @@ def test_a_stopped_replica_s_streams_resume_on_the_other(stack):
         result = results.get(i)
         assert isinstance(result, Result), result
         assert recorder.replicas[0] == owner and recorder.replicas[-1] == other
-        assert recorder.connections[0].close_code == 1012  # uvicorn on SIGTERM, relayed
+        assert recorder.connections[0].close_code == 1012  # the server's on SIGTERM, relayed
         assert result.reconnects >= 1
         assert result.versions == [1]
         assert result.answered == list(range(40))  # every frame once, in order

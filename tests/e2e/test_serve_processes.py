@@ -40,6 +40,7 @@ def test_two_processes_serve_one_port(tmp_path):
         url = server["url"]
         workers = _serving_processes(urlsplit(url).port)
         assert len(workers) == 2, [p.cmdline() for p in workers]
+        # and each runs its data plane on the stream port (SO_REUSEPORT)
         # each process tuned its own garbage collector (they are fresh interpreters); the
         # fixture returns once one of them answers, the other may still be starting
         deadline = time.monotonic() + 60
@@ -50,6 +51,8 @@ def test_two_processes_serve_one_port(tmp_path):
             time.sleep(0.2)
         assert log.count("startup objects frozen") == 2, log
         assert "with 2 processes" in log
+        planes = _serving_processes(urlsplit(server["stream_url"]).port)
+        assert sorted(p.pid for p in planes) == sorted(p.pid for p in workers)
 
         with httpx.Client(base_url=url, headers=HEADERS, timeout=60) as http:
             for run in sim_runs(3, n_samples=256, seed=4):
@@ -60,8 +63,9 @@ def test_two_processes_serve_one_port(tmp_path):
                 "/v1/devices/MP-1/compensate", json={"t_s": [1.0, 2.0], "axes": {"x": [0.5, 0.7]}}
             ).json()["axes"]["x"]
 
-        def one_stream(_: int) -> list[float]:
-            with connect(stream_url(url, "MP-1"), additional_headers=HEADERS) as ws:
+        def one_stream(i: int) -> list[float]:
+            base = (url, server["stream_url"])[i % 2]  # the API port, the data plane
+            with connect(stream_url(base, "MP-1"), additional_headers=HEADERS) as ws:
                 ws.send(json.dumps({"type": "start", "axes": ["x"], "format": "json"}))
                 assert json.loads(ws.recv())["model_version"] == 1
                 frame = {"type": "samples", "seq": 0, "t_s": [1.0, 2.0], "x": [0.5, 0.7]}
@@ -70,7 +74,8 @@ def test_two_processes_serve_one_port(tmp_path):
                 ws.send(json.dumps({"type": "stop"}))
                 return out
 
-        # whichever process accepts a stream, it loads the same model and answers the same
+        # whichever process and port accepts a stream, it loads the same model and answers
+        # the same
         with ThreadPoolExecutor(8) as pool:
             answers = list(pool.map(one_stream, range(16)))
         assert answers == [expected] * 16

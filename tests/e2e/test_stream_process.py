@@ -1,4 +1,5 @@
-"""One stream against a real `drift serve` process: train, then stream JSON and binary."""
+"""One stream against a real `drift serve` process: train, then stream JSON and binary, on
+the API port and on the data plane."""
 
 from __future__ import annotations
 
@@ -10,13 +11,19 @@ import numpy as np
 from websockets.sync.client import connect
 
 from service.cli.stream import read_csv, replay, stream_url
-from tests.processes import ADMIN_TOKEN, drift_command
+from tests.processes import ADMIN_TOKEN, drift_command, drift_serve_process
 from tests.service.helpers import run_body, sim_runs
 
 HEADERS = {"Authorization": f"Bearer {ADMIN_TOKEN}"}
 
 
-def test_stream_against_a_live_server(live_server, tmp_path):
+def test_stream_against_a_live_server(tmp_path, port):
+    with drift_serve_process(tmp_path) as server:
+        _stream_against(server["url"], server["url" if port == "api" else "stream_url"], tmp_path)
+
+
+def _stream_against(live_server: str, stream_base: str, tmp_path) -> None:
+    """Train through the API at `live_server`, then stream through `stream_base`."""
     http = httpx.Client(base_url=live_server, headers=HEADERS, timeout=60)
     for run in sim_runs(3, n_samples=256, axes=("x", "y"), seed=3):
         r = http.post("/v1/devices/E2E-1/runs", json=run_body(run))
@@ -33,7 +40,7 @@ def test_stream_against_a_live_server(live_server, tmp_path):
         json={"t_s": t.tolist(), "axes": {a: v.tolist() for a, v in axes.items()}},
     ).json()
 
-    url = stream_url(live_server, "E2E-1")
+    url = stream_url(stream_base, "E2E-1")
     assert url.startswith("ws://") and url.endswith("/v1/devices/E2E-1/stream")
     got = []
     with connect(url, additional_headers=HEADERS) as ws:
@@ -74,7 +81,7 @@ def test_stream_against_a_live_server(live_server, tmp_path):
             *drift_command(),
             "stream",
             "--url",
-            live_server,
+            stream_base,
             "--serial",
             "E2E-1",
             "--token",

@@ -571,3 +571,24 @@ def test_sigma_search_ignores_a_constant_shift_of_the_target():
     shifted = GRNN(n_blocks=5).fit(x, y - 37.5)
     assert shifted.sigma_ == plain.sigma_
     np.testing.assert_allclose(shifted.cv_errors_, plain.cv_errors_, rtol=1e-9)
+
+
+@pytest.mark.parametrize("sigma", [40.0, 127.0])
+@pytest.mark.parametrize("start", [-3e4, 7200.0, 86400.0, 4e5])
+def test_fast_predictor_tail_frames_give_the_batch_bits(sigma, start):
+    # a stream hours or a day after power-on, beyond the training runs: its frames (ten
+    # samples in plain Python, 256 as one table interval or across several) read the tail
+    # tables or the end value, with the bits of one batch call and within tol of the sum
+    x, y, _ = _runs(8, 1024, seed=29)
+    fast = GRNN(sigma=sigma).fit(x, y).make_fast_predictor()
+    t = start + np.arange(20_000) / 100.0
+    u = t * fast._mul - fast._off
+    assert np.all(u >= fast.n_nodes - 1) or np.all(u < 0.0)  # beyond the main table
+    whole = fast(t)
+    np.testing.assert_allclose(whole, fast.exact(t), rtol=0, atol=1e-6)
+    small = [fast.predict_list(t[i : i + 10].tolist()) for i in range(0, t.size, 10)]
+    assert all(f is not None for f in small)
+    np.testing.assert_array_equal(np.concatenate(small), whole)
+    for k in (17, 256, 4096):
+        frames = [fast(t[i : i + k], increasing=True) for i in range(0, t.size, k)]
+        np.testing.assert_array_equal(np.concatenate(frames), whole)

@@ -245,6 +245,39 @@ def test_model_switch_applies_from_the_next_frame(model, runs):
     assert np.array_equal(second.axes["x"], expected)
 
 
+def test_a_stream_that_carries_temperature_switches_either_way(model, runs):
+    # declared temperature: rows [t, x, y, temperature] whatever the model, so a switch to
+    # and from a temperature model keeps the layout; without it, no temperature model
+    run = runs[3]
+    thermal = DriftModel(method="paper", sigma=30.0, features=["t", "temperature"]).fit(runs[:2])
+    sc = StreamCompensator(model, temperature=True)
+    assert sc.n_columns == 4 and sc.temperature
+
+    def rows(a, b):
+        columns = [run.t_s[a:b], run.axes["x"][a:b], run.axes["y"][a:b], run.temperature_c[a:b]]
+        return np.column_stack(columns)
+
+    def batch(m, a, b):
+        temp = run.temperature_c[a:b] if m.has_temperature_ else None
+        axes = {ax: run.axes[ax][a:b] for ax in ("x", "y")}
+        out = m.compensate(run.t_s[a:b], axes, temperature_c=temp)
+        return np.column_stack([run.t_s[a:b], out["x"], out["y"]])
+
+    assert np.array_equal(sc.push_rows(rows(0, 100)), batch(model, 0, 100))
+    sc.set_model(thermal)
+    assert np.array_equal(sc.push_rows(rows(100, 110)), batch(thermal, 100, 110))
+    sc.set_model(model)
+    assert np.array_equal(sc.push_rows(rows(110, 300)), batch(model, 110, 300))
+    plain = StreamCompensator(model, temperature=False)
+    assert plain.n_columns == 3
+    with pytest.raises(ValueError, match="uses temperature"):
+        plain.set_model(thermal)
+    assert plain.model is model  # refused: the stream keeps its model
+    with pytest.raises(ValueError, match="uses temperature"):
+        StreamCompensator(thermal, temperature=False)
+    assert StreamCompensator(thermal).temperature  # None: as the model needs
+
+
 @pytest.mark.parametrize(
     ("frame", "match"),
     [
@@ -277,3 +310,33 @@ def test_bad_stream_options(model):
         StreamCompensator(model, denoise="lag", lag=100)
     with pytest.raises(ValueError, match="no axis 'z'"):
         StreamCompensator(model, axes=["z"])
+
+
+@pytest.mark.parametrize("anchor_s", [None, 45.0])
+def test_push_values_gives_the_bits_of_push_rows(model, runs, anchor_s):
+    # small frames as Python floats (the service's frames of ten rows): the same answers as
+    # push_rows, once the anchor window is behind; before it, and on a bad frame, None with
+    # nothing changed, so that push_rows answers (or says what is wrong)
+    run = runs[3]
+    rows = np.column_stack([run.t_s, run.axes["x"], run.axes["y"]])
+    by_rows = StreamCompensator(model, anchor_s=anchor_s)
+    by_values = StreamCompensator(model, anchor_s=anchor_s)
+    taken = 0
+    for lo in range(0, 1200, 10):
+        frame = rows[lo : lo + 10]
+        expected = by_rows.push_rows(frame)
+        out = by_values.push_values(frame.ravel().tolist())
+        if out is None:
+            out = by_values.push_rows(frame).ravel().tolist()
+        else:
+            taken += 1
+        assert out == expected.ravel().tolist()
+    assert taken >= 1200 // 10 - (5 if anchor_s else 0)  # all but the anchor window's
+    last = by_values._last_t
+    bad = rows[1200:1210].copy()
+    bad[3, 1] = np.nan
+    assert by_values.push_values(bad.ravel().tolist()) is None
+    assert by_values.push_values(rows[:10].ravel().tolist()) is None  # time goes back
+    assert by_values._last_t == last
+    lag = StreamCompensator(model, denoise="lag")
+    assert lag.push_values(rows[:10].ravel().tolist()) is None  # a window: push_rows

@@ -150,7 +150,17 @@ def test_the_document_is_valid_asyncapi_3(document, client):
         contract.check_text("client", '{"type": "compensated"}')  # not the client's to send
     codes = document["channels"]["stream"]["x-close-codes"]
     assert sorted(int(c) for c in codes) == sorted(int(c) for c in CloseCode)
-    assert document["servers"]["service"] == {"host": "testserver", "protocol": "ws"}
+    # both servers: the API port that served the document, and the data plane beside it
+    servers = document["servers"]
+    assert set(servers) == {"api", "dataPlane"}
+    assert servers["api"]["host"] == "testserver" and servers["api"]["protocol"] == "ws"
+    plane_port = client.app.state.data_plane.port
+    assert servers["dataPlane"]["host"] == f"testserver:{plane_port}"
+    assert servers["dataPlane"]["protocol"] == "ws"
+    assert document["channels"]["stream"]["servers"] == [
+        {"$ref": "#/servers/api"},
+        {"$ref": "#/servers/dataPlane"},
+    ]
     assert document["channels"]["stream"]["address"] == "/v1/devices/{serial}/stream"
 
 
@@ -168,13 +178,13 @@ def _samples(n, seed=11, temperature=False):
     return 3.0 + np.asarray(run.t_s), {a: np.asarray(v) for a, v in run.axes.items()}, run
 
 
-def test_json_traffic_conforms(client, document):
+def test_json_traffic_conforms(open_ws, client, document):
     contract = Contract(document)
     seed_device(client, "S-1", axes=("x", "y"))
     assert train(client, "S-1").status_code == 201
     assert train(client, "S-1", {"activate": False, "params": {"sigma": 3.0}}).status_code == 201
     t, axes, _ = _samples(900)
-    with client.websocket_connect("/v1/devices/S-1/stream", headers=ADMIN) as ws:
+    with open_ws(client, "/v1/devices/S-1/stream", headers=ADMIN) as ws:
         rec = Recorder(ws, contract)
         rec.send({"type": "start", "axes": ["x", "y"], "denoise": "lag", "anchor_s": 20.0})
         assert rec.receive()["type"] == "ready"
@@ -213,13 +223,13 @@ def test_json_traffic_conforms(client, document):
         assert ("server", expected) in kinds
 
 
-def test_binary_traffic_conforms_with_temperature(client, document):
+def test_binary_traffic_conforms_with_temperature(open_ws, client, document):
     contract = Contract(document)
     runs = sim_runs(3, axes=("x", "y"), temperature=True)
     store_runs(client.app, "T-1", runs, temperature=True)
     assert train(client, "T-1", {"params": {"method": "cubic"}}).status_code == 201
     t, axes, run = _samples(200, seed=12, temperature=True)
-    with client.websocket_connect("/v1/devices/T-1/stream", headers=ADMIN) as ws:
+    with open_ws(client, "/v1/devices/T-1/stream", headers=ADMIN) as ws:
         rec = Recorder(ws, contract)
         rec.send({"type": "start", "axes": ["x", "y"], "format": "binary"})
         assert rec.receive()["temperature"] is True
@@ -255,11 +265,11 @@ def test_binary_traffic_conforms_with_temperature(client, document):
     ],
     ids=["time going back", "text data in a binary stream", "an axis the model lacks"],
 )
-def test_faults_conform(client, document, first, then, code):
+def test_faults_conform(open_ws, client, document, first, then, code):
     contract = Contract(document)
     seed_device(client, "S-1", axes=("x", "y"))
     assert train(client, "S-1").status_code == 201
-    with client.websocket_connect("/v1/devices/S-1/stream", headers=ADMIN) as ws:
+    with open_ws(client, "/v1/devices/S-1/stream", headers=ADMIN) as ws:
         rec = Recorder(ws, contract)
         rec.send(first)
         if then is not None:
@@ -267,3 +277,18 @@ def test_faults_conform(client, document, first, then, code):
             rec.send(then)
         assert rec.receive()["type"] == "error"
         assert rec.closed_with(document) == code
+
+
+def test_the_servers_are_the_ports_that_answer():
+    from service.api.asyncapi import asyncapi_document
+
+    alone = asyncapi_document("example.org:8000")
+    assert list(alone["servers"]) == ["api"]  # no data plane in this process
+    assert alone["channels"]["stream"]["servers"] == [{"$ref": "#/servers/api"}]
+    both = asyncapi_document("example.org:8000", secure=True, stream_port=8001)
+    assert both["servers"]["dataPlane"]["host"] == "example.org:8001"
+    assert {s["protocol"] for s in both["servers"].values()} == {"wss"}
+    assert asyncapi_document("[::1]:8000", stream_port=9)["servers"]["dataPlane"]["host"] == (
+        "[::1]:9"
+    )
+    assert "servers" not in asyncapi_document()  # no host: no server entry

@@ -72,6 +72,7 @@ class Server:
         self.drops, self.close_codes, self.version = drops, close_codes, version
         self.starts: list[dict] = []
         self.frames: list[list[int]] = []  # the seqs each connection received
+        self.notices: list[str] = []  # messages sent after each ready
 
     def connect(self, url, additional_headers, max_size):
         return Connection(self, len(self.starts))
@@ -95,7 +96,10 @@ class Connection:
             self.server.starts.append(doc)
             self.server.frames.append([])
             version = doc["version"] or self.server.version
-            self.outbox.append(json.dumps({"type": "ready", "model_version": version}))
+            columns = ["t_s", *doc["axes"]] + (["temp_c"] if doc["temperature"] else [])
+            ready = {"type": "ready", "model_version": version, "columns_in": columns}
+            self.outbox.append(json.dumps(ready))
+            self.outbox.extend(self.server.notices)
         elif doc["type"] == "samples":
             self.server.frames[self.index].append(doc["seq"])
             drops = self.server.drops
@@ -164,3 +168,13 @@ def test_replay_does_not_retry_a_refusal(data):
 
     with pytest.raises(ConnectionRefusedError):  # never opened: the URL is wrong
         replay("ws://nowhere", "t", data, unit="mg", connect=refused)
+
+
+def test_replay_declares_its_columns_and_warns_when_a_version_is_refused(data, capsys):
+    server = Server(drops=[], close_codes=[])
+    detail = "stays on model version 7: version 8 is active, but it uses temperature"
+    server.notices = [json.dumps({"type": "model", "model_version": 7, "detail": detail})]
+    result = replay("ws://lb", "t", data, unit="mg", frame=4, connect=server.connect)
+    assert server.starts[0]["temperature"] is False  # the CSV has no temperature
+    assert result.versions == [7] and result.answered == list(range(10))
+    assert detail in capsys.readouterr().err

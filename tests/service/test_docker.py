@@ -83,17 +83,27 @@ def test_compose_env_vars_are_settings(compose):
 
 
 def test_compose_ports(compose, dockerfile):
-    exposed = {int(rest) for word, rest in _instructions(dockerfile) if word == "EXPOSE"}
-    assert exposed == {Settings().port}
+    exposed = {
+        int(port)
+        for word, rest in _instructions(dockerfile)
+        if word == "EXPOSE"
+        for port in rest.split()
+    }
+    stream_port = int(re.search(r"\bDRIFT_STREAM_PORT=(\d+)", dockerfile).group(1))
+    assert exposed == {Settings().port, stream_port}
     host_ports = []
     for name in ("api-a", "api-b"):
         service = compose["services"][name]
         args = _parse_drift(service["command"])
-        (mapping,) = service["ports"]
-        host, container = (int(p) for p in mapping.split(":"))
-        assert container == (args.port or Settings().port) and container in exposed
-        host_ports.append(host)
-    assert len(set(host_ports)) == 2
+        containers = []
+        for mapping in service["ports"]:
+            host, container = (int(p) for p in mapping.split(":"))
+            assert container in exposed
+            host_ports.append(host)
+            containers.append(container)
+        # the API port and the data plane's, as the image exposes them
+        assert containers == [args.port or Settings().port, args.stream_port or stream_port]
+    assert len(set(host_ports)) == 4
 
 
 def test_compose_balancer_uses_the_project_config(compose):
@@ -110,10 +120,12 @@ def test_compose_balancer_uses_the_project_config(compose):
     assert set(env) <= set(defaults), set(env) - set(defaults)  # compose sets what is read
     assert {var: defaults[var] for var in env} == env  # the file alone matches compose
     replicas = []
-    for var in ("LB_API_A", "LB_API_B"):  # each names an API replica and its container port
+    for var, stream in (("LB_API_A", "LB_STREAM_A"), ("LB_API_B", "LB_STREAM_B")):
+        # each names an API replica and its container port, and the same replica's data plane
         host, port = env[var].rsplit(":", 1)
         args = _parse_drift(compose["services"][host]["command"])
         assert args.command == "serve" and args.port == int(port)
+        assert env[stream] == f"{host}:{args.stream_port}"
         replicas.append(host)
     assert set(balancer["depends_on"]) == set(replicas) == {"api-a", "api-b"}
     (mapping,) = balancer["ports"]
@@ -127,6 +139,8 @@ def test_haproxy_config_check(compose):
         **compose["services"]["balancer"]["environment"],
         "LB_API_A": "127.0.0.1:8001",
         "LB_API_B": "127.0.0.1:8002",
+        "LB_STREAM_A": "127.0.0.1:8011",
+        "LB_STREAM_B": "127.0.0.1:8012",
     }
     check = subprocess.run(
         [haproxy_executable(), "-c", "-f", str(HAPROXY_CONFIG)],

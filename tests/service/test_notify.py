@@ -198,7 +198,7 @@ def test_an_activation_through_one_app_reaches_the_other_at_once(two_apps):
     assert cache.refreshes <= 1  # at most the one when B's listener connected
 
 
-def test_a_revoked_key_closes_the_other_apps_open_stream(two_apps):
+def test_a_revoked_key_closes_the_other_apps_open_stream(two_apps, open_ws):
     from service.queries.keys import create_key, revoke_key
 
     a, b = two_apps
@@ -206,7 +206,7 @@ def test_a_revoked_key_closes_the_other_apps_open_stream(two_apps):
         key, token = create_key(session, "soon-revoked", ["stream"])
         key_id = key.id
     headers = {"Authorization": f"Bearer {token}"}
-    with b.websocket_connect("/v1/devices/PUSH-1/stream", headers=headers) as ws:
+    with open_ws(b, "/v1/devices/PUSH-1/stream", headers=headers) as ws:
         ws.send_json({"type": "start", "axes": ["x"]})
         assert ws.receive_json()["type"] == "ready"
         with session_scope(a.app.state.session_factory) as session:  # as `drift keys revoke`

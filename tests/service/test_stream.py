@@ -11,6 +11,7 @@ import pytest
 from starlette.websockets import WebSocketDisconnect
 
 from models.fast_predictor import SMALL_CALL
+from service.streaming import wire
 from tests.frames import binary_frame, json_frame, parse_binary
 from tests.service.helpers import (
     ADMIN,
@@ -62,11 +63,11 @@ def expect_close(ws, code, status=None):
 
 
 @pytest.mark.parametrize("anchor_s", [None, 20.0])
-def test_json_frames_equal_compensate(trained, anchor_s):
+def test_json_frames_equal_compensate(open_ws, trained, anchor_s):
     t, axes = samples()
     expected = batch(trained, t, axes, anchor_s=anchor_s)
     got = {"t_s": [], "x": [], "y": []}
-    with trained.websocket_connect(URL, headers=ADMIN) as ws:
+    with open_ws(trained, URL, headers=ADMIN) as ws:
         ready = start(ws, anchor_s=anchor_s)
         assert ready == {
             "type": "ready",
@@ -75,6 +76,8 @@ def test_json_frames_equal_compensate(trained, anchor_s):
             "unit": "mg",
             "lag_samples": 0,
             "temperature": False,
+            "columns_in": ["t_s", "x", "y"],
+            "columns_out": ["t_s", "x", "y"],
         }
         for seq, lo in enumerate(range(0, len(t), 64)):
             sl = slice(lo, lo + 64)
@@ -91,13 +94,13 @@ def test_json_frames_equal_compensate(trained, anchor_s):
 
 
 @pytest.mark.parametrize("anchor_s", [None, 20.0])
-def test_binary_frames_equal_compensate(trained, anchor_s):
+def test_binary_frames_equal_compensate(open_ws, trained, anchor_s):
     t, axes = samples()
     expected = batch(trained, t, axes, anchor_s=anchor_s)
     rows = []
     # small frames (≤ SMALL_CALL rows) take the plain-Python path; the same bits
     sizes = itertools.cycle([10, 0, 1, SMALL_CALL, SMALL_CALL + 1, 100])
-    with trained.websocket_connect(URL, headers=ADMIN) as ws:
+    with open_ws(trained, URL, headers=ADMIN) as ws:
         assert start(ws, format="binary", anchor_s=anchor_s)["type"] == "ready"
         lo, seq = 0, 1000
         while lo < len(t):
@@ -115,18 +118,18 @@ def test_binary_frames_equal_compensate(trained, anchor_s):
     assert np.array_equal(rows[:, 2], expected["axes"]["y"])
 
 
-def test_units_and_token_in_the_start_message(trained, make_key):
+def test_units_and_token_in_the_start_message(open_ws, trained, make_key):
     t, axes = samples(50)
     expected = batch(trained, t, axes)
     token = make_key(["stream"])
-    with trained.websocket_connect(URL) as ws:
+    with open_ws(trained, URL) as ws:
         assert start(ws, unit="g", token=token)["unit"] == "g"
         ws.send_json(json_frame(0, t, {a: v / 1000 for a, v in axes.items()}))
         out = ws.receive_json()
     assert np.allclose(np.asarray(out["x"]) * 1000, expected["axes"]["x"], atol=1e-9)
 
 
-def test_activation_switches_at_the_next_frame(trained):
+def test_activation_switches_at_the_next_frame(open_ws, trained):
     t, axes = samples(40)
     assert train(trained, "S-1", {"activate": False, "params": {"sigma": 3.0}}).status_code == 201
 
@@ -135,8 +138,8 @@ def test_activation_switches_at_the_next_frame(trained):
         return json_frame(seq, t[sl], {a: v[sl] for a, v in axes.items()})
 
     with (
-        trained.websocket_connect(URL, headers=ADMIN) as ws,
-        trained.websocket_connect(URL, headers=ADMIN) as pinned,
+        open_ws(trained, URL, headers=ADMIN) as ws,
+        open_ws(trained, URL, headers=ADMIN) as pinned,
     ):
         assert start(ws)["model_version"] == 1
         assert start(pinned, version=1)["model_version"] == 1
@@ -156,10 +159,10 @@ def test_activation_switches_at_the_next_frame(trained):
         assert pinned.receive_json()["model_version"] == 1  # pinned: no switch
 
 
-def test_a_switch_that_fails_in_an_outage_is_retried_not_refused(trained, monkeypatch):
+def test_a_switch_that_fails_in_an_outage_is_retried_not_refused(open_ws, trained, monkeypatch):
     from sqlalchemy.exc import OperationalError
 
-    import service.api.stream as stream_module
+    import service.streaming.session as stream_module
 
     t, axes = samples(40)
     assert train(trained, "S-1", {"activate": False, "params": {"sigma": 3.0}}).status_code == 201
@@ -180,7 +183,7 @@ def test_a_switch_that_fails_in_an_outage_is_retried_not_refused(trained, monkey
         sl = slice(seq * 10, seq * 10 + 10)
         return json_frame(seq, t[sl], {a: v[sl] for a, v in axes.items()})
 
-    with trained.websocket_connect(URL, headers=ADMIN) as ws:
+    with open_ws(trained, URL, headers=ADMIN) as ws:
         assert start(ws)["model_version"] == 1
         assert trained.post("/v1/devices/S-1/models/2/activate", headers=ADMIN).status_code == 200
         ws.send_json(frame(0))
@@ -190,10 +193,10 @@ def test_a_switch_that_fails_in_an_outage_is_retried_not_refused(trained, monkey
         assert ws.receive_json()["model_version"] == 2
 
 
-def test_lag_mode_holds_back_and_flushes(trained):
+def test_lag_mode_holds_back_and_flushes(open_ws, trained):
     t, axes = samples(900)
     n_out = 0
-    with trained.websocket_connect(URL, headers=ADMIN) as ws:
+    with open_ws(trained, URL, headers=ADMIN) as ws:
         ready = start(ws, denoise="lag")
         assert ready["lag_samples"] >= 694
         for seq, lo in enumerate(range(0, 800, 200)):
@@ -218,53 +221,53 @@ def test_lag_mode_holds_back_and_flushes(trained):
 # ------------------------------------------------------------------ faults
 
 
-def test_auth_faults_close_1008(trained, make_key):
-    with trained.websocket_connect(URL) as ws:
+def test_auth_faults_close_1008(open_ws, trained, make_key):
+    with open_ws(trained, URL) as ws:
         ws.send_json({"type": "start", "axes": ["x"]})
         expect_close(ws, 1008, 401)
-    with trained.websocket_connect(URL, headers={"Authorization": "Bearer nope"}) as ws:
+    with open_ws(trained, URL, headers={"Authorization": "Bearer nope"}) as ws:
         ws.send_json({"type": "start", "axes": ["x"]})
         expect_close(ws, 1008, 401)
     read_key = make_key(["read"])
-    with trained.websocket_connect(URL) as ws:
+    with open_ws(trained, URL) as ws:
         ws.send_json({"type": "start", "axes": ["x"], "token": read_key})
         expect_close(ws, 1008, 403)
     other = make_key(["stream"], "OTHER-*")
-    with trained.websocket_connect(URL, headers={"Authorization": f"Bearer {other}"}) as ws:
+    with open_ws(trained, URL, headers={"Authorization": f"Bearer {other}"}) as ws:
         ws.send_json({"type": "start", "axes": ["x"]})
         expect_close(ws, 1008, 403)
 
 
-def test_unknown_device_no_model_and_axes_close_1008(trained):
-    with trained.websocket_connect("/v1/devices/NOPE/stream", headers=ADMIN) as ws:
+def test_unknown_device_no_model_and_axes_close_1008(open_ws, trained):
+    with open_ws(trained, "/v1/devices/NOPE/stream", headers=ADMIN) as ws:
         ws.send_json({"type": "start", "axes": ["x"]})
         expect_close(ws, 1008, 404)
     store_runs(trained.app, "S-2", sim_runs(1))
-    with trained.websocket_connect("/v1/devices/S-2/stream", headers=ADMIN) as ws:
+    with open_ws(trained, "/v1/devices/S-2/stream", headers=ADMIN) as ws:
         ws.send_json({"type": "start", "axes": ["x"]})
         expect_close(ws, 1008, 409)
-    with trained.websocket_connect(URL, headers=ADMIN) as ws:
+    with open_ws(trained, URL, headers=ADMIN) as ws:
         ws.send_json({"type": "start", "axes": ["z"]})
         expect_close(ws, 1008, 422)
-    with trained.websocket_connect(URL, headers=ADMIN) as ws:
+    with open_ws(trained, URL, headers=ADMIN) as ws:
         ws.send_json({"type": "start", "axes": ["x"], "version": 5})
         expect_close(ws, 1008, 404)
 
 
-def test_wrong_frame_kinds_close_1003(trained):
-    with trained.websocket_connect(URL, headers=ADMIN) as ws:
+def test_wrong_frame_kinds_close_1003(open_ws, trained):
+    with open_ws(trained, URL, headers=ADMIN) as ws:
         start(ws)
         ws.send_bytes(b"\x00" * 32)
         expect_close(ws, 1003, 400)
-    with trained.websocket_connect(URL, headers=ADMIN) as ws:
+    with open_ws(trained, URL, headers=ADMIN) as ws:
         start(ws, format="binary")
         ws.send_json({"type": "samples", "seq": 0, "t_s": [1.0], "x": [0.0], "y": [0.0]})
         expect_close(ws, 1003, 400)
-    with trained.websocket_connect(URL, headers=ADMIN) as ws:
+    with open_ws(trained, URL, headers=ADMIN) as ws:
         start(ws)
         ws.send_json({"type": "dance"})
         expect_close(ws, 1003, 400)
-    with trained.websocket_connect(URL, headers=ADMIN) as ws:
+    with open_ws(trained, URL, headers=ADMIN) as ws:
         ws.send_bytes(b"\x00" * 8)  # the start must be text
         expect_close(ws, 1003, 400)
 
@@ -282,25 +285,25 @@ def test_wrong_frame_kinds_close_1003(trained):
         "not json",
     ],
 )
-def test_invalid_data_closes_1007(trained, frame):
-    with trained.websocket_connect(URL, headers=ADMIN) as ws:
+def test_invalid_data_closes_1007(open_ws, trained, frame):
+    with open_ws(trained, URL, headers=ADMIN) as ws:
         start(ws)
         ws.send_text(frame)
         expect_close(ws, 1007, 422)
 
 
-def test_time_must_increase_across_frames_and_binary_shapes(trained):
-    with trained.websocket_connect(URL, headers=ADMIN) as ws:
+def test_time_must_increase_across_frames_and_binary_shapes(open_ws, trained):
+    with open_ws(trained, URL, headers=ADMIN) as ws:
         start(ws)
         ws.send_json({"type": "samples", "seq": 0, "t_s": [5.0], "x": [0.0], "y": [0.0]})
         ws.receive_json()
         ws.send_json({"type": "samples", "seq": 1, "t_s": [5.0], "x": [0.0], "y": [0.0]})
         expect_close(ws, 1007, 422)
-    with trained.websocket_connect(URL, headers=ADMIN) as ws:
+    with open_ws(trained, URL, headers=ADMIN) as ws:
         start(ws, format="binary")
         ws.send_bytes(b"\x00" * 8 + b"\x00" * 20)
         expect_close(ws, 1007, 422)
-    with trained.websocket_connect(URL, headers=ADMIN) as ws:
+    with open_ws(trained, URL, headers=ADMIN) as ws:
         start(ws, format="binary")
         ws.send_bytes(binary_frame(0, np.array([1.0]), {"x": [np.inf], "y": [0.0]}))
         expect_close(ws, 1007, 422)
@@ -310,20 +313,20 @@ def test_time_must_increase_across_frames_and_binary_shapes(trained):
         (t20, np.r_[np.zeros(19), np.nan], "axis 'x' contains NaN"),
         (t20[::-1].copy(), np.zeros(20), "strictly increasing"),
     ):
-        with trained.websocket_connect(URL, headers=ADMIN) as ws:
+        with open_ws(trained, URL, headers=ADMIN) as ws:
             start(ws, format="binary")
             ws.send_bytes(binary_frame(0, t, {"x": x, "y": np.zeros(20)}))
             assert detail in expect_close(ws, 1007, 422)["detail"]
-    with trained.websocket_connect(URL, headers=ADMIN) as ws:
+    with open_ws(trained, URL, headers=ADMIN) as ws:
         ws.send_json({"type": "start", "axes": ["x"], "denoise": "sideways"})
         expect_close(ws, 1007, 422)
 
 
-def test_too_big_frames_close_1009(settings):
+def test_too_big_frames_close_1009(open_ws, settings):
     with make_client(settings, max_ws_frame_bytes=512) as c:
         seed_device(c, "S-1", axes=("x", "y"))
         assert train(c, "S-1").status_code == 201
-        with c.websocket_connect(URL, headers=ADMIN) as ws:
+        with open_ws(c, URL, headers=ADMIN) as ws:
             start(ws)
             ws.send_text(
                 json.dumps(
@@ -337,19 +340,19 @@ def test_too_big_frames_close_1009(settings):
                 )
             )
             expect_close(ws, 1009, 413)
-        with c.websocket_connect(URL, headers=ADMIN) as ws:
+        with open_ws(c, URL, headers=ADMIN) as ws:
             start(ws, format="binary")
             ws.send_bytes(b"\x00" * 1024)
             expect_close(ws, 1009, 413)
 
 
-def test_small_binary_frames_obey_the_frame_size_limit(settings):
+def test_small_binary_frames_obey_the_frame_size_limit(open_ws, settings):
     # small frames take an inline path; the limit still applies to them
     with make_client(settings, max_ws_frame_bytes=200) as c:
         seed_device(c, "S-1", axes=("x", "y"))
         assert train(c, "S-1").status_code == 201
         t, axes = samples(10)
-        with c.websocket_connect(URL, headers=ADMIN) as ws:
+        with open_ws(c, URL, headers=ADMIN) as ws:
             start(ws, format="binary")
             ws.send_bytes(binary_frame(0, t[:5], {a: v[:5] for a, v in axes.items()}))
             assert parse_binary(ws.receive_bytes())[0] == 0  # 128 bytes: answered
@@ -359,13 +362,13 @@ def test_small_binary_frames_obey_the_frame_size_limit(settings):
             expect_close(ws, 1009, 413)
 
 
-def test_too_many_streams_close_1013(settings, make_key):
+def test_too_many_streams_close_1013(open_ws, settings, make_key):
     with make_client(settings, max_streams_per_key=1, max_streams=2) as c:
         seed_device(c, "S-1", axes=("x", "y"))
         assert train(c, "S-1").status_code == 201
-        with c.websocket_connect(URL, headers=ADMIN) as first:
+        with open_ws(c, URL, headers=ADMIN) as first:
             assert start(first)["type"] == "ready"
-            with c.websocket_connect(URL, headers=ADMIN) as second:
+            with open_ws(c, URL, headers=ADMIN) as second:
                 second.send_json({"type": "start", "axes": ["x"]})
                 expect_close(second, 1013, 503)
             from service.platform.db import session_scope
@@ -375,21 +378,19 @@ def test_too_many_streams_close_1013(settings, make_key):
             for name in ("k1", "k2"):
                 with session_scope(c.app.state.session_factory) as s:
                     tokens.append(create_key(s, name, ["stream"], None)[1])
-            with c.websocket_connect(URL, headers={"Authorization": f"Bearer {tokens[0]}"}) as ws:
+            with open_ws(c, URL, headers={"Authorization": f"Bearer {tokens[0]}"}) as ws:
                 assert start(ws)["type"] == "ready"  # total 2 of 2
-                with c.websocket_connect(
-                    URL, headers={"Authorization": f"Bearer {tokens[1]}"}
-                ) as third:
+                with open_ws(c, URL, headers={"Authorization": f"Bearer {tokens[1]}"}) as third:
                     third.send_json({"type": "start", "axes": ["x"]})
                     expect_close(third, 1013, 503)
         assert c.app.state.streams.total == 0
 
 
-def test_a_client_that_disconnects_leaves_nothing_behind(trained):
+def test_a_client_that_disconnects_leaves_nothing_behind(open_ws, trained):
     app = trained.app
     t, axes = samples(50)
     for _ in range(3):
-        with trained.websocket_connect(URL, headers=ADMIN) as ws:
+        with open_ws(trained, URL, headers=ADMIN) as ws:
             start(ws)
             ws.send_json(json_frame(0, t, axes))
             ws.receive_json()
@@ -423,7 +424,7 @@ METHODS = {
 
 
 @pytest.mark.parametrize("name", list(METHODS))
-def test_every_candidate_streams_the_bits_of_compensate(client, name):
+def test_every_candidate_streams_the_bits_of_compensate(open_ws, client, name):
     # each model a version can serve: binary frames of mixed sizes, anchored or not, give
     # exactly /compensate's numbers
     serial = f"CAND-{name.replace('_', '-')}"
@@ -440,7 +441,7 @@ def test_every_candidate_streams_the_bits_of_compensate(client, name):
         comp = client.post(f"/v1/devices/{serial}/compensate", json=body, headers=ADMIN)
         assert comp.status_code == 200, comp.text
         expected = comp.json()["axes"]
-        with client.websocket_connect(f"/v1/devices/{serial}/stream", headers=ADMIN) as ws:
+        with open_ws(client, f"/v1/devices/{serial}/stream", headers=ADMIN) as ws:
             ready = start(ws, format="binary", anchor_s=anchor_s)
             uses_temperature = ready["temperature"]
             assert uses_temperature == ("temperature" in name)
@@ -462,3 +463,105 @@ def test_every_candidate_streams_the_bits_of_compensate(client, name):
         assert np.array_equal(rows[:, 1], expected["x"]) and np.array_equal(
             rows[:, 2], expected["y"]
         )
+
+
+# ------------------------------------------------------------ declared columns
+
+
+@pytest.fixture
+def thermal(client):
+    """Device T-1 with temperature in its runs: v1 a GRNN on time (active), v2 a cubic in
+    temperature (not active)."""
+    runs = sim_runs(3, axes=("x", "y"), temperature=True)
+    store_runs(client.app, "T-1", runs, temperature=True)
+    assert train(client, "T-1", {"params": {"method": "paper"}}).status_code == 201
+    r = train(client, "T-1", {"activate": False, "params": {"method": "cubic"}})
+    assert r.status_code == 201, r.text
+    return client
+
+
+def thermal_samples(n=120):
+    run = sim_runs(1, n_samples=n, axes=("x", "y"), seed=12, temperature=True)[0]
+    return 3.0 + run.t_s, {a: np.asarray(v) for a, v in run.axes.items()}, run.temperature_c
+
+
+def test_a_start_declaring_no_temperature_for_a_temperature_model_is_refused_at_once(
+    open_ws, thermal
+):
+    # rows [t, x, y] of 12 samples are 36 values: as rows [t, x, y, temp_c] they would be
+    # 9 rows, a misparse nothing could detect. The declaration makes it a refusal instead,
+    # before any frame is read.
+    assert thermal.post("/v1/devices/T-1/models/2/activate", headers=ADMIN).status_code == 200
+    t, axes, _ = thermal_samples(12)
+    frame = binary_frame(0, t, axes)
+    assert (len(frame) - 8) % (8 * 4) == 0  # the byte count would divide
+    url = "/v1/devices/T-1/stream"
+    with open_ws(thermal, url, headers=ADMIN) as ws:
+        ws.send_json(
+            {"type": "start", "axes": ["x", "y"], "format": "binary", "temperature": False}
+        )
+        error = expect_close(ws, 1008, 422)
+    assert "uses temperature" in error["detail"] and "version 2" in error["detail"]
+    # without a declaration the ready message says what a row is
+    with open_ws(thermal, url, headers=ADMIN) as ws:
+        ready = start(ws, format="binary")
+        assert ready["columns_in"] == ["t_s", "x", "y", "temp_c"] and ready["temperature"]
+        assert ready["columns_out"] == ["t_s", "x", "y"]
+
+
+def test_a_stream_that_sends_temperature_to_a_model_without_it(open_ws, thermal):
+    t, axes, temp = thermal_samples()
+    body = {"t_s": t.tolist(), "axes": {a: v.tolist() for a, v in axes.items()}}
+    r = thermal.post("/v1/devices/T-1/compensate", json=body, headers=ADMIN)
+    expected = r.json()["axes"]
+    with open_ws(thermal, "/v1/devices/T-1/stream", headers=ADMIN) as ws:
+        ready = start(ws, format="binary", temperature=True)
+        assert ready["model_version"] == 1 and ready["temperature"] is True
+        assert ready["columns_in"] == ["t_s", "x", "y", "temp_c"]
+        rows = np.column_stack([t, axes["x"], axes["y"], temp])
+        ws.send_bytes(wire.encode(0, rows))
+        out = parse_binary(ws.receive_bytes())[1]
+    assert out[:, 1].tolist() == expected["x"] and out[:, 2].tolist() == expected["y"]
+
+
+def test_an_activation_that_needs_columns_the_stream_does_not_send(open_ws, thermal):
+    # v2 uses temperature: the stream without it stays on v1 and is told why, once; the
+    # stream that declared temperature switches to v2, and back to v1 when v1 is active
+    t, axes, temp = thermal_samples(60)
+    url = "/v1/devices/T-1/stream"
+
+    def json_rows(seq, with_temperature):
+        sl = slice(10 * seq, 10 * seq + 10)
+        frame = json_frame(seq, t[sl], {a: v[sl] for a, v in axes.items()})
+        if with_temperature:
+            frame["temperature_c"] = temp[sl].tolist()
+        return frame
+
+    with open_ws(thermal, url, headers=ADMIN) as plain, open_ws(thermal, url, headers=ADMIN) as hot:
+        assert start(plain)["columns_in"] == ["t_s", "x", "y"]
+        assert start(hot, temperature=True)["columns_in"] == ["t_s", "x", "y", "temp_c"]
+        for ws, warm in ((plain, False), (hot, True)):
+            ws.send_json(json_rows(0, warm))
+            assert ws.receive_json()["model_version"] == 1
+        assert thermal.post("/v1/devices/T-1/models/2/activate", headers=ADMIN).status_code == 200
+        plain.send_json(json_rows(1, False))
+        notice = plain.receive_json()
+        assert notice["type"] == "model" and notice["model_version"] == 1
+        assert "uses temperature" in notice["detail"] and "version 2" in notice["detail"]
+        out = plain.receive_json()
+        assert out["type"] == "compensated" and out["seq"] == 1 and out["model_version"] == 1
+        plain.send_json(json_rows(2, False))
+        assert plain.receive_json()["type"] == "compensated"  # told once
+        hot.send_json(json_rows(1, True))
+        assert hot.receive_json() == {"type": "model", "model_version": 2}
+        out = hot.receive_json()
+        assert out["model_version"] == 2
+        sl = slice(10, 20)
+        body = {"t_s": t[sl].tolist(), "axes": {a: v[sl].tolist() for a, v in axes.items()}}
+        body |= {"temperature_c": temp[sl].tolist(), "version": 2}
+        r = thermal.post("/v1/devices/T-1/compensate", json=body, headers=ADMIN)
+        assert out["x"] == r.json()["axes"]["x"]
+        assert thermal.post("/v1/devices/T-1/models/1/activate", headers=ADMIN).status_code == 200
+        hot.send_json(json_rows(2, True))
+        assert hot.receive_json() == {"type": "model", "model_version": 1}
+        assert hot.receive_json()["model_version"] == 1

@@ -22,6 +22,7 @@ from websockets.sync.client import connect
 
 from tests.processes import wait_until
 from tests.service.helpers import run_body, sim_runs
+from tests.streams import PORTS
 from tests.trust.conftest import ADMIN
 from tests.trust.helpers import seed_runs, wait_job, ws_url
 
@@ -158,8 +159,8 @@ def test_sigterm_closes_streams_1012_and_completes_in_flight(sqlite_url, procs, 
     )
     assert r.status_code == 201, r.text
     streams = []
-    for _ in range(3):
-        ws = connect(ws_url(api.url, "TERM-1"), additional_headers=ADMIN, legacy=True)
+    for port in (*PORTS, *PORTS):  # two on each port
+        ws = connect(ws_url(api.base(port), "TERM-1"), additional_headers=ADMIN, legacy=True)
         ws.send(json.dumps({"type": "start", "axes": ["x"]}))
         assert json.loads(ws.recv(timeout=10))["type"] == "ready"
         ws.send(json.dumps({"type": "samples", "seq": 1, "t_s": [5.0], "x": [0.1]}))
@@ -221,7 +222,7 @@ def test_sigterm_closes_streams_1012_and_completes_in_flight(sqlite_url, procs, 
         tally("faults: in-flight requests at SIGTERM", f"{name} {resp.status_code}")
     api.proc.wait(timeout=30)
     tally("faults: drift serve exit after SIGTERM", f"exit {api.proc.returncode}")
-    assert codes == [1012] * 3, codes
+    assert codes == [1012] * 4, codes
     assert results["train"].status_code == 201, results["train"].text
     assert results["train"].json()["version"] == 2
     assert results["upload"].status_code == 201, results["upload"].text

@@ -79,11 +79,14 @@ def _state(client, serial: str) -> dict:
     return r.json() if r.status_code == 200 else {"status": r.status_code}
 
 
-def _ws_outcome(client, serial: str, token: str, in_start: bool) -> tuple[int, dict | None]:
-    """(close code or 0 when ready, error message) of a stream opened with `token`."""
+def _ws_outcome(
+    open_ws, client, serial: str, token: str, in_start: bool
+) -> tuple[int, dict | None]:
+    """(close code or 0 when ready, error message) of a stream opened with `token` (on the
+    port of `open_ws`)."""
     headers = {} if in_start else bearer(token)
     start = {"type": "start", "axes": ["x"], **({"token": token} if in_start else {})}
-    with client.websocket_connect(f"/v1/devices/{serial}/stream", headers=headers) as ws:
+    with open_ws(client, f"/v1/devices/{serial}/stream", headers=headers) as ws:
         ws.send_json(start)
         first = ws.receive_json()
         if first["type"] == "ready":
@@ -95,7 +98,9 @@ def _ws_outcome(client, serial: str, token: str, in_start: bool) -> tuple[int, d
     return -1, first
 
 
-def test_serial_bound_key_cannot_touch_other_devices(client, make_key, devices, row_counts, tally):
+def test_serial_bound_key_cannot_touch_other_devices(
+    open_ws, client, make_key, devices, row_counts, tally
+):
     full = make_key(["runs:write", "models:write", "stream", "read"], PATTERN, name="line3")
     bound_admin = make_key(["admin"], PATTERN, name="line3-admin")
     for token, label in ((full, "all scopes"), (bound_admin, "admin scope")):
@@ -109,7 +114,7 @@ def test_serial_bound_key_cannot_touch_other_devices(client, make_key, devices, 
                 assert r.status_code == 403, (label, method, path, r.status_code, r.text)
                 assert r.headers["content-type"].startswith("application/problem+json")
             for in_start in (False, True):
-                code, msg = _ws_outcome(client, serial, token, in_start)
+                code, msg = _ws_outcome(open_ws, client, serial, token, in_start)
                 tally(f"keys: bound key ({label}) on another device, WS", f"closed {code}")
                 assert code == 1008 and msg["status"] == 403, (code, msg)
             assert row_counts() == before, f"{label} changed something on {serial}"
@@ -124,12 +129,12 @@ def test_serial_bound_key_cannot_touch_other_devices(client, make_key, devices, 
         r = client.request(method, path, json=body, headers=bearer(full))
         tally("keys: bound key on its own device (control), HTTP", f"{r.status_code // 100}xx")
         assert r.status_code < 300, (method, path, r.status_code, r.text)
-    code, _ = _ws_outcome(client, OWN, full, in_start=False)
+    code, _ = _ws_outcome(open_ws, client, OWN, full, in_start=False)
     assert code == 0
     tally("keys: bound key on its own device (control), WS", "ready")
 
 
-def test_read_key_cannot_change_anything(client, make_key, devices, row_counts, tally):
+def test_read_key_cannot_change_anything(open_ws, client, make_key, devices, row_counts, tally):
     read = make_key(["read"], name="reader")
     before = row_counts()
     states = {s: _state(client, s) for s in (OWN, OTHER)}
@@ -145,14 +150,16 @@ def test_read_key_cannot_change_anything(client, make_key, devices, row_counts, 
         r = client.post(f"/v1/devices/NEW-{serial}/runs", json=NEW_RUN, headers=bearer(read))
         assert r.status_code == 403
         tally("keys: read key, writes", str(r.status_code))
-        code, msg = _ws_outcome(client, serial, read, in_start=True)
+        code, msg = _ws_outcome(open_ws, client, serial, read, in_start=True)
         tally("keys: read key, stream", f"closed {code}")
         assert code == 1008 and msg["status"] == 403
     assert row_counts() == before
     assert {s: _state(client, s) for s in (OWN, OTHER)} == states
 
 
-def test_revoked_key_stops_at_once_on_every_replica(client, settings, make_key, devices, tally):
+def test_revoked_key_stops_at_once_on_every_replica(
+    open_ws, client, settings, make_key, devices, tally
+):
     """Two app instances on one database (replicas): a key revoked through one is refused
     by both at the very next request (no cache of keys)."""
     from fastapi.testclient import TestClient
@@ -165,12 +172,12 @@ def test_revoked_key_stops_at_once_on_every_replica(client, settings, make_key, 
     token = make_key(["read", "stream"], name="soon-revoked")
     with (
         TestClient(create_app(settings)) as replica,
-        client.websocket_connect(f"/v1/devices/{OWN}/stream", headers=bearer(token)) as open_a,
-        replica.websocket_connect(f"/v1/devices/{OWN}/stream", headers=bearer(token)) as open_b,
+        open_ws(client, f"/v1/devices/{OWN}/stream", headers=bearer(token)) as open_a,
+        open_ws(replica, f"/v1/devices/{OWN}/stream", headers=bearer(token)) as open_b,
     ):
         for app_client in (client, replica):
             assert app_client.get(f"/v1/devices/{OWN}", headers=bearer(token)).status_code == 200
-            assert _ws_outcome(app_client, OWN, token, in_start=True)[0] == 0
+            assert _ws_outcome(open_ws, app_client, OWN, token, in_start=True)[0] == 0
         for ws in (open_a, open_b):
             ws.send_json({"type": "start", "axes": ["x"]})
             assert ws.receive_json()["type"] == "ready"
@@ -182,7 +189,7 @@ def test_revoked_key_stops_at_once_on_every_replica(client, settings, make_key, 
             r = app_client.get(f"/v1/devices/{OWN}", headers=bearer(token))
             tally("keys: revoked key, next request", f"{name} {r.status_code}")
             assert r.status_code == 401
-            code, msg = _ws_outcome(app_client, OWN, token, in_start=True)
+            code, msg = _ws_outcome(open_ws, app_client, OWN, token, in_start=True)
             tally("keys: revoked key, next stream", f"{name} closed {code}")
             assert code == 1008 and msg["status"] == 401
         # streams opened before the revocation end within a poll (0.5 s) at their next frame
@@ -222,7 +229,9 @@ def _all_text(engine) -> str:
     return "\n".join(chunks)
 
 
-def test_tokens_never_in_database_or_logs(client, make_key, devices, db_engine, caplog, tally):
+def test_tokens_never_in_database_or_logs(
+    open_ws, client, make_key, devices, db_engine, caplog, tally
+):
     caplog.set_level(logging.DEBUG)
     tokens = [
         make_key(s, p, name=f"k{i}")
@@ -235,15 +244,15 @@ def test_tokens_never_in_database_or_logs(client, make_key, devices, db_engine, 
         client.get(f"/v1/devices/{OWN}?token={token}", headers=bearer(token))
         client.post(f"/v1/devices/{OWN}/runs", json=NEW_RUN, headers=bearer(token))
         client.post(f"/v1/devices/{OWN}/compensate", json=COMP_BODY, headers=bearer(token))
-        _ws_outcome(client, OWN, token, in_start=True)
-        _ws_outcome(client, OTHER, token, in_start=False)
+        _ws_outcome(open_ws, client, OWN, token, in_start=True)
+        _ws_outcome(open_ws, client, OTHER, token, in_start=False)
         client.get("/v1/devices", headers=bearer(token + "x"))  # a wrong token is not logged
     text = _all_text(db_engine)
     # the service's own records (httpx, the test client's library, logs the URLs it sends)
     logs = "\n".join(
         f"{r.name} {r.getMessage()} {r.args!r}"
         for r in caplog.records
-        if not r.name.startswith(("httpx", "httpcore"))
+        if not r.name.startswith(("httpx", "httpcore", "websockets"))  # the test's clients
     )
     for token in tokens:
         secret = token[12:]  # the first 12 characters are the stored, displayed prefix
@@ -254,7 +263,7 @@ def test_tokens_never_in_database_or_logs(client, make_key, devices, db_engine, 
     assert "request_id=" in logs  # the access log was captured
 
 
-def test_tokens_never_in_a_served_process_log(trained_server, tally):
+def test_tokens_never_in_a_served_process_log(trained_server, tally, port):
     """`drift keys create` on the served database; use the token every way; grep the log."""
     out = subprocess.run(
         [*drift_command(), "keys", "create", "--name", "grep-me", "--scopes", "read,stream"],
@@ -272,10 +281,10 @@ def test_tokens_never_in_a_served_process_log(trained_server, tally):
     url = trained_server.url
     httpx.get(f"{url}/v1/devices/{OWN}", headers=bearer(token))
     httpx.get(f"{url}/v1/devices/{OWN}?access_token={token}", headers=bearer(token + "0"))
-    with connect(ws_url(url, OWN)) as ws:
+    with connect(ws_url(trained_server.base(port), OWN)) as ws:
         ws.send(json.dumps({"type": "start", "axes": ["x"], "token": token}))
         assert json.loads(ws.recv(timeout=10))["type"] == "ready"
-    with connect(ws_url(url, OWN)) as ws:
+    with connect(ws_url(trained_server.base(port), OWN)) as ws:
         ws.send(json.dumps({"type": "start", "axes": ["x"], "token": token + "0"}))
         try:
             while True:

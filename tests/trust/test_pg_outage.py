@@ -17,6 +17,7 @@ from websockets.sync.client import connect
 
 from tests.processes import wait_until
 from tests.service.helpers import run_body, sim_runs
+from tests.streams import PORTS
 from tests.trust.conftest import ADMIN
 from tests.trust.helpers import seed_runs, train, ws_url
 
@@ -119,7 +120,7 @@ def test_postgres_outage_streams_continue_uploads_503_then_stored_once(own_pg, p
     seed_runs(api.url, "OUT-1", axes=("x",))
     assert train(api.url, "OUT-1")["model_version"] == 1
 
-    streams = [Streamer(ws_url(api.url, "OUT-1")) for _ in range(3)]
+    streams = [Streamer(ws_url(api.base(port), "OUT-1")) for port in (*PORTS, *PORTS)]
     for s in streams:
         assert s.ready["type"] == "ready"
         s.start()
@@ -144,15 +145,17 @@ def test_postgres_outage_streams_continue_uploads_503_then_stored_once(own_pg, p
     r = httpx.get(f"{api.url}/v1/devices/OUT-1", headers=ADMIN, timeout=15)
     tally("outage: GET during the outage", str(r.status_code))
     assert r.status_code == 503 and "Retry-After" in r.headers, r.text
-    with connect(ws_url(api.url, "OUT-1"), additional_headers=ADMIN) as ws:
-        ws.send(json.dumps({"type": "start", "axes": ["x"]}))
-        error = json.loads(ws.recv(timeout=15))
-        try:
-            ws.recv(timeout=10)
-        except Exception as closed:  # noqa: BLE001
-            code = getattr(getattr(closed, "rcvd", None), "code", None)
-    tally("outage: new stream during the outage", f"closed {code} + error {error.get('status')}")
-    assert error["type"] == "error" and error["status"] == 503 and code == 1013
+    for port in PORTS:
+        with connect(ws_url(api.base(port), "OUT-1"), additional_headers=ADMIN) as ws:
+            ws.send(json.dumps({"type": "start", "axes": ["x"]}))
+            error = json.loads(ws.recv(timeout=15))
+            try:
+                ws.recv(timeout=10)
+            except Exception as closed:  # noqa: BLE001
+                code = getattr(getattr(closed, "rcvd", None), "code", None)
+        outcome = f"closed {code} + error {error.get('status')}"
+        tally(f"outage: new stream during the outage ({port} port)", outcome)
+        assert error["type"] == "error" and error["status"] == 503 and code == 1013
     wait_until(lambda: uploader.statuses.count(503) >= 3, 20, "uploads to meet the outage")
     time.sleep(max(0.0, 3.0 - (time.monotonic() - down_at)))  # ≥ 3 s of outage
     during = [s.answered - a for s, a in zip(streams, answered_at_stop, strict=True)]

@@ -18,6 +18,7 @@ from sqlalchemy import create_engine, select
 from websockets.sync.client import connect
 
 from tests.processes import drift_command, wait_until
+from tests.streams import PORTS
 from tests.trust.conftest import ADMIN
 from tests.trust.helpers import seed_runs, train, wait_job, ws_url
 
@@ -85,7 +86,7 @@ def test_two_serve_two_workers_on_one_postgres(pg_url, procs, tally):
 
     # train through A (a worker takes it), stream through B
     assert train(a.url, "REP-1")["model_version"] == 1
-    watchers = [Watcher(ws_url(b.url, "REP-1")) for _ in range(3)]
+    watchers = [Watcher(ws_url(b.base(port), "REP-1")) for port in (*PORTS, *PORTS)]
     for w in watchers:
         assert w.ready["model_version"] == 1
         w.start()

@@ -189,6 +189,7 @@ class Canary:
 
 @pytest.fixture(scope="module")
 def canary(trained_server):
+    """A healthy stream on the API port; the cases run on both ports next to it."""
     c = Canary(ws_url(trained_server.url, OWN))
     yield c
     c.ws.close()
@@ -198,10 +199,11 @@ def canary(trained_server):
     ("name", "start", "frames", "code", "status"), CASES, ids=[c[0] for c in CASES]
 )
 def test_bad_stream_input_gets_its_close_code(
-    trained_server, canary, tally, name, start, frames, code, status
+    trained_server, canary, tally, port, name, start, frames, code, status
 ):
     headers = {} if start and "token" in json.loads(start) else ADMIN
-    with connect(ws_url(trained_server.url, OWN), additional_headers=headers, max_size=None) as ws:
+    url = ws_url(trained_server.base(port), OWN)
+    with connect(url, additional_headers=headers, max_size=None) as ws:
         messages = []
         if start is not None:
             ws.send(start)
@@ -218,7 +220,7 @@ def test_bad_stream_input_gets_its_close_code(
         messages += rest
     errors = [json.loads(m) for m in messages if isinstance(m, str) and '"error"' in m]
     outcome = f"closed {got_code}" + (f" + error {errors[-1]['status']}" if errors else "")
-    tally("ws fuzz: bad inputs", outcome)
+    tally(f"ws fuzz: bad inputs ({port} port)", outcome)
     assert got_code == code, (name, messages, got_code)
     assert errors and errors[-1]["status"] == status and errors[-1]["detail"], (name, messages)
     latency = canary.ping()
@@ -226,12 +228,12 @@ def test_bad_stream_input_gets_its_close_code(
     assert latency < 2.0
 
 
-def test_out_of_order_seq_is_echoed_in_order(trained_server, canary, tally):
+def test_out_of_order_seq_is_echoed_in_order(trained_server, canary, tally, port):
     """`seq` is the client's label: frames are answered in order, each with its own seq,
     whatever their order (time must still increase)."""
     seqs = [5, 3, 3, 9, 0, 2**64 - 1]
     t, ax = samples(n=6 * 8)
-    with connect(ws_url(trained_server.url, OWN), additional_headers=ADMIN) as ws:
+    with connect(ws_url(trained_server.base(port), OWN), additional_headers=ADMIN) as ws:
         ws.send(_start())
         assert json.loads(ws.recv(timeout=10))["type"] == "ready"
         for i, seq in enumerate(seqs):
@@ -248,9 +250,9 @@ def test_out_of_order_seq_is_echoed_in_order(trained_server, canary, tally):
     tally("ws fuzz: canary stream answered after a case", "answered")
 
 
-def test_many_bad_streams_at_once_leave_good_ones_answered(trained_server, canary, tally):
+def test_many_bad_streams_at_once_leave_good_ones_answered(trained_server, canary, tally, port):
     """20 bad streams open at the same time as 5 good ones: the good ones are all answered."""
-    url = ws_url(trained_server.url, OWN)
+    url = ws_url(trained_server.base(port), OWN)
     bad = [connect(url, additional_headers=ADMIN, legacy=True) for _ in range(20)]
     good = [Canary(url) for _ in range(5)]
     try:
