@@ -15,10 +15,15 @@ from models.drift import DriftModel, Run
 from models.simulate import simulate_runs
 from models.streaming import MIN_LAG, StreamCompensator
 
+#: Asking for the uncertainty may cost at most this much per sample.
+UNCERTAINTY_RATIO = 1.3
 
-def _stream_rate(model: DriftModel, run: Run, denoise: str, frame: int) -> tuple[float, float]:
+
+def _stream_rate(
+    model: DriftModel, run: Run, denoise: str, frame: int, uncertainty: bool = False
+) -> tuple[float, float]:
     """Samples per second through one StreamCompensator, and seconds per frame."""
-    sc = StreamCompensator(model, denoise=denoise)
+    sc = StreamCompensator(model, denoise=denoise, uncertainty=uncertainty)
     n = run.n_samples
     started = time.perf_counter()
     frames = 0
@@ -46,6 +51,16 @@ def _small_frame_rates(model: DriftModel, t: np.ndarray, x: np.ndarray, frame: i
     for a in range(0, len(t), frame):
         sc.push(t[a : a + frame], {"x": x[a : a + frame]})
     return rows_rate, len(t) / (time.perf_counter() - started)
+
+
+def _best_s(work, passes: int = 3) -> float:
+    """Best of `passes` runs of `work()`, in seconds."""
+    best = float("inf")
+    for _ in range(passes):
+        started = time.perf_counter()
+        work()
+        best = min(best, time.perf_counter() - started)
+    return best
 
 
 def _peak_rss_mb() -> float:
@@ -82,6 +97,30 @@ def rows(quick: bool = False) -> list[dict]:
                 f"{per_frame * 1e3:.3f} ms per frame",
                 "target": f"≥ {target:.3g} samples/s" if target else "(shown for context)",
                 "ok": None if target is None else bool(rate >= target),
+            }
+        )
+
+    # --- with the uncertainty (σ per sample and axis): batch, and frames of 4096
+    def batch_with_sigma() -> None:
+        model.compensate(t, {"x": x})
+        model.uncertainty("x", t)
+
+    plain_s = _best_s(lambda: model.compensate(t, {"x": x}))
+    sigma_s = _best_s(batch_with_sigma)
+    plain_rate = max(_stream_rate(model, stream_run, "off", 4096)[0] for _ in range(2))
+    sigma_rate = max(_stream_rate(model, stream_run, "off", 4096, True)[0] for _ in range(2))
+    for label, ratio, rate in (
+        ("batch compensate + uncertainty", sigma_s / plain_s, n_stream / sigma_s),
+        ("stream off with uncertainty, frames of 4096", plain_rate / sigma_rate, sigma_rate),
+    ):
+        out.append(
+            {
+                "benchmark": label,
+                "measured": rate,
+                "unit": "samples/s",
+                "reference": f"× {ratio:.2f} per sample of the same without it (same run)",
+                "target": f"≤ × {UNCERTAINTY_RATIO} per sample",
+                "ok": bool(ratio <= UNCERTAINTY_RATIO),
             }
         )
     # --- the fleet's frames: 10 samples (100 Hz, 10 frames/s), as rows

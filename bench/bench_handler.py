@@ -6,6 +6,8 @@
   (far beyond the training runs' span, where a stream spends most of its hours). Target:
   the tail costs what power-on costs (a frame's cost does not depend on how long the
   device has been on).
+- The same frames with `uncertainty: true` (σ per axis in each answer). Target: at most
+  × 1.3 of the frames without it.
 - The data plane's adapter around it (`StreamConnection.on_ws_frame` on picows frames, a
   transport that only counts what is sent), in the tail: what the data plane adds to
   `handle`, before picows's framing and the socket (bench_servers measures those).
@@ -35,12 +37,14 @@ FS_HZ = 100.0
 #: The tail may cost at most this much more than just after power-on (the noise of a
 #: best-of-five figure on this machine).
 TAIL_RATIO = 1.2
+#: Asking for the uncertainty may cost at most this much per sample.
+UNCERTAINTY_RATIO = 1.3
 START_S = {"after power-on": 0.0, "2 h after power-on": 7200.0, "a day after power-on": 86400.0}
 
 
-def _session(model: DriftModel) -> StreamSession:
+def _session(model: DriftModel, uncertainty: bool = False) -> StreamSession:
     """A binary, one-axis, mode-off stream as its start leaves it."""
-    start = StartMessage(type="start", axes=["x"], format="binary")
+    start = StartMessage(type="start", axes=["x"], format="binary", uncertainty=uncertainty)
     return StreamSession(start, LoadedModel("BENCH-1", 1, model, ""), max_frame_bytes=1 << 24)
 
 
@@ -52,12 +56,14 @@ def _frames(rows: int, n_frames: int, start_s: float) -> list[bytes]:
     return out
 
 
-def handle_us(model: DriftModel, rows: int, n_frames: int, start_s: float) -> float:
+def handle_us(
+    model: DriftModel, rows: int, n_frames: int, start_s: float, uncertainty: bool = False
+) -> float:
     """Best of five passes: µs per frame of `answers_now` + `handle`."""
     frames = _frames(rows, n_frames, start_s)
     best = float("inf")
     for _ in range(5):
-        session = _session(model)
+        session = _session(model, uncertainty)
         answers_now, handle = session.answers_now, session.handle
         started = time.perf_counter()
         for frame in frames:
@@ -125,6 +131,23 @@ def rows(quick: bool = False) -> list[dict]:
                     + "; StreamSession.answers_now + handle, in process, no socket",
                     "target": f"≤ × {TAIL_RATIO} of after power-on" if tail else "(reference)",
                     "ok": us <= TAIL_RATIO * first if tail else None,
+                }
+            )
+    for frame, n_frames in ((10, counts[10]), (256, counts[256])):
+        for label in ("after power-on", "a day after power-on"):
+            start_s = START_S[label]
+            # interleaved, best of both: the machine's noise is slower than a pass
+            plain = min(handle_us(model, frame, n_frames, start_s) for _ in range(2))
+            sigma = min(handle_us(model, frame, n_frames, start_s, True) for _ in range(2))
+            out.append(
+                {
+                    "benchmark": f"stream handler with uncertainty, frames of {frame}, {label}",
+                    "measured": sigma,
+                    "unit": "µs per frame",
+                    "reference": f"× {sigma / plain:.2f} of the same frames without it "
+                    f"({plain:.1f} µs, same run): σ per axis after the compensated axes",
+                    "target": f"≤ × {UNCERTAINTY_RATIO} of without",
+                    "ok": sigma <= UNCERTAINTY_RATIO * plain,
                 }
             )
     for frame, n_frames in ((10, counts[10]), (256, counts[256])):

@@ -30,7 +30,7 @@ from models.shapes import (
     ListEvaluator,
     from_state,
 )
-from models.uncertainty import ErrorModel
+from models.uncertainty import ErrorModel, ListSigma
 from models.wavelet import wp_denoise
 
 AXES = training_params.AXES
@@ -389,22 +389,57 @@ class DriftModel:
         return out
 
     def uncertainty(
-        self, axis: str, t_s, temperature_c=None, anchor_s: float | None = None
+        self,
+        axis: str,
+        t_s,
+        temperature_c=None,
+        anchor_s: float | None = None,
+        first_t_s: float | None = None,
     ) -> np.ndarray:
         """The predicted 1-σ (mg) of the slow error each compensated sample of `axis` still
         holds (the error of its 60 s mean, `models.uncertainty`), at samples `t_s` of one
-        body or stream; `anchor_s` as given to `compensate`. ValueError for a version with
-        no error model (trained before there was one)."""
+        body or stream; `anchor_s` as given to `compensate`, its window starting at
+        `first_t_s` (default: `t_s[0]`; a stream's frames give the stream's first sample).
+        Elementwise in the samples, so frames and batch agree bit for bit. ValueError for
+        a version with no error model (trained before there was one)."""
+        t = np.asarray(t_s, dtype=np.float64)
+        first = float(t[0]) if first_t_s is None else float(first_t_s)
+        return self.uncertainty_function(axis, anchor_s, first)(t, temperature_c)
+
+    def uncertainty_function(
+        self, axis: str, anchor_s: float | None, first_t_s: float
+    ) -> Callable[..., np.ndarray]:
+        """`uncertainty` of `axis` resolved once for a stream (with `anchor_s`, from its
+        first sample `first_t_s`): f(t, temperature_c=None, out=None), `out` where to write
+        it (a column of the stream's rows)."""
         self._check_fitted()
         model = self.error_models_.get(axis)
         if model is None:
             raise ValueError(
                 f"axis {axis!r} of this version has no error model: train a new version"
             )
-        t = np.asarray(t_s, dtype=np.float64)
-        t0 = float(t[0]) if anchor_s is not None and self.anchored_[axis] else None
-        temp = temperature_c if self._shape(axis).uses_temperature else None
-        return model.sigma(t, temp, t0=t0)
+        t0 = first_t_s if anchor_s is not None and self.anchored_[axis] else None
+        reads_temperature = self._shape(axis).uses_temperature
+        sigma = model.sigma
+
+        def evaluate(t: np.ndarray, temperature_c=None, out: np.ndarray | None = None):
+            temp = temperature_c if reads_temperature else None
+            return sigma(t, temp, t0=t0, first=first_t_s, out=out)
+
+        return evaluate
+
+    def uncertainty_list_function(
+        self, axis: str, anchor_s: float | None, first_t_s: float | None
+    ) -> ListSigma | None:
+        """`uncertainty` of `axis` for frames given as Python floats (`ErrorModel.
+        list_evaluator`: the same bits, in the random-walk tail), for a stream with
+        `anchor_s` whose first sample is `first_t_s`; None when there is no such path."""
+        self._check_fitted()
+        model = self.error_models_.get(axis)
+        if model is None or self._shape(axis).uses_temperature:
+            return None
+        windowed = anchor_s is not None and self.anchored_[axis] and first_t_s is not None
+        return model.list_evaluator(float(first_t_s) if windowed else None)
 
     @property
     def has_error_model_(self) -> bool:

@@ -41,8 +41,8 @@ MIN_LAG = 694  # (2**6 - 1) * (12 - 1) + 1: support of a level-6 sym6 atom
 
 @dataclass(frozen=True)
 class StreamOutput:
-    """Compensated samples ready to send: rows [t, each axis (mg)] in the stream's axis
-    order, with the columns by name."""
+    """Compensated samples ready to send: rows [t, each axis (mg)(, each axis's σ (mg))]
+    in the stream's axis order, with the columns by name."""
 
     rows: np.ndarray
     axis_names: tuple[str, ...]
@@ -54,6 +54,14 @@ class StreamOutput:
     @property
     def axes(self) -> dict[str, np.ndarray]:
         return {a: self.rows[:, k] for k, a in enumerate(self.axis_names, 1)}
+
+    @property
+    def uncertainty(self) -> dict[str, np.ndarray] | None:
+        """Each axis's 1-σ (mg), when the stream asks for it (None otherwise)."""
+        n = len(self.axis_names)
+        if self.rows.shape[1] < 1 + 2 * n:
+            return None
+        return {a: self.rows[:, 1 + n + k] for k, a in enumerate(self.axis_names)}
 
     @property
     def n_samples(self) -> int:
@@ -103,6 +111,9 @@ class StreamCompensator:
     lag: G for "lag" (≥ 694). window: raw samples of history for "causal" (≥ 12).
     temperature: whether every frame carries temperature (the rows' last column); None: as
     the model needs. A model that uses temperature needs a stream that carries it.
+    uncertainty: each answer's rows also carry each axis's 1-σ (`DriftModel.uncertainty`,
+    the stream's first sample starting its anchor window), after the compensated axes; the
+    model needs an error model.
     """
 
     def __init__(
@@ -114,6 +125,7 @@ class StreamCompensator:
         lag: int = MIN_LAG,
         window: int = 1024,
         temperature: bool | None = None,
+        uncertainty: bool = False,
     ) -> None:
         if denoise not in DENOISE_MODES:
             raise ValueError(f"denoise must be one of {list(DENOISE_MODES)}, got {denoise!r}")
@@ -133,8 +145,12 @@ class StreamCompensator:
         self.lag_samples = self.lag if denoise == "lag" else 0
         #: whether the rows carry temperature (their last column)
         self.temperature = bool(model.has_temperature_ if temperature is None else temperature)
+        #: whether the answers' rows carry σ per axis after the compensated axes
+        self.uncertainty = bool(uncertainty)
         self._use_model(model)
         self.n_columns = 1 + len(self.axes) + (1 if self.temperature else 0)
+        #: columns of an answer's rows: t, each axis, each axis's σ when asked for
+        self._out_columns = 1 + len(self.axes) * (2 if self.uncertainty else 1)
         self._last_t = -np.inf
         self._t0: float | None = None
         # Anchor: raw window samples, kept so a model switch can re-derive the offset.
@@ -160,9 +176,9 @@ class StreamCompensator:
 
     def push_rows(self, rows: np.ndarray) -> np.ndarray:
         """Take one frame as float64 rows [t, each axis (mg) in the stream's order,
-        temperature (°C) when the stream carries it]; return rows [t, each compensated axis]
-        of the samples ready now. The one entry point of a frame: `push` and the service
-        come through here."""
+        temperature (°C) when the stream carries it]; return rows [t, each compensated axis,
+        each axis's σ when the stream asks for it] of the samples ready now. The one entry
+        point of a frame: `push` and the service come through here."""
         if type(rows) is not np.ndarray or (rows.dtype is not _FLOAT64 and rows.dtype != _FLOAT64):
             rows = np.asarray(rows, dtype=np.float64)
         if rows.ndim != 2 or rows.shape[1] != self.n_columns:
@@ -183,6 +199,14 @@ class StreamCompensator:
         if self.denoise == "off":
             steady = self._steady
             if steady is not None:  # past the anchor window: one offset per axis
+                if self.uncertainty:  # room for the σ columns from the start
+                    out = np.empty((n, self._out_columns))
+                    out[:, 0] = t
+                    for k, (shape, _, offset) in enumerate(steady, 1):
+                        column = np.subtract(rows[:, k], shape(t, temp), out=out[:, k])
+                        column -= offset
+                    self._fill_sigma(out, temp)
+                    return out
                 out = (rows[:, : 1 + len(self.axes)] if self.temperature else rows).copy()
                 for k, (shape, _, offset) in enumerate(steady, 1):
                     column = out[:, k]
@@ -205,8 +229,8 @@ class StreamCompensator:
         work (frames of ten samples): the same checks, the same offset rule and the same
         bits. The rows of the answer come back flattened the same way; None, with nothing
         changed, when the frame needs push_rows: a denoised stream, an anchor window still
-        open, a shape with no plain-Python path, a frame that fails a check (push_rows
-        says which)."""
+        open, a shape (or, asked for, a σ: `ErrorModel.list_evaluator`) with no
+        plain-Python path, a frame that fails a check (push_rows says which)."""
         small = self._small
         width = self.n_columns
         times = values[::width]
@@ -214,9 +238,14 @@ class StreamCompensator:
             return None
         if not self._small_ok(values, times):
             return None
-        stride = 1 + len(self.axes)
+        n_axes, stride = len(self.axes), self._out_columns
         out = [0.0] * (len(times) * stride)
         out[::stride] = times
+        for k, sigma in enumerate(self._small_sigmas, 1 + n_axes):  # (first: it may decline)
+            column = sigma(times)
+            if column is None:
+                return None
+            out[k::stride] = column
         for k, (_, shape, offset) in enumerate(small, 1):
             drift = shape(times)
             if drift is None:
@@ -276,10 +305,16 @@ class StreamCompensator:
     def _use_model(self, model: DriftModel) -> None:
         if model.has_temperature_ and not self.temperature:
             raise ValueError("the model uses temperature, and this stream's frames carry none")
+        if self.uncertainty and not model.has_error_model_:
+            raise ValueError(
+                "the model has no error model (trained before versions had one), and this "
+                "stream asks for the uncertainty"
+            )
         self.model = model
         # resolved once per model: a frame calls them directly (a validated frame's times
         # are finite and increasing)
         self._shapes = {a: model.shape_function(a, increasing=True) for a in self.axes}
+        self._sigmas: tuple | None = None  # (uncertainty: resolved at the first σ)
 
     def _refresh_small(self) -> None:
         """A frame's work once the anchor window is behind (or there is none), per axis:
@@ -289,6 +324,7 @@ class StreamCompensator:
         window not complete yet); `_small`, for push_values, also when an axis's shape has
         no plain-Python path (temperature)."""
         self._steady = self._small = None
+        self._small_sigmas: tuple = ()
         if self.denoise != "off" or not self._anchor_done:
             return
         after = None if self.anchor_s is None else np.zeros(1, dtype=bool)  # past the window
@@ -300,7 +336,13 @@ class StreamCompensator:
                 (self._shapes[axis], shape_list, float(np.asarray(offset).reshape(-1)[0]))
             )
         self._steady = tuple(steady)
-        if all(shape_list is not None for _, shape_list, _ in steady):
+        sigmas = ()
+        if self.uncertainty:
+            sigmas = tuple(
+                self.model.uncertainty_list_function(a, self.anchor_s, self._t0) for a in self.axes
+            )
+        self._small_sigmas = sigmas
+        if all(shape_list is not None for _, shape_list, _ in steady) and None not in sigmas:
             self._small = self._steady
 
     def _small_ok(self, values: Sequence[float], times: Sequence[float]) -> bool:
@@ -318,8 +360,8 @@ class StreamCompensator:
         return _Block(t, {a: rows[:, k] for k, a in enumerate(self.axes, 1)}, temp)
 
     def _no_rows(self) -> np.ndarray:
-        """The answer with nothing ready: rows [t, each axis] of no sample."""
-        return np.empty((0, 1 + len(self.axes)))
+        """The answer with nothing ready: rows [t, each axis(, each σ)] of no sample."""
+        return np.empty((0, self._out_columns))
 
     def _empty_block(self) -> _Block:
         empty = np.empty(0, dtype=np.float64)
@@ -392,7 +434,24 @@ class StreamCompensator:
             column = out[:, k]
             column -= self._shapes[axis](t, temp)
             column -= sample_offsets(axis, inside, own.get(axis))
-        return out
+        return self._with_sigma(out, temp) if self.uncertainty else out
+
+    def _with_sigma(self, out: np.ndarray, temp: np.ndarray | None) -> np.ndarray:
+        """Rows [t, compensated axes…] with each axis's σ appended (mg)."""
+        wide = np.empty((out.shape[0], self._out_columns))
+        wide[:, : out.shape[1]] = out
+        self._fill_sigma(wide, temp)
+        return wide
+
+    def _fill_sigma(self, wide: np.ndarray, temp: np.ndarray | None) -> None:
+        """Write each axis's σ (mg) into the last columns of rows [t, axes…, σ…]."""
+        if self._sigmas is None:  # resolved once the stream's first sample is known
+            self._sigmas = tuple(
+                self.model.uncertainty_function(a, self.anchor_s, self._t0) for a in self.axes
+            )
+        t = wide[:, 0]
+        for k, sigma in enumerate(self._sigmas, 1 + len(self.axes)):
+            sigma(t, temp, out=wide[:, k])
 
     def _compensate_block(self, block: _Block, denoised: Mapping[str, np.ndarray]) -> np.ndarray:
         out = np.column_stack([block.t] + [denoised[a] for a in self.axes])

@@ -41,8 +41,9 @@ every outer fold, with an error model built from that fold's training runs alone
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -66,6 +67,9 @@ BINS_PER_DECADE = 4
 MIN_PER_BIN = 6
 #: The coverage band, in σ.
 BAND = 2.0
+
+#: σ (mg) of samples given as Python floats, or None for a frame it has no path for.
+ListSigma = Callable[[Sequence[float]], "list[float] | None"]
 
 
 @dataclass
@@ -132,42 +136,86 @@ class ErrorModel:
         t: np.ndarray,
         temperature: np.ndarray | None = None,
         t0: float | None = None,
+        first: float | None = None,
+        out: np.ndarray | None = None,
     ) -> np.ndarray:
         """σ (mg) at samples `t` (s since power-on). `t0`: the first sample of the stream
         or body when it gives an anchor window (an anchored axis then takes the device's
         own offset after it); an anchored axis without one keeps the training runs' mean
-        offset throughout, and adds its σ in quadrature."""
+        offset throughout, and adds its σ in quadrature, τ counting from `first` (the
+        stream's first sample; default `t[0]`). `out`: where to write it (a column of an
+        answer's rows), else a new array."""
         t = np.asarray(t, dtype=np.float64)
         if self.anchored:
-            start = float(t[0]) if t0 is None else float(t0)
-            tau = t - start
-            out = self._of_tau(tau)
+            start = t0 if t0 is not None else first if first is not None else t[0]
+            tau = t - float(start)
+            sigma = self._of_tau(tau)
             window = self.window_sigma_mg or 0.0
             if t0 is None:
-                out = np.hypot(out, window)
-            else:
-                out = np.where(tau < (self.window_s or 0.0), max(window, self.floor_mg), out)
+                sigma = np.hypot(sigma, window)
+            elif tau.size and tau.min() < (self.window_s or 0.0):
+                sigma = np.where(tau < self.window_s, max(window, self.floor_mg), sigma)
         else:
-            out = self._of_tau(t)
+            sigma = self._of_tau(t)
         if self.temperature is not None and temperature is not None:
-            out = np.hypot(out, self._beyond(np.broadcast_to(temperature, t.shape)))
-        return np.maximum(out, self.floor_mg)
+            sigma = np.hypot(sigma, self._beyond(np.broadcast_to(temperature, t.shape)))
+        # (the floor's pass writes the result: `sigma` is a fresh array)
+        return np.maximum(sigma, self.floor_mg, out=sigma if out is None else out)
 
     def _of_tau(self, tau: np.ndarray) -> np.ndarray:
         nodes, sig = self.tau_s, self.sigma_mg
         if nodes.size == 0:
             return np.full(tau.shape, self.floor_mg)
-        if nodes.size == 1:
-            out = np.full(tau.shape, float(sig[0]))
-        else:
-            log_tau = np.log(np.maximum(tau, nodes[0]))
-            out = np.interp(log_tau, np.log(nodes), sig)
-        past = tau > nodes[-1]
-        if past.any():
-            out = np.where(
-                past, np.sqrt(sig[-1] ** 2 + self.tail_q * np.maximum(tau - nodes[-1], 0.0)), out
-            )
+        last, base, q = self._tail
+        if not tau.size or tau.min() > last:  # all in the tail (a stream's usual frame)
+            return _random_walk(tau, last, base, q)
+        past = tau > last
+        if not past.any():
+            return self._interpolated(tau)
+        # each part on its own (elementwise: a sample's σ does not depend on the others)
+        out = np.empty(tau.shape)
+        before = ~past
+        out[before] = self._interpolated(tau[before])
+        out[past] = _random_walk(tau[past], last, base, q)
         return out
+
+    def _interpolated(self, tau: np.ndarray) -> np.ndarray:
+        """σ up to the last node: interpolated in log τ between the nodes."""
+        nodes, sig = self.tau_s, self.sigma_mg
+        if nodes.size == 1:
+            return np.full(tau.shape, float(sig[0]))
+        return np.interp(np.log(np.maximum(tau, nodes[0])), self._log_nodes, sig)
+
+    @cached_property
+    def _log_nodes(self) -> np.ndarray:
+        return np.log(self.tau_s)
+
+    @property
+    def _tail(self) -> tuple[float, float, float]:
+        """(the last node's τ, its σ², the random walk's growth of σ²): past the last node
+        σ = √(σ² + q (τ − τ_last))."""
+        end = float(self.sigma_mg[-1])
+        return float(self.tau_s[-1]), end * end, self.tail_q
+
+    def list_evaluator(self, t0: float | None) -> ListSigma | None:
+        """σ of a frame's samples given as Python floats, in plain Python, with the bits of
+        `sigma(t, t0=t0)`: for frames wholly in the random-walk tail, where a stream spends
+        most of its hours (the evaluator answers None for any other frame: `sigma` does
+        it). None when there is no such path: no nodes, a temperature term, an anchored
+        axis without its window (σ in quadrature with the window's)."""
+        if self.tau_s.size == 0 or self.temperature is not None or (self.anchored and t0 is None):
+            return None
+        last, base, q = self._tail
+        floor, origin = self.floor_mg, float(t0) if self.anchored else None
+        edge = max(last, self.window_s or 0.0) if self.anchored else last
+
+        def evaluate(times: Sequence[float]) -> list[float] | None:
+            taus = times if origin is None else [t - origin for t in times]
+            if not min(taus) > edge:
+                return None
+            return [max(math.sqrt(base + q * (tau - last)), floor) for tau in taus]
+
+        return evaluate
 
     def _beyond(self, temp: np.ndarray) -> np.ndarray:
         info = self.temperature
@@ -214,6 +262,14 @@ class ErrorModel:
             effective_samples=float(state.get("effective_samples", 1.0)),
             notes=list(state.get("notes", [])),
         )
+
+
+def _random_walk(tau: np.ndarray, last: float, base: float, q: float) -> np.ndarray:
+    """√(base + q (τ − last)): σ past the last node, in place on one buffer."""
+    out = np.subtract(tau, last)
+    out *= q
+    out += base
+    return np.sqrt(out, out=out)
 
 
 def _means_of(residuals: Sequence[Residual], anchored: bool, averaging_s: float):

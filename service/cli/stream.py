@@ -75,28 +75,51 @@ class Result:
     reconnects: int = 0
     t_s: list[np.ndarray] = field(default_factory=list)
     out: dict[str, list[np.ndarray]] = field(default_factory=dict)
+    sigma: dict[str, list[np.ndarray]] = field(default_factory=dict)  # with --uncertainty
     elapsed_s: float = 0.0
 
 
-def _take(result: Result, axes: list[str], t: np.ndarray, values: dict[str, np.ndarray]) -> None:
+def _take(
+    result: Result,
+    axes: list[str],
+    t: np.ndarray,
+    values: dict[str, np.ndarray],
+    sigma: dict[str, np.ndarray] | None = None,
+) -> None:
     result.t_s.append(t)
     for a in axes:
         result.out.setdefault(a, []).append(values[a])
+        if sigma is not None:
+            result.sigma.setdefault(a, []).append(sigma[a])
 
 
-def _take_rows(result: Result, axes: list[str], frame: bytes) -> None:
-    _seq, rows = wire.decode(frame, 1 + len(axes))
-    _take(result, axes, rows[:, 0], {a: rows[:, i + 1] for i, a in enumerate(axes)})
+def _take_rows(result: Result, axes: list[str], frame: bytes, uncertainty: bool) -> None:
+    n = len(axes)
+    _seq, rows = wire.decode(frame, 1 + n * (2 if uncertainty else 1))
+    values = {a: rows[:, i + 1] for i, a in enumerate(axes)}
+    sigma = {a: rows[:, 1 + n + i] for i, a in enumerate(axes)} if uncertainty else None
+    _take(result, axes, rows[:, 0], values, sigma)
 
 
-def _receive_answer(ws, fmt: str, axes: list[str], result: Result) -> None:
+def _take_answer(result: Result, axes: list[str], message, uncertainty: bool) -> dict | None:
+    """Take `message` when it is an answer (binary rows, a `compensated` message); any
+    other text message, parsed."""
+    if isinstance(message, bytes):
+        _take_rows(result, axes, message, uncertainty)
+        return None
+    doc = json.loads(message)
+    if doc["type"] != "compensated":
+        return doc
+    values = {a: np.asarray(doc[a]) for a in axes}
+    given = doc.get("uncertainty")
+    sigma = {a: np.asarray(given[a]) for a in axes} if given else None
+    _take(result, axes, np.asarray(doc["t_s"]), values, sigma)
+    return None
+
+
+def _receive_answer(ws, axes: list[str], result: Result, uncertainty: bool = False) -> None:
     """Read messages until the answer to the last data frame (noting model switches)."""
-    while True:
-        message = ws.recv()
-        if isinstance(message, bytes):
-            _take_rows(result, axes, message)
-            return
-        doc = json.loads(message)
+    while (doc := _take_answer(result, axes, ws.recv(), uncertainty)) is not None:
         if doc["type"] == "model":
             if doc.get("detail"):  # the stream stays on its version
                 print(f"drift stream: warning: {doc['detail']}", file=sys.stderr)
@@ -104,9 +127,6 @@ def _receive_answer(ws, fmt: str, axes: list[str], result: Result) -> None:
                 result.versions.append(doc["model_version"])
         elif doc["type"] == "error":
             raise RuntimeError(f"server error {doc['status']}: {doc['detail']}")
-        elif doc["type"] == "compensated":
-            _take(result, axes, np.asarray(doc["t_s"]), {a: np.asarray(doc[a]) for a in axes})
-            return
 
 
 #: Close codes after which a replay reconnects: the server going away (1001), restarting
@@ -166,18 +186,14 @@ def _send_frame(ws, fmt: str, seq: int, cols: list[np.ndarray], axes: list[str])
     ws.send(json.dumps(doc))
 
 
-def _stop(ws, axes: list[str], result: Result) -> None:
+def _stop(ws, axes: list[str], result: Result, uncertainty: bool = False) -> None:
     """Send stop and take what the server still held back, until it closes."""
     from websockets.exceptions import ConnectionClosed
 
     try:
         ws.send(json.dumps({"type": "stop"}))
         while True:
-            message = ws.recv()
-            if isinstance(message, bytes):
-                _take_rows(result, axes, message)
-            elif (doc := json.loads(message))["type"] == "compensated":
-                _take(result, axes, np.asarray(doc["t_s"]), {a: np.asarray(doc[a]) for a in axes})
+            _take_answer(result, axes, ws.recv(), uncertainty)
     except ConnectionClosed:
         pass
 
@@ -194,6 +210,7 @@ def replay(
     rate_hz: float | None = None,
     version: int | None = None,
     retries: int = 5,
+    uncertainty: bool = False,
     connect: Callable | None = None,
 ) -> Result:
     """Send `data` frame by frame, waiting for each answer; returns what came back.
@@ -217,6 +234,7 @@ def replay(
         "denoise": denoise,
         "format": fmt,
         "temperature": data.temperature is not None,
+        "uncertainty": uncertainty,
     }
     n = len(data.t_s)
     slices = [slice(lo, min(n, lo + frame)) for lo in range(0, n, frame)]
@@ -251,14 +269,14 @@ def replay(
                     if temperature is not None:
                         cols.append(temperature[sl])
                     _send_frame(ws, fmt, seq, cols, axes)
-                    _receive_answer(ws, fmt, axes, result)
+                    _receive_answer(ws, axes, result, uncertainty)
                     answered.add(seq)
                     failures = 0
                     result.answered.append(seq)
                     result.rtt_s.append(time.perf_counter() - sent)
                     result.frames += 1
                     result.samples_sent += sl.stop - sl.start
-                _stop(ws, axes, result)
+                _stop(ws, axes, result, uncertainty)
                 break
         except Exception as exc:
             # a stream that never opened is not retried: the URL, key or serial is wrong
@@ -308,6 +326,15 @@ def summary(data: Replay, result: Result, unit: str) -> str:
         cells.append(f"{_rms(raw - ref):12.6g}")
         cells.append(f"{_rms(comp - ref):12.6g}" if comp.size else f"{'-':>12}")
         lines.append(f"{a:<5} {ref:9.6g} " + " ".join(cells))
+    if result.sigma:
+        lines.append(f"uncertainty: the 1-σ of the drift each sample still holds, in {unit}")
+        for a in data.axes:
+            sigma = np.concatenate(result.sigma.get(a, [np.empty(0)]))
+            if sigma.size:
+                lines.append(
+                    f"{a:<5} first {sigma[0]:.4g}  median {np.median(sigma):.4g}  "
+                    f"last {sigma[-1]:.4g}"
+                )
     return "\n".join(lines)
 
 
@@ -344,6 +371,7 @@ def run(args: argparse.Namespace) -> int:
             rate_hz=args.rate,
             version=args.version,
             retries=args.retries,
+            uncertainty=args.uncertainty,
         )
     except Exception as exc:  # connection refused, closed with an error, ...
         print(f"drift stream: {type(exc).__name__}: {exc}", file=sys.stderr)
@@ -386,5 +414,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         type=int,
         default=5,
         help="reconnects in a row after a drop or a server restart (0: none)",
+    )
+    p.add_argument(
+        "--uncertainty",
+        action="store_true",
+        help="ask for each sample's 1-σ (the version's error model) and report it",
     )
     p.set_defaults(func=run)

@@ -22,9 +22,10 @@ Axis = Literal["x", "y", "z"]
 Unit = Literal["g", "mg", "m/s2", "lsb"]
 Seq = Annotated[int, Field(ge=0, lt=2**64, description="the frame's sequence number, echoed")]
 Values = Annotated[list[float], Field(description="one value per timestamp, in the unit")]
-#: A column of a binary row (JSON frames carry the same, `temp_c` as `temperature_c`).
-Column = Literal["t_s", "x", "y", "z", "temp_c"]
-TIME_COLUMN, TEMPERATURE_COLUMN = "t_s", "temp_c"
+#: A column of a binary row (JSON frames carry the same, `temp_c` as `temperature_c`, the
+#: σ of an axis in `uncertainty`).
+Column = Literal["t_s", "x", "y", "z", "temp_c", "sigma_x", "sigma_y", "sigma_z"]
+TIME_COLUMN, TEMPERATURE_COLUMN, SIGMA_PREFIX = "t_s", "temp_c", "sigma_"
 
 
 class CloseCode(IntEnum):
@@ -49,7 +50,8 @@ CLOSE_MEANINGS = {
     "not increasing across frames, wrong shape",
     CloseCode.POLICY: "authentication or authorisation failed, unknown device, no model, "
     "a start whose axes or declared columns the model cannot serve (a model that uses "
-    "temperature and `temperature: false`), no start message within 30 s",
+    "temperature and `temperature: false`), `uncertainty: true` for a version without an "
+    "error model (409), no start message within 30 s",
     CloseCode.TOO_BIG: "a frame larger than the server's limit",
     CloseCode.INTERNAL: "a fault of the server (logged); reconnect",
     CloseCode.RESTART: "the server is shutting down (on SIGTERM): reconnect",
@@ -88,6 +90,13 @@ class StartMessage(BaseModel):
         "column; `temperature_c` in JSON): true, a model switch may go to or from a model "
         "that uses it; false, a model that uses it is refused (error, close 1008); null, "
         "as the start's model needs (`ready.columns_in` says)",
+    )
+    uncertainty: bool = Field(
+        False,
+        description="each answer also carries each axis's 1-σ of the drift it still holds "
+        "(`uncertainty` in JSON; in binary, a row's columns after the compensated axes, "
+        "`ready.columns_out` names them); a version without an error model is refused "
+        "(error 409, close 1008) and never switched to",
     )
     token: str | None = Field(
         None, description="the API key, for clients that cannot set the Authorization header"
@@ -157,7 +166,8 @@ class ReadyMessage(BaseModel):
         "temperature_c)"
     )
     columns_out: list[Column] = Field(
-        description="the columns of the server's rows, in order: t_s, the compensated axes"
+        description="the columns of the server's rows, in order: t_s, the compensated axes, "
+        "then with `uncertainty` each axis's σ (sigma_x…; in JSON, the `uncertainty` map)"
     )
 
 
@@ -173,6 +183,9 @@ class CompensatedMessage(BaseModel):
     x: Values | None = None
     y: Values | None = None
     z: Values | None = None
+    uncertainty: dict[Axis, Values] | None = Field(
+        None, description="with `start.uncertainty`: per axis, each sample's 1-σ, in the unit"
+    )
 
 
 class ModelMessage(BaseModel):
@@ -213,4 +226,8 @@ BINARY_CLIENT_COLUMNS = [
     "<each axis of start.axes, in order>",
     "temp_c (when ready.temperature; ready.columns_in lists them)",
 ]
-BINARY_SERVER_COLUMNS = ["t_s", "<each compensated axis of start.axes, in order>"]
+BINARY_SERVER_COLUMNS = [
+    "t_s",
+    "<each compensated axis of start.axes, in order>",
+    "<with start.uncertainty: each axis's σ, in the same order (ready.columns_out)>",
+]

@@ -935,11 +935,14 @@
     const denoise = $("live-denoise").value;
     const perFrame = Math.max(1, Math.min(500, Number($("live-rate").value) || 25));
     const model = activeModel();
+    // ask for σ when the active version has an error model for this axis (older ones have
+    // none, and would refuse the stream)
+    const withSigma = !!(model && model.params.uncertainty_per_axis && model.params.uncertainty_per_axis[axis]);
     const live = {
       serial, axis, denoise, perFrame, ws: null, timer: null, seq: 0, answered: 0,
-      t: [], raw: [], comp: [], compIdx: 0, nextT: 0, sent: 0, received: 0, nonFinite: 0,
+      t: [], raw: [], comp: [], sigma: [], compIdx: 0, nextT: 0, sent: 0, received: 0, nonFinite: 0,
       modelVersion: null, lag: 0, closed: null, switches: [], drawPending: false, replay,
-      via: "api", kept: null,
+      via: "api", kept: null, withSigma,
     };
     state.live = live;
     const proto = location.protocol === "https:" ? "wss:" : "ws:";
@@ -954,7 +957,7 @@
       ws.send(JSON.stringify({
         type: "start", axes: [axis], unit: "mg", version: null, denoise,
         anchor_s: model && model.params.anchor_s ? model.params.anchor_s : null,
-        format: "json", token: state.token,
+        format: "json", token: state.token, uncertainty: withSigma,
         temperature: false, // the page sends no temperature: a model that needs it refuses at once
       }));
     };
@@ -981,10 +984,12 @@
       live.answered = Math.max(live.answered, m.seq + 1);
       live.modelVersion = m.model_version;
       const vals = m[live.axis] || [];
-      for (const v of vals) {
+      const sig = (m.uncertainty && m.uncertainty[live.axis]) || [];
+      vals.forEach((v, k) => {
         if (!Number.isFinite(v)) live.nonFinite += 1;
+        live.sigma[live.compIdx] = k < sig.length ? sig[k] : null;
         live.comp[live.compIdx++] = v;
-      }
+      });
       live.received += vals.length;
       scheduleLiveDraw(live);
     } else if (m.type === "model") {
@@ -1035,6 +1040,7 @@
       live.t.splice(0, excess);
       live.raw.splice(0, excess);
       live.comp.splice(0, excess);
+      live.sigma.splice(0, excess);
       live.compIdx -= excess;
     }
     scheduleLiveDraw(live);
@@ -1055,6 +1061,8 @@
       `compensated samples received ${live.received}`,
       `RMS error raw ${fmt(rms(rawDone), 2)} mg → compensated ${fmt(rms(done), 2)} mg`,
     ];
+    const lastSigma = live.compIdx ? live.sigma[live.compIdx - 1] : null;
+    if (live.withSigma && lastSigma != null) parts.push(`σ now ${fmt(lastSigma, 2)} mg (band ±2σ)`);
     if (live.lag) parts.push(`lag ${live.lag} samples`);
     if (live.nonFinite) parts.push(`${live.nonFinite} non-finite values!`);
     if (live.switches.length) parts.push(`switched to v${live.switches[live.switches.length - 1]}`);
@@ -1077,8 +1085,23 @@
   function drawLive(live, create) {
     const box = $("live-chart");
     box.hidden = false;
+    const done = (i) => i < live.compIdx && live.comp[i] != null && live.sigma[i] != null;
     const comp = live.t.map((_, i) => (i < live.compIdx ? live.comp[i] : null));
     const data = [live.t.slice(), live.raw.slice(), comp];
+    const series = [
+      { label: "t (s)" },
+      { label: "raw (sent)", stroke: COLORS.raw },
+      { label: "compensated (received)", stroke: COLORS.comp, width: 1.5 },
+    ];
+    const bands = [];
+    if (live.withSigma) {
+      // ±2σ of the drift the compensated output still holds (the version's error model)
+      data.push(live.t.map((_, i) => (done(i) ? live.comp[i] - 2 * live.sigma[i] : null)));
+      data.push(live.t.map((_, i) => (done(i) ? live.comp[i] + 2 * live.sigma[i] : null)));
+      series.push({ label: "−2σ", stroke: COLORS.band, dash: [4, 4] },
+        { label: "+2σ", stroke: COLORS.band, dash: [4, 4] });
+      bands.push({ series: [4, 3], fill: "rgba(31,95,191,0.10)" });
+    }
     if (create || !state.charts.live) {
       if (state.charts.live) state.charts.live.destroy();
       box.textContent = "";
@@ -1086,11 +1109,7 @@
         width: chartWidth(box), height: 300,
         scales: { x: { time: false } },
         axes: [{ label: "t (s since simulated power-on)" }, { label: "mg", size: 60 }],
-        series: [
-          { label: "t (s)" },
-          { label: "raw (sent)", stroke: COLORS.raw },
-          { label: "compensated (received)", stroke: COLORS.comp, width: 1.5 },
-        ],
+        series, bands,
       }, data, box);
     } else {
       state.charts.live.setData(data);

@@ -38,6 +38,7 @@ from service.platform.errors import is_outage
 from service.platform.metrics import FrameTally
 from service.platform.ratelimit import limit_key
 from service.schemas.stream import (
+    SIGMA_PREFIX,
     TEMPERATURE_COLUMN,
     TIME_COLUMN,
     CloseCode,
@@ -96,6 +97,8 @@ class StreamSession:
         why = _cannot_serve(loaded, start.axes, start.temperature)
         if why is not None:
             raise Close(CloseCode.POLICY, 422, why)
+        if start.uncertainty and not loaded.model.has_error_model_:
+            raise Close(CloseCode.POLICY, 409, _no_error_model(loaded))
         try:
             self.sc = StreamCompensator(
                 loaded.model,
@@ -103,6 +106,7 @@ class StreamSession:
                 denoise=start.denoise,
                 anchor_s=start.anchor_s,
                 temperature=start.temperature,
+                uncertainty=start.uncertainty,
             )
         except ValueError as exc:
             raise invalid(str(exc)) from exc
@@ -113,8 +117,12 @@ class StreamSession:
         self.max_frame_bytes = max_frame_bytes
         self.binary = start.format == "binary"
         self.n_columns = self.sc.n_columns
-        self.columns_out = [TIME_COLUMN, *start.axes]
-        self.columns_in = self.columns_out + ([TEMPERATURE_COLUMN] if self.sc.temperature else [])
+        self.columns_in = [TIME_COLUMN, *start.axes]
+        self.columns_out = self.columns_in.copy()
+        if self.sc.temperature:
+            self.columns_in.append(TEMPERATURE_COLUMN)
+        if start.uncertainty:
+            self.columns_out += [SIGMA_PREFIX + a for a in start.axes]
         self._converts = start.unit != "mg"
         inline = INLINE_SAMPLES if start.denoise == "off" else INLINE_DENOISED_SAMPLES
         #: frames up to this many bytes are cheap enough for the event loop
@@ -332,8 +340,8 @@ class StreamSession:
 
     def use(self, loaded: LoadedModel) -> None:
         """Compensate with `loaded` from the next frame on; ValueError (why) when the
-        stream cannot: it lacks one of the stream's axes, or uses a column the stream does
-        not send."""
+        stream cannot: it lacks one of the stream's axes, uses a column the stream does
+        not send, or has no error model for a stream that asks for the uncertainty."""
         why = _cannot_serve(loaded, self.start.axes, self.sc.temperature)
         if why is not None:
             raise ValueError(why)
@@ -411,8 +419,8 @@ class StreamSession:
         return Answer((self._encode(seq, out.rows),))
 
     def _encode(self, seq: int, rows: np.ndarray) -> str | bytes:
-        """An answer frame of compensated rows [t, axes (mg)…] in the stream's format
-        and unit."""
+        """An answer frame of compensated rows [t, axes (mg)…(, σ of each axis (mg))] in
+        the stream's format and unit."""
         if self._converts:
             rows = rows.copy()
             rows[:, 1:] = from_mg(rows[:, 1:], self.start.unit, self.start.lsb_per_g)
@@ -428,8 +436,12 @@ class StreamSession:
             "model_version": self.loaded.version,
             "t_s": rows[:, 0].tolist(),
         }
-        for k, axis in enumerate(self.start.axes, 1):
+        axes = self.start.axes
+        for k, axis in enumerate(axes, 1):
             message[axis] = rows[:, k].tolist()
+        if self.start.uncertainty:
+            first = 1 + len(axes)
+            message["uncertainty"] = {a: rows[:, first + k].tolist() for k, a in enumerate(axes)}
         # the same numbers as json.dumps (shortest round-trip repr), ~20× faster
         return orjson.dumps(message).decode()
 
@@ -464,6 +476,13 @@ def _cannot_serve(loaded: LoadedModel, axes: list[str], temperature: bool | None
             "carry none (ready.columns_in)"
         )
     return None
+
+
+def _no_error_model(loaded: LoadedModel) -> str:
+    return (
+        f"model version {loaded.version} has no error model (it was trained before versions "
+        "had one), and this stream asks for the uncertainty: train a new version"
+    )
 
 
 def closing(close: Close, serial: str, session: StreamSession | None) -> str | None:

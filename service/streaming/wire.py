@@ -99,6 +99,11 @@ def decode_seq(data: bytes) -> int:
     return SEQ.unpack_from(data)[0]
 
 
+#: Rows of at least this many bytes are joined to the header from their own buffer (below,
+#: bytes + tobytes costs less than the join's setup: bench/bench_handler.py's frames).
+_JOIN_BYTES = 16384
+
+
 def encode(seq: int, rows: np.ndarray) -> bytes:
     """The frame of `seq` and a 2-D array of rows (any float dtype; sent as float64)."""
     rows = np.asarray(rows)
@@ -106,7 +111,10 @@ def encode(seq: int, rows: np.ndarray) -> bytes:
         raise FrameError(f"rows must be 2-D, got shape {rows.shape}")
     if rows.dtype != VALUE:
         rows = rows.astype(VALUE)
-    return SEQ.pack(seq) + rows.tobytes()  # row after row, whatever the strides
+    if rows.nbytes < _JOIN_BYTES:
+        return SEQ.pack(seq) + rows.tobytes()  # row after row, whatever the strides
+    # one copy instead of two (the rows' buffer joined in place)
+    return b"".join((SEQ.pack(seq), np.ascontiguousarray(rows).data))
 
 
 def encode_columns(seq: int, columns: Sequence[np.ndarray]) -> bytes:

@@ -214,9 +214,15 @@ def test_dashboard_end_to_end(page, server: Server, seeded: dict, shot) -> None:
                                version: l.modelVersion, url: l.ws.url,
                                replay: l.replay && l.replay.run, ref: l.replay && l.replay.ref,
                                raw: l.raw.slice(0, l.compIdx),
-                               values: l.comp.slice(0, l.compIdx)}; }"""
+                               values: l.comp.slice(0, l.compIdx),
+                               withSigma: l.withSigma, sigma: l.sigma.slice(0, l.compIdx),
+                               series: window.driftDashboard.charts.live.series.length}; }"""
         )
         assert live["received"] >= 100 and live["nonFinite"] == 0
+        # the version has an error model: each sample comes with its σ, drawn as ±2σ
+        assert live["withSigma"] and len(live["sigma"]) == len(live["values"])
+        assert all(s is not None and s > 0 for s in live["sigma"])
+        assert live["series"] == 5 and "σ now" in page.text_content("#live-stats")
         assert live["version"] == 2 and live["replay"]
         assert live["values"] and all(math.isfinite(v) for v in live["values"])
         port = server.url if via == "api" else server.stream_url

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -85,6 +87,47 @@ def test_every_candidate_streams_the_batch_bits(runs, name):
         assert np.array_equal(
             np.concatenate(got), np.column_stack([run.t_s, batch["x"], batch["y"]])
         )
+
+
+@pytest.mark.parametrize("name", ["offset_only_anchor", "anchored", "temperature"])
+@pytest.mark.parametrize("denoise", ["off", "lag"])
+def test_streamed_uncertainty_is_the_batch_sigma(runs, name, denoise):
+    # σ rides after the compensated axes, whatever the frames; the same bits as the batch
+    # σ of the same samples (the stream's first sample starting the anchor window)
+    model = DriftModel(**CANDIDATE_PARAMS[name]).fit(runs[:3])
+    assert model.has_error_model_
+    run = runs[3]
+    temp = run.temperature_c if model.has_temperature_ else None
+    for anchor_s in (None, 45.0):
+        sc = StreamCompensator(model, denoise=denoise, anchor_s=anchor_s, uncertainty=True)
+        columns = [run.t_s, run.axes["x"], run.axes["y"]] + ([temp] if temp is not None else [])
+        rows = np.column_stack(columns)
+        cuts = _frames(run.n_samples, np.random.default_rng(6), max_frame=400)
+        got = np.concatenate([sc.push_rows(rows[a:b]) for a, b in cuts] + [sc.flush().rows])
+        assert got.shape == (run.n_samples, 5)
+        assert np.array_equal(got[:, 0], run.t_s)
+        for k, axis in enumerate(("x", "y")):
+            sigma = model.uncertainty(axis, run.t_s, temp, anchor_s=anchor_s)
+            assert np.array_equal(got[:, 3 + k], sigma)
+            assert (sigma > 0).all()
+        plain = StreamCompensator(model, denoise=denoise, anchor_s=anchor_s)
+        same = np.concatenate([plain.push_rows(rows[a:b]) for a, b in cuts] + [plain.flush().rows])
+        assert np.array_equal(got[:, :3], same)  # asking for σ changes no compensated value
+        out = sc.flush()
+        assert out.uncertainty is not None and out.rows.shape == (0, 5)
+
+
+def test_uncertainty_needs_an_error_model(model):
+    # a version trained before versions had an error model (an artifact of that schema)
+    blob = (Path(__file__).parents[1] / "fixtures" / "artifacts-v2" / "paper.npz").read_bytes()
+    old = DriftModel.from_bytes(blob)
+    assert not old.has_error_model_
+    with pytest.raises(ValueError, match="no error model"):
+        StreamCompensator(old, uncertainty=True)
+    sc = StreamCompensator(model, axes=["x"], uncertainty=True)
+    with pytest.raises(ValueError, match="no error model"):
+        sc.set_model(old)
+    assert StreamCompensator(old).push_rows(np.array([[1.0, 0.0]])).shape == (1, 2)
 
 
 @pytest.mark.parametrize("anchor_s", [None, 45.0])
@@ -340,3 +383,45 @@ def test_push_values_gives_the_bits_of_push_rows(model, runs, anchor_s):
     assert by_values._last_t == last
     lag = StreamCompensator(model, denoise="lag")
     assert lag.push_values(rows[:10].ravel().tolist()) is None  # a window: push_rows
+
+
+@pytest.mark.parametrize("anchor_s", [None, 45.0])
+@pytest.mark.parametrize("offset_s", [0.0, 5e4])  # from power-on; in the random-walk tail
+@pytest.mark.parametrize("anchored", [True, False])
+def test_push_values_with_uncertainty_gives_the_bits_of_push_rows(
+    model, runs, anchor_s, offset_s, anchored
+):
+    # σ of small frames in plain Python where the error model is in its random-walk tail
+    # (where a stream spends most of its hours), the bits of the array path everywhere
+    if not anchored:
+        model = DriftModel(method="paper", sigma=120.0).fit(runs[:3])
+    run = runs[3]
+    rows = np.column_stack([run.t_s + offset_s, run.axes["x"], run.axes["y"]])
+    by_rows = StreamCompensator(model, anchor_s=anchor_s, uncertainty=True)
+    by_values = StreamCompensator(model, anchor_s=anchor_s, uncertainty=True)
+    taken, frames = 0, range(0, run.n_samples, 10)
+    for lo in frames:
+        frame = rows[lo : lo + 10]
+        expected = by_rows.push_rows(frame)
+        assert expected.shape == (len(frame), 5)
+        out = by_values.push_values(frame.ravel().tolist())
+        if out is None:
+            out = by_values.push_rows(frame).ravel().tolist()
+        else:
+            taken += 1
+        assert out == expected.ravel().tolist()
+    error_model = model.error_models_["x"]
+    assert model.anchored_["x"] == error_model.anchored == anchored
+    if anchored:  # τ counts from the stream's start
+        edge = max(error_model.tau_s[-1], error_model.window_s)
+        in_tail = sum(1 for lo in frames if rows[lo, 0] - rows[0, 0] > edge)
+        # a stream without its window: σ in quadrature with the window's, the array path
+        assert in_tail > 10 and taken == (in_tail if anchor_s else 0)
+    else:  # τ is the time since power-on
+        in_tail = sum(
+            1
+            for lo in frames
+            if rows[lo, 0] > error_model.tau_s[-1]
+            and (anchor_s is None or rows[lo, 0] - rows[0, 0] >= anchor_s)  # window: arrays
+        )
+        assert taken == in_tail > 10

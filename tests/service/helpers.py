@@ -69,6 +69,40 @@ def train(client, serial, body=None, *, wait=True, headers=None):
     )
 
 
+def add_legacy_version(client, serial: str, *, activate: bool = True) -> int:
+    """Store, for `serial`, a version trained before versions had an error model (an
+    artifact of that schema, axis x: tests/fixtures/artifacts-v2); its number."""
+    import hashlib
+    from datetime import UTC, datetime
+    from pathlib import Path
+
+    from service.platform.db import session_scope
+    from service.queries.devices import get_or_create_device
+    from service.queries.versions import add_version
+
+    blob = (Path(__file__).parents[1] / "fixtures" / "artifacts-v2" / "paper.npz").read_bytes()
+    with session_scope(client.app.state.session_factory) as s:
+        device = get_or_create_device(s, serial)
+        version = add_version(
+            s,
+            device,
+            params={},
+            axes=["x"],
+            training_runs=[],
+            validation_run_id=None,
+            metrics={},
+            artifact=blob,
+            artifact_sha256=hashlib.sha256(blob).hexdigest(),
+            library_versions={},
+            job_id=None,
+            created_at=datetime.now(UTC),
+            gate=None,
+        )
+        if activate:
+            device.active_version = version
+        return version
+
+
 def wait_job(client, job_id, timeout=30.0) -> dict:
     """Poll GET /v1/jobs/{id} until the job is finished."""
     deadline = time.monotonic() + timeout

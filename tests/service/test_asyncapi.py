@@ -70,7 +70,7 @@ class Contract:
         assert [h["struct"] for h in layout["header"]] == [wire.SEQ.format] == ["<Q"]
         assert layout["rows"]["struct"] == wire.ROW_STRUCT == "<d"
         columns = 1 + len(axes) + (temperature and sent_by == "client")
-        assert len(layout["rows"]["columns"]) == 2 + (sent_by == "client")
+        assert len(layout["rows"]["columns"]) == 3  # t_s, the axes, then temp_c or σ
         return wire.decode(frame, columns)[0]
 
 
@@ -186,8 +186,11 @@ def test_json_traffic_conforms(open_ws, client, document):
     t, axes, _ = _samples(900)
     with open_ws(client, "/v1/devices/S-1/stream", headers=ADMIN) as ws:
         rec = Recorder(ws, contract)
-        rec.send({"type": "start", "axes": ["x", "y"], "denoise": "lag", "anchor_s": 20.0})
-        assert rec.receive()["type"] == "ready"
+        rec.send(
+            {"type": "start", "axes": ["x", "y"], "denoise": "lag", "anchor_s": 20.0}
+            | {"uncertainty": True}
+        )
+        assert rec.receive()["columns_out"] == ["t_s", "x", "y", "sigma_x", "sigma_y"]
         for seq, lo in enumerate(range(0, 800, 200)):
             sl = slice(lo, lo + 200)
             if seq == 2:
@@ -205,6 +208,7 @@ def test_json_traffic_conforms(open_ws, client, document):
             if answer["type"] == "model":
                 answer = rec.receive()
             assert answer["seq"] == seq
+            assert len(answer["uncertainty"]["y"]) == len(answer["y"])
         rec.send({"type": "flush", "seq": 99})
         assert rec.receive()["seq"] == 99
         sl = slice(800, 900)

@@ -83,6 +83,7 @@ class Connection:
         self.server, self.index = server, index
         self.outbox: list[str] = []
         self.dropping = False
+        self.uncertainty = False
 
     def __enter__(self):
         return self
@@ -94,6 +95,7 @@ class Connection:
         doc = json.loads(text)
         if doc["type"] == "start":
             self.server.starts.append(doc)
+            self.uncertainty = doc.get("uncertainty", False)
             self.server.frames.append([])
             version = doc["version"] or self.server.version
             columns = ["t_s", *doc["axes"]] + (["temp_c"] if doc["temperature"] else [])
@@ -107,6 +109,8 @@ class Connection:
                 self.dropping = True
                 return
             out = {"type": "compensated", "seq": doc["seq"], "t_s": doc["t_s"]}
+            if self.uncertainty:  # σ grows with time, as the random-walk tail's
+                out["uncertainty"] = {"x": [0.1 + t for t in doc["t_s"]]}
             self.outbox.append(json.dumps({**out, "x": [2 * v for v in doc["x"]]}))
 
     def recv(self):
@@ -178,3 +182,15 @@ def test_replay_declares_its_columns_and_warns_when_a_version_is_refused(data, c
     assert server.starts[0]["temperature"] is False  # the CSV has no temperature
     assert result.versions == [7] and result.answered == list(range(10))
     assert detail in capsys.readouterr().err
+
+
+def test_replay_with_uncertainty_reports_sigma(data):
+    server = Server(drops=[3], close_codes=[1012])
+    result = replay(
+        "ws://lb", "t", data, unit="mg", frame=4, uncertainty=True, connect=server.connect
+    )
+    assert all(s["uncertainty"] is True for s in server.starts)  # and on reconnecting
+    assert np.array_equal(np.concatenate(result.sigma["x"]), 0.1 + data.t_s)
+    report = stream.summary(data, result, "mg")
+    assert "uncertainty: the 1-σ" in report and "first 0.1  median" in report
+    assert not replay("ws://lb", "t", data, unit="mg", connect=Server([], []).connect).sigma

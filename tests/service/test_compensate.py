@@ -11,6 +11,7 @@ from service.platform.db import session_scope
 from service.platform.tables import Device, ModelVersion
 from tests.service.helpers import (
     ADMIN,
+    add_legacy_version,
     seed_device,
     sim_runs,
     store_runs,
@@ -169,32 +170,7 @@ def test_uncertainty_is_the_error_model_of_the_artifact_in_the_body_unit(client,
 def test_uncertainty_of_a_version_without_an_error_model_is_409(client, row_counts):
     """A version trained before versions had an error model (an artifact of the earlier
     schema) compensates as it did, and says clearly that it has no uncertainty."""
-    import hashlib
-    from datetime import UTC, datetime
-    from pathlib import Path
-
-    from service.queries.devices import get_or_create_device
-    from service.queries.versions import add_version
-
-    blob = (Path(__file__).parents[1] / "fixtures" / "artifacts-v2" / "paper.npz").read_bytes()
-    with session_scope(client.app.state.session_factory) as s:
-        device = get_or_create_device(s, "OLD-1")
-        version = add_version(
-            s,
-            device,
-            params={},
-            axes=["x"],
-            training_runs=[],
-            validation_run_id=None,
-            metrics={},
-            artifact=blob,
-            artifact_sha256=hashlib.sha256(blob).hexdigest(),
-            library_versions={},
-            job_id=None,
-            created_at=datetime.now(UTC),
-            gate=None,
-        )
-        device.active_version = version
+    add_legacy_version(client, "OLD-1")
     body = {"t_s": [0.0, 1.0, 2.0], "axes": {"x": [1.0, 2.0, 3.0]}}
     ok = client.post("/v1/devices/OLD-1/compensate", json=body, headers=ADMIN)
     assert ok.status_code == 200, ok.text

@@ -15,6 +15,7 @@ from service.streaming import wire
 from tests.frames import binary_frame, json_frame, parse_binary
 from tests.service.helpers import (
     ADMIN,
+    add_legacy_version,
     make_client,
     seed_device,
     sim_runs,
@@ -565,3 +566,77 @@ def test_an_activation_that_needs_columns_the_stream_does_not_send(open_ws, ther
         hot.send_json(json_rows(2, True))
         assert hot.receive_json() == {"type": "model", "model_version": 1}
         assert hot.receive_json()["model_version"] == 1
+
+
+@pytest.mark.parametrize("anchor_s", [None, 20.0])
+def test_uncertainty_rides_with_every_answer_as_in_compensate(open_ws, trained, anchor_s):
+    # JSON: an `uncertainty` map like the axes; binary: σ columns after the compensated
+    # axes, named by ready.columns_out; the numbers of /compensate, in the stream's unit
+    t, axes = samples()
+    in_g = {a: v / 1000 for a, v in axes.items()}
+    expected = batch(trained, t, in_g, anchor_s=anchor_s, unit="g", uncertainty=True)
+    got = {"x": [], "y": []}
+    with open_ws(trained, URL, headers=ADMIN) as ws:
+        ready = start(ws, anchor_s=anchor_s, unit="g", uncertainty=True)
+        assert ready["columns_out"] == ["t_s", "x", "y", "sigma_x", "sigma_y"]
+        assert ready["columns_in"] == ["t_s", "x", "y"]
+        for seq, lo in enumerate(range(0, len(t), 64)):
+            sl = slice(lo, lo + 64)
+            ws.send_json(json_frame(seq, t[sl], {a: v[sl] for a, v in in_g.items()}))
+            out = ws.receive_json()
+            assert set(out["uncertainty"]) == {"x", "y"}
+            for a in got:
+                got[a] += out["uncertainty"][a]
+                assert len(out["uncertainty"][a]) == len(out[a])
+    assert got == expected["uncertainty"]
+    rows = []
+    with open_ws(trained, URL, headers=ADMIN) as ws:
+        ready = start(ws, anchor_s=anchor_s, unit="g", format="binary", uncertainty=True)
+        assert ready["columns_out"] == ["t_s", "x", "y", "sigma_x", "sigma_y"]
+        for seq, size in enumerate(itertools.cycle([10, 1, 100])):
+            lo = sum(len(r) for r in rows)
+            if lo >= len(t):
+                break
+            sl = slice(lo, lo + size)
+            ws.send_bytes(binary_frame(seq, t[sl], {a: v[sl] for a, v in in_g.items()}))
+            got_seq, block = wire.decode(ws.receive_bytes(), 5)
+            assert got_seq == seq
+            rows.append(block)
+    rows = np.concatenate(rows)
+    assert rows[:, 1].tolist() == expected["axes"]["x"]
+    assert rows[:, 3].tolist() == expected["uncertainty"]["x"]
+    assert rows[:, 4].tolist() == expected["uncertainty"]["y"]
+
+
+def test_uncertainty_of_a_version_without_an_error_model(open_ws, trained):
+    # asked at the start of a version that has none: 409, close 1008; a stream that asks
+    # for it never switches to such a version (a `model` message says why), one that does
+    # not switches as before
+    old = add_legacy_version(trained, "S-1", activate=False)
+    t, axes = samples(40)
+    with open_ws(trained, URL, headers=ADMIN) as ws:
+        ws.send_json({"type": "start", "axes": ["x"], "version": old, "uncertainty": True})
+        message = expect_close(ws, 1008, 409)
+    assert "no error model" in message["detail"]
+
+    def frame(seq):
+        sl = slice(10 * seq, 10 * seq + 10)
+        return json_frame(seq, t[sl], {"x": axes["x"][sl]}, names=("x",))
+
+    with open_ws(trained, URL, headers=ADMIN) as sure, open_ws(trained, URL, headers=ADMIN) as ws:
+        for socket, asks in ((sure, True), (ws, False)):
+            socket.send_json({"type": "start", "axes": ["x"], "uncertainty": asks})
+            assert socket.receive_json()["model_version"] == 1
+            socket.send_json(frame(0))
+            assert socket.receive_json()["model_version"] == 1
+        activated = trained.post(f"/v1/devices/S-1/models/{old}/activate", headers=ADMIN)
+        assert activated.status_code == 200, activated.text
+        sure.send_json(frame(1))
+        notice = sure.receive_json()
+        assert notice["type"] == "model" and notice["model_version"] == 1
+        assert "no error model" in notice["detail"] and f"version {old}" in notice["detail"]
+        out = sure.receive_json()
+        assert out["model_version"] == 1 and len(out["uncertainty"]["x"]) == 10
+        ws.send_json(frame(1))
+        assert ws.receive_json() == {"type": "model", "model_version": old}
+        assert ws.receive_json()["model_version"] == old

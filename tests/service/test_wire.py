@@ -24,6 +24,14 @@ def test_encode_is_the_documented_layout(seq):
     assert wire.encode_columns(seq, [ROWS[:, 0], ROWS[:, 1], ROWS[:, 2]]) == _by_struct(seq, ROWS)
 
 
+def test_large_and_strided_rows_are_the_documented_layout():
+    # large frames take the joined path; a strided view (σ columns, a transpose) is
+    # sent row after row either way
+    rows = np.random.default_rng(0).normal(size=(4096, 5))
+    for view in (rows, rows[:, ::2], rows[:8].T, rows[:, 1:4].astype(np.float32)):
+        assert wire.encode(3, view) == _by_struct(3, np.asarray(view, dtype=np.float64))
+
+
 def test_decode_returns_the_rows_bit_for_bit():
     data = _by_struct(9, ROWS)
     seq, rows = wire.decode(data, 3)
