@@ -163,8 +163,7 @@ class ErrorModel:
         return np.maximum(sigma, self.floor_mg, out=sigma if out is None else out)
 
     def _of_tau(self, tau: np.ndarray) -> np.ndarray:
-        nodes, sig = self.tau_s, self.sigma_mg
-        if nodes.size == 0:
+        if self.tau_s.size == 0:
             return np.full(tau.shape, self.floor_mg)
         last, base, q = self._tail
         if not tau.size or tau.min() > last:  # all in the tail (a stream's usual frame)
