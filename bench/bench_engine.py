@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 
+from bench.timing import best_of_s
 from models.drift import DriftModel, Run
 from models.simulate import simulate_runs
 from models.streaming import MIN_LAG, StreamCompensator
@@ -51,16 +52,6 @@ def _small_frame_rates(model: DriftModel, t: np.ndarray, x: np.ndarray, frame: i
     for a in range(0, len(t), frame):
         sc.push(t[a : a + frame], {"x": x[a : a + frame]})
     return rows_rate, len(t) / (time.perf_counter() - started)
-
-
-def _best_s(work, passes: int = 3) -> float:
-    """Best of `passes` runs of `work()`, in seconds."""
-    best = float("inf")
-    for _ in range(passes):
-        started = time.perf_counter()
-        work()
-        best = min(best, time.perf_counter() - started)
-    return best
 
 
 def _peak_rss_mb() -> float:
@@ -105,8 +96,8 @@ def rows(quick: bool = False) -> list[dict]:
         model.compensate(t, {"x": x})
         model.uncertainty("x", t)
 
-    plain_s = _best_s(lambda: model.compensate(t, {"x": x}))
-    sigma_s = _best_s(batch_with_sigma)
+    plain_s = best_of_s(lambda: model.compensate(t, {"x": x}))
+    sigma_s = best_of_s(batch_with_sigma)
     plain_rate = max(_stream_rate(model, stream_run, "off", 4096)[0] for _ in range(2))
     sigma_rate = max(_stream_rate(model, stream_run, "off", 4096, True)[0] for _ in range(2))
     for label, ratio, rate in (

@@ -12,6 +12,7 @@ import warnings
 
 import numpy as np
 
+from bench.timing import best_of_s
 from models.grnn import GRNN
 
 PAPER_S_PER_SAMPLE = 6.7e-5  # the paper's compensation time per sample (anchor only)
@@ -30,15 +31,6 @@ def _runs(n_groups: int, n: int, rate_hz: float, seed: int, jitter: float = 0.0)
     return np.concatenate(xs)[:, None], np.concatenate(ys), np.concatenate(gs)
 
 
-def _best_of(fn, repeat: int = 3) -> float:
-    best = float("inf")
-    for _ in range(repeat):
-        start = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - start)
-    return best
-
-
 def rows(quick: bool = False) -> list[dict]:
     """Run the benchmarks; ``quick`` shrinks the large σ-search case to 6 × 100 k."""
     out: list[dict] = []
@@ -50,7 +42,7 @@ def rows(quick: bool = False) -> list[dict]:
     rng = np.random.default_rng(2)
     q = rng.uniform(0.0, 1023.0, 1_000_000)
     n_kr = 500 if quick else 2000
-    t_fast = _best_of(lambda: fast(q)) / q.shape[0]
+    t_fast = best_of_s(lambda: fast(q)) / q.shape[0]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         from statsmodels.nonparametric.kernel_regression import KernelReg
@@ -88,13 +80,13 @@ def rows(quick: bool = False) -> list[dict]:
     )
 
     # 2. throughput on a 1 M-sample batch
-    t_batch = _best_of(lambda: fast(q))
+    t_batch = best_of_s(lambda: fast(q))
     out.append(
         {
             "benchmark": "fast predictor throughput, 1 M-sample batch",
             "measured": q.shape[0] / t_batch / 1e6,
             "unit": "M samples/s",
-            "reference": f"exact windowed predict {100_000 / _best_of(lambda: model.predict(q[:100_000, None]), 1) / 1e6:.2f} M samples/s",  # noqa: E501
+            "reference": f"exact windowed predict {100_000 / best_of_s(lambda: model.predict(q[:100_000, None]), 1) / 1e6:.2f} M samples/s",  # noqa: E501
             "target": ">= 10 M samples/s",
             "ok": bool(q.shape[0] / t_batch >= 10e6),
         }
@@ -103,7 +95,7 @@ def rows(quick: bool = False) -> list[dict]:
     # 3. σ search: 9 × 1024 at 1 Hz, and 6 × 1 M at 100 Hz (jittered)
     x9, y9, g9 = _runs(9, 1024, 1.0, seed=3)
     holder: dict[str, GRNN] = {}
-    t9 = _best_of(lambda: holder.__setitem__("m", GRNN().fit(x9, y9, groups=g9)))
+    t9 = best_of_s(lambda: holder.__setitem__("m", GRNN().fit(x9, y9, groups=g9)))
     m9 = holder["m"]
     out.append(
         {

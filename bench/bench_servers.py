@@ -85,9 +85,7 @@ def compare_ports(quick: bool = False) -> dict[tuple[int, int], dict[str, list[L
         for load in CLOSED_LOOPS
     }
     with tempfile.TemporaryDirectory() as tmp:
-        url = f"sqlite:///{Path(tmp) / 'ports.db'}"
-        with drift_server(tmp, database_url=url) as srv:
-            srv.train_device("LOAD-1")
+        url = _trained_database(tmp, "ports.db")
         for k in range(rounds):
             for load in CLOSED_LOOPS:
                 spec = closed_loop(*load, quick)
@@ -158,15 +156,21 @@ def fleet_spec(quick: bool) -> LoadSpec:
     )
 
 
+def _trained_database(tmp: str, name: str) -> str:
+    """The URL of a SQLite database in `tmp` where device LOAD-1 has a trained model."""
+    url = f"sqlite:///{Path(tmp) / name}"
+    with drift_server(tmp, database_url=url) as srv:
+        srv.train_device("LOAD-1")
+    return url
+
+
 def compare(quick: bool = False) -> dict[str, list[LoadResult]]:
     """Every ASGI server's runs of the fleet load, in interleaved rounds."""
     spec = fleet_spec(quick)
     rounds = 1 if quick else 3
     runs: dict[str, list[LoadResult]] = {name: [] for name in ASGI_SERVERS}
     with tempfile.TemporaryDirectory() as tmp:
-        url = f"sqlite:///{Path(tmp) / 'servers.db'}"
-        with drift_server(tmp, database_url=url) as srv:
-            srv.train_device("LOAD-1")
+        url = _trained_database(tmp, "servers.db")
         for _ in range(rounds):
             for name in ASGI_SERVERS:
                 with drift_server(tmp, database_url=url, server=name) as srv:

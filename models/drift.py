@@ -30,7 +30,7 @@ from models.shapes import (
     ListEvaluator,
     from_state,
 )
-from models.uncertainty import ErrorModel, ListSigma
+from models.uncertainty import ErrorModel, StreamSigma
 from models.wavelet import wp_denoise
 
 AXES = training_params.AXES
@@ -428,18 +428,19 @@ class DriftModel:
 
         return evaluate
 
-    def uncertainty_list_function(
-        self, axis: str, anchor_s: float | None, first_t_s: float | None
-    ) -> ListSigma | None:
-        """`uncertainty` of `axis` for frames given as Python floats (`ErrorModel.
-        list_evaluator`: the same bits, in the random-walk tail), for a stream with
-        `anchor_s` whose first sample is `first_t_s`; None when there is no such path."""
+    def uncertainty_stream_function(
+        self, axis: str, anchor_s: float | None, first_t_s: float
+    ) -> StreamSigma | None:
+        """`uncertainty` of `axis` for one stream's frames, with `anchor_s`, whose first
+        sample is `first_t_s` (`ErrorModel.stream_evaluator`: the same bits, read from a
+        table of its seconds); None for a model of temperature (`uncertainty_function`)."""
         self._check_fitted()
         model = self.error_models_.get(axis)
         if model is None or self._shape(axis).uses_temperature:
             return None
-        windowed = anchor_s is not None and self.anchored_[axis] and first_t_s is not None
-        return model.list_evaluator(float(first_t_s) if windowed else None)
+        first = float(first_t_s)
+        windowed = anchor_s is not None and self.anchored_[axis]
+        return model.stream_evaluator(first if windowed else None, first)
 
     @property
     def has_error_model_(self) -> bool:

@@ -193,6 +193,8 @@ class StreamCompensator:
         first, last = self._check(rows)
         if self._t0 is None:
             self._t0 = first
+            if self.uncertainty:  # σ's plain-Python path counts from the first sample
+                self._refresh_small()
         self._last_t = last
         t = rows[:, 0]
         temp = rows[:, -1] if self.temperature else None
@@ -229,7 +231,7 @@ class StreamCompensator:
         work (frames of ten samples): the same checks, the same offset rule and the same
         bits. The rows of the answer come back flattened the same way; None, with nothing
         changed, when the frame needs push_rows: a denoised stream, an anchor window still
-        open, a shape (or, asked for, a σ: `ErrorModel.list_evaluator`) with no
+        open, a shape (or, asked for, a σ: `ErrorModel.stream_evaluator`) with no
         plain-Python path, a frame that fails a check (push_rows says which)."""
         small = self._small
         width = self.n_columns
@@ -241,11 +243,8 @@ class StreamCompensator:
         n_axes, stride = len(self.axes), self._out_columns
         out = [0.0] * (len(times) * stride)
         out[::stride] = times
-        for k, sigma in enumerate(self._small_sigmas, 1 + n_axes):  # (first: it may decline)
-            column = sigma(times)
-            if column is None:
-                return None
-            out[k::stride] = column
+        for k, sigma in enumerate(self._small_sigmas, 1 + n_axes):
+            out[k::stride] = sigma(times)
         for k, (_, shape, offset) in enumerate(small, 1):
             drift = shape(times)
             if drift is None:
@@ -315,14 +314,16 @@ class StreamCompensator:
         # are finite and increasing)
         self._shapes = {a: model.shape_function(a, increasing=True) for a in self.axes}
         self._sigmas: tuple | None = None  # (uncertainty: resolved at the first σ)
+        self._tables: tuple | None = None  # (and the tables of σ by second)
 
     def _refresh_small(self) -> None:
         """A frame's work once the anchor window is behind (or there is none), per axis:
         (its shape, its shape for Python floats or None, the offset of every sample from
         now on: the one offset rule, DriftModel.sample_offsets, for a sample after the
         window). `_steady` is None while a frame needs more (a denoised stream, an anchor
-        window not complete yet); `_small`, for push_values, also when an axis's shape has
-        no plain-Python path (temperature)."""
+        window not complete yet); `_small`, for push_values, also when an axis's shape (or,
+        asked for, its σ) has no plain-Python path: temperature, or σ before the stream's
+        first sample."""
         self._steady = self._small = None
         self._small_sigmas: tuple = ()
         if self.denoise != "off" or not self._anchor_done:
@@ -338,9 +339,8 @@ class StreamCompensator:
         self._steady = tuple(steady)
         sigmas = ()
         if self.uncertainty:
-            sigmas = tuple(
-                self.model.uncertainty_list_function(a, self.anchor_s, self._t0) for a in self.axes
-            )
+            tables = self._sigma_tables()
+            sigmas = (None,) if tables is None else tuple(table.values for table in tables)
         self._small_sigmas = sigmas
         if all(shape_list is not None for _, shape_list, _ in steady) and None not in sigmas:
             self._small = self._steady
@@ -446,12 +446,28 @@ class StreamCompensator:
     def _fill_sigma(self, wide: np.ndarray, temp: np.ndarray | None) -> None:
         """Write each axis's σ (mg) into the last columns of rows [t, axes…, σ…]."""
         if self._sigmas is None:  # resolved once the stream's first sample is known
+            model, first = self.model, self._t0
             self._sigmas = tuple(
-                self.model.uncertainty_function(a, self.anchor_s, self._t0) for a in self.axes
+                model.uncertainty_function(a, self.anchor_s, first) for a in self.axes
             )
         t = wide[:, 0]
-        for k, sigma in enumerate(self._sigmas, 1 + len(self.axes)):
-            sigma(t, temp, out=wide[:, k])
+        tables = self._sigma_tables()
+        for k in range(len(self.axes)):
+            column = wide[:, 1 + len(self.axes) + k]
+            if tables is not None:
+                tables[k].into(t, column)
+            else:
+                self._sigmas[k](t, temp, out=column)
+
+    def _sigma_tables(self) -> tuple | None:
+        """Each axis's table of σ by second of the stream (`DriftModel.
+        uncertainty_stream_function`), once the first sample is known; None when an axis
+        has none (a model of temperature) or before the first sample."""
+        if self._tables is None and self._t0 is not None:
+            model, first = self.model, self._t0
+            tables = [model.uncertainty_stream_function(a, self.anchor_s, first) for a in self.axes]
+            self._tables = () if None in tables else tuple(tables)
+        return self._tables or None
 
     def _compensate_block(self, block: _Block, denoised: Mapping[str, np.ndarray]) -> np.ndarray:
         out = np.column_stack([block.t] + [denoised[a] for a in self.axes])

@@ -41,7 +41,7 @@ every outer fold, with an error model built from that fold's training runs alone
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Any
@@ -67,9 +67,6 @@ BINS_PER_DECADE = 4
 MIN_PER_BIN = 6
 #: The coverage band, in σ.
 BAND = 2.0
-
-#: σ (mg) of samples given as Python floats, or None for a frame it has no path for.
-ListSigma = Callable[[Sequence[float]], "list[float] | None"]
 
 
 @dataclass
@@ -139,28 +136,52 @@ class ErrorModel:
         first: float | None = None,
         out: np.ndarray | None = None,
     ) -> np.ndarray:
-        """σ (mg) at samples `t` (s since power-on). `t0`: the first sample of the stream
-        or body when it gives an anchor window (an anchored axis then takes the device's
-        own offset after it); an anchored axis without one keeps the training runs' mean
-        offset throughout, and adds its σ in quadrature, τ counting from `first` (the
-        stream's first sample; default `t[0]`). `out`: where to write it (a column of an
-        answer's rows), else a new array."""
+        """σ (mg) at samples `t` (s since power-on), taken at the whole second of τ each
+        sample lies in (σ describes 60 s means; the seconds a body covers are evaluated
+        once each). `t0`: the first sample of the stream or body when it gives an anchor
+        window (an anchored axis then takes the device's own offset after it); an anchored
+        axis without one keeps the training runs' mean offset throughout, and adds its σ
+        in quadrature, τ counting from `first` (the stream's first sample; default
+        `t[0]`). `out`: where to write it (a column of an answer's rows), else a new
+        array."""
         t = np.asarray(t, dtype=np.float64)
+        if t.size == 0:
+            return np.empty(t.shape) if out is None else out
+        windowless = self.anchored and t0 is None
         if self.anchored:
             start = t0 if t0 is not None else first if first is not None else t[0]
-            tau = t - float(start)
-            sigma = self._of_tau(tau)
-            window = self.window_sigma_mg or 0.0
-            if t0 is None:
-                sigma = np.hypot(sigma, window)
-            elif tau.size and tau.min() < (self.window_s or 0.0):
-                sigma = np.where(tau < self.window_s, max(window, self.floor_mg), sigma)
+            seconds = np.floor(t - float(start))
         else:
-            sigma = self._of_tau(t)
-        if self.temperature is not None and temperature is not None:
+            seconds = np.floor(t)
+        lo, hi = float(seconds.min()), float(seconds.max())
+        beyond = self.temperature is not None and temperature is not None
+        if hi - lo < max(seconds.size, 64):  # every second of the span, once
+            values = self.at_seconds(np.arange(lo, hi + 1.0), windowless)
+            index = (seconds - lo).astype(np.intp)
+            if out is not None and not beyond:
+                return values.take(index, out=out, mode="clip")
+            sigma = values.take(index)
+        else:  # a few samples spread over a long span
+            sigma = self.at_seconds(seconds, windowless)
+        if beyond:
             sigma = np.hypot(sigma, self._beyond(np.broadcast_to(temperature, t.shape)))
-        # (the floor's pass writes the result: `sigma` is a fresh array)
-        return np.maximum(sigma, self.floor_mg, out=sigma if out is None else out)
+        if out is None:
+            return sigma
+        out[...] = sigma
+        return out
+
+    def at_seconds(self, seconds: np.ndarray, windowless: bool = False) -> np.ndarray:
+        """σ (mg) at whole seconds of τ, before any temperature term (elementwise: a
+        second's σ is the same in every call). `windowless`: an anchored axis asked without
+        its anchor window."""
+        sigma = self._of_tau(seconds)
+        if self.anchored:
+            window = self.window_sigma_mg or 0.0
+            if windowless:
+                sigma = np.hypot(sigma, window)
+            elif seconds.size and seconds.min() < (self.window_s or 0.0):
+                sigma = np.where(seconds < self.window_s, max(window, self.floor_mg), sigma)
+        return np.maximum(sigma, self.floor_mg, out=sigma)  # (sigma: a fresh array)
 
     def _of_tau(self, tau: np.ndarray) -> np.ndarray:
         if self.tau_s.size == 0:
@@ -196,25 +217,15 @@ class ErrorModel:
         end = float(self.sigma_mg[-1])
         return float(self.tau_s[-1]), end * end, self.tail_q
 
-    def list_evaluator(self, t0: float | None) -> ListSigma | None:
-        """σ of a frame's samples given as Python floats, in plain Python, with the bits of
-        `sigma(t, t0=t0)`: for frames wholly in the random-walk tail, where a stream spends
-        most of its hours (the evaluator answers None for any other frame: `sigma` does
-        it). None when there is no such path: no nodes, a temperature term, an anchored
-        axis without its window (σ in quadrature with the window's)."""
-        if self.tau_s.size == 0 or self.temperature is not None or (self.anchored and t0 is None):
+    def stream_evaluator(self, t0: float | None, first: float) -> StreamSigma | None:
+        """σ of a stream's frames (`sigma(t, t0=t0, first=first)`, the same bits), from a
+        table of `at_seconds` computed a minute ahead: a frame reads its seconds' values
+        instead of evaluating them. None for a model with a temperature term (σ then
+        depends on each sample's temperature: `sigma` does it)."""
+        if self.temperature is not None:
             return None
-        last, base, q = self._tail
-        floor, origin = self.floor_mg, float(t0) if self.anchored else None
-        edge = max(last, self.window_s or 0.0) if self.anchored else last
-
-        def evaluate(times: Sequence[float]) -> list[float] | None:
-            taus = times if origin is None else [t - origin for t in times]
-            if not min(taus) > edge:
-                return None
-            return [max(math.sqrt(base + q * (tau - last)), floor) for tau in taus]
-
-        return evaluate
+        origin = (float(t0) if t0 is not None else float(first)) if self.anchored else 0.0
+        return StreamSigma(self, origin, self.anchored and t0 is None)
 
     def _beyond(self, temp: np.ndarray) -> np.ndarray:
         info = self.temperature
@@ -261,6 +272,50 @@ class ErrorModel:
             effective_samples=float(state.get("effective_samples", 1.0)),
             notes=list(state.get("notes", [])),
         )
+
+
+class StreamSigma:
+    """σ of one stream's frames (increasing times), read from a table of
+    `ErrorModel.at_seconds` that runs `AHEAD_S` past the last second asked (a stream asks
+    for the next seconds, in order): `values` for a frame of Python floats, `into` for
+    an array."""
+
+    #: Seconds of σ tabulated at a time.
+    AHEAD_S = 64
+
+    def __init__(self, model: ErrorModel, origin: float, windowless: bool) -> None:
+        self.model, self.origin, self.windowless = model, origin, windowless
+        self._lo = 0  # the table's first second
+        self._table = np.empty(0)
+        self._list: list[float] = []
+
+    def _cover(self, lo: int, hi: int) -> None:
+        """Make the table hold seconds lo … hi."""
+        if lo < self._lo or hi >= self._lo + len(self._list):
+            seconds = np.arange(float(lo), float(max(hi + 1, lo + self.AHEAD_S)))
+            self._table = self.model.at_seconds(seconds, self.windowless)
+            self._list = self._table.tolist()
+            self._lo = lo
+
+    def values(self, times: Sequence[float]) -> list[float]:
+        """σ of samples given as Python floats."""
+        origin = self.origin
+        first, last = math.floor(times[0] - origin), math.floor(times[-1] - origin)
+        self._cover(first, last)
+        table, lo = self._list, self._lo
+        if first == last:  # a frame within one second: one value
+            return [table[first - lo]] * len(times)
+        return [table[math.floor(t - origin) - lo] for t in times]
+
+    def into(self, t: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """σ of samples `t` (an array), written into `out`."""
+        seconds = np.floor(t - self.origin) if self.origin else np.floor(t)
+        first, last = int(seconds[0]), int(seconds[-1])
+        self._cover(first, last)
+        seconds -= self._lo
+        # (a take into a strided column costs three times one into a fresh array)
+        out[...] = self._table.take(seconds.astype(np.intp), mode="clip")
+        return out
 
 
 def _random_walk(tau: np.ndarray, last: float, base: float, q: float) -> np.ndarray:

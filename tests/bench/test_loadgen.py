@@ -297,10 +297,15 @@ def test_handler_benchmark_answers_every_frame():
 
     out = rows(quick=True)
     kinds = [r["benchmark"].split(",")[0] for r in out]
-    assert kinds == ["stream handler"] * 3 * len(START_S) + ["data plane adapter"] * 2
+    assert kinds == (
+        ["stream handler"] * 3 * len(START_S)
+        + ["stream handler with uncertainty"] * 4
+        + ["data plane adapter"] * 2
+    )
     assert all(r["measured"] > 0 and r["unit"] == "µs per frame" for r in out)
     judged = [r for r in out if r["ok"] is not None]
-    assert len(judged) == 3 * (len(START_S) - 1)  # each tail row against its power-on row
+    # each tail row against its power-on row; each uncertainty row against the same frames
+    assert len(judged) == 3 * (len(START_S) - 1) + 4
 
 
 def test_full_gcs_between_two_readings():

@@ -355,6 +355,24 @@ def test_bad_stream_options(model):
         StreamCompensator(model, axes=["z"])
 
 
+def _by_values_and_rows(by_values, by_rows, rows, size=10) -> int:
+    """Push frames of `size` rows through both compensators, push_values first (push_rows
+    when it declines), and hold every answer to push_rows's bits; the frames push_values
+    took."""
+    taken = 0
+    for lo in range(0, len(rows), size):
+        frame = rows[lo : lo + size]
+        expected = by_rows.push_rows(frame)
+        assert expected.shape == (len(frame), by_rows._out_columns)
+        out = by_values.push_values(frame.ravel().tolist())
+        if out is None:
+            out = by_values.push_rows(frame).ravel().tolist()
+        else:
+            taken += 1
+        assert out == expected.ravel().tolist()
+    return taken
+
+
 @pytest.mark.parametrize("anchor_s", [None, 45.0])
 def test_push_values_gives_the_bits_of_push_rows(model, runs, anchor_s):
     # small frames as Python floats (the service's frames of ten rows): the same answers as
@@ -362,18 +380,8 @@ def test_push_values_gives_the_bits_of_push_rows(model, runs, anchor_s):
     # nothing changed, so that push_rows answers (or says what is wrong)
     run = runs[3]
     rows = np.column_stack([run.t_s, run.axes["x"], run.axes["y"]])
-    by_rows = StreamCompensator(model, anchor_s=anchor_s)
     by_values = StreamCompensator(model, anchor_s=anchor_s)
-    taken = 0
-    for lo in range(0, 1200, 10):
-        frame = rows[lo : lo + 10]
-        expected = by_rows.push_rows(frame)
-        out = by_values.push_values(frame.ravel().tolist())
-        if out is None:
-            out = by_values.push_rows(frame).ravel().tolist()
-        else:
-            taken += 1
-        assert out == expected.ravel().tolist()
+    taken = _by_values_and_rows(by_values, StreamCompensator(model, anchor_s=anchor_s), rows[:1200])
     assert taken >= 1200 // 10 - (5 if anchor_s else 0)  # all but the anchor window's
     last = by_values._last_t
     bad = rows[1200:1210].copy()
@@ -391,37 +399,18 @@ def test_push_values_gives_the_bits_of_push_rows(model, runs, anchor_s):
 def test_push_values_with_uncertainty_gives_the_bits_of_push_rows(
     model, runs, anchor_s, offset_s, anchored
 ):
-    # σ of small frames in plain Python where the error model is in its random-walk tail
-    # (where a stream spends most of its hours), the bits of the array path everywhere
+    # σ of small frames in plain Python (one value a second of τ), the bits of the array
+    # path
     if not anchored:
         model = DriftModel(method="paper", sigma=120.0).fit(runs[:3])
     run = runs[3]
     rows = np.column_stack([run.t_s + offset_s, run.axes["x"], run.axes["y"]])
     by_rows = StreamCompensator(model, anchor_s=anchor_s, uncertainty=True)
     by_values = StreamCompensator(model, anchor_s=anchor_s, uncertainty=True)
-    taken, frames = 0, range(0, run.n_samples, 10)
-    for lo in frames:
-        frame = rows[lo : lo + 10]
-        expected = by_rows.push_rows(frame)
-        assert expected.shape == (len(frame), 5)
-        out = by_values.push_values(frame.ravel().tolist())
-        if out is None:
-            out = by_values.push_rows(frame).ravel().tolist()
-        else:
-            taken += 1
-        assert out == expected.ravel().tolist()
-    error_model = model.error_models_["x"]
-    assert model.anchored_["x"] == error_model.anchored == anchored
-    if anchored:  # τ counts from the stream's start
-        edge = max(error_model.tau_s[-1], error_model.window_s)
-        in_tail = sum(1 for lo in frames if rows[lo, 0] - rows[0, 0] > edge)
-        # a stream without its window: σ in quadrature with the window's, the array path
-        assert in_tail > 10 and taken == (in_tail if anchor_s else 0)
-    else:  # τ is the time since power-on
-        in_tail = sum(
-            1
-            for lo in frames
-            if rows[lo, 0] > error_model.tau_s[-1]
-            and (anchor_s is None or rows[lo, 0] - rows[0, 0] >= anchor_s)  # window: arrays
-        )
-        assert taken == in_tail > 10
+    taken = _by_values_and_rows(by_values, by_rows, rows)
+    assert model.anchored_["x"] == model.error_models_["x"].anchored == anchored
+    # every frame in plain Python but the first (σ counts from the stream's first sample)
+    # and the anchor window's, power-on or a day after, anchored or not
+    frames = range(0, run.n_samples, 10)
+    window = sum(1 for lo in frames if anchor_s and rows[lo, 0] - rows[0, 0] < anchor_s)
+    assert taken == len(frames) - max(window, 1)

@@ -110,3 +110,35 @@ def test_the_artifact_keeps_the_error_model(wander_model):
         again.uncertainty("x", t, anchor_s=60.0), wander_model.uncertainty("x", t, anchor_s=60.0)
     )
     assert AVERAGING_S == 60.0
+
+
+@pytest.mark.parametrize("t0", [None, 0.4])
+def test_sigma_is_that_of_each_whole_second_however_the_samples_come(wander_model, t0):
+    # σ at the second each sample lies in: the same value in a dense body, in a sparse
+    # one spread over a day (each sample on its own), alone, and in plain Python
+    model = wander_model.error_models_["x"]
+    dense = np.arange(0.0, 3000.0, 0.25) + 0.4
+    sigma = model.sigma(dense, t0=t0)
+    seconds = np.floor(dense - (0.4 if model.anchored else 0.0))
+    assert np.array_equal(sigma, model.at_seconds(seconds, model.anchored and t0 is None))
+    same_second = np.diff(seconds) == 0
+    assert same_second.sum() > 2000 and np.all(np.diff(sigma)[same_second] == 0)
+    sparse = np.array([0.9, 700.3, 86400.2, 2e6])
+    alone = [model.sigma(np.array([v]), t0=t0, first=0.4)[0] for v in sparse]
+    assert model.sigma(sparse, t0=t0, first=0.4).tolist() == alone
+    # a stream's frames, in order, from its table of seconds (frames of Python floats and
+    # arrays alike), a day after power-on too
+    stream = model.stream_evaluator(t0, 0.4)
+    late = dense + 86400.0
+    whole = model.sigma(late, t0=t0, first=0.4)
+    got = []
+    for lo in range(0, len(late), 37):
+        frame = late[lo : lo + 37]
+        if lo % 2:
+            got += stream.values(frame.tolist())
+        else:
+            got += stream.into(frame, np.empty(len(frame))).tolist()
+    assert got == whole.tolist()
+    out = np.zeros((len(dense), 2))
+    assert model.sigma(dense, t0=t0, out=out[:, 1]) is not None
+    assert np.array_equal(out[:, 1], sigma)
