@@ -160,7 +160,11 @@ def rows(quick: bool = False) -> list[dict]:
             "measured": big_s,
             "unit": "s",
             "reference": f"peak RSS {rss_after:.0f} MB (before the data: {rss_before:.0f} MB); "
-            f"σ = {fitted.sigma_['x']:.3g} s",
+            + (
+                f"serves {fitted.choice_['x']}"
+                if fitted.sigma_["x"] is None
+                else f"σ = {fitted.sigma_['x']:.3g} s"
+            ),
             "target": "≤ 30 s, peak memory ≤ 2 GB",
             "ok": bool(big_s <= 30.0 and rss_after <= 2048),
         }

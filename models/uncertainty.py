@@ -29,6 +29,10 @@ its blocks):
 6. σ is never below the white-noise floor of a 60 s mean: the runs' noise level (the BM
    estimate of §4) over √(samples in 60 s).
 
+A sample's σ is that of the whole second of τ it lies in: each second a body covers is
+evaluated once (`at_seconds`), and a stream reads its frames' from a table of the coming
+minute (`StreamSigma`), with the same bits.
+
 Assumptions: the held-out power-ons' errors are representative of a new one's (the same
 device, the same kind of runs); the error is stationary in T within the training range
 (only τ is binned); the random walk continues past the longest run.
