@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from bench.timing import best_of_s
+from bench.timing import best_of_s, min_interleaved
 from models.drift import DriftModel, Run
 from models.simulate import simulate_runs
 from models.streaming import MIN_LAG, StreamCompensator
@@ -96,10 +96,15 @@ def rows(quick: bool = False) -> list[dict]:
         model.compensate(t, {"x": x})
         model.uncertainty("x", t)
 
-    plain_s = best_of_s(lambda: model.compensate(t, {"x": x}))
-    sigma_s = best_of_s(batch_with_sigma)
-    plain_rate = max(_stream_rate(model, stream_run, "off", 4096)[0] for _ in range(2))
-    sigma_rate = max(_stream_rate(model, stream_run, "off", 4096, True)[0] for _ in range(2))
+    plain_s, sigma_s = min_interleaved(
+        lambda: best_of_s(lambda: model.compensate(t, {"x": x}), 1),
+        lambda: best_of_s(batch_with_sigma, 1),
+    )
+    plain_per_sample, sigma_per_sample = min_interleaved(  # seconds per sample
+        lambda: 1.0 / _stream_rate(model, stream_run, "off", 4096)[0],
+        lambda: 1.0 / _stream_rate(model, stream_run, "off", 4096, True)[0],
+    )
+    plain_rate, sigma_rate = 1.0 / plain_per_sample, 1.0 / sigma_per_sample
     for label, ratio, rate in (
         ("batch compensate + uncertainty", sigma_s / plain_s, n_stream / sigma_s),
         ("stream off with uncertainty, frames of 4096", plain_rate / sigma_rate, sigma_rate),

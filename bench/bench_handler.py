@@ -20,11 +20,13 @@ from __future__ import annotations
 import sys
 import time
 import types
+from functools import partial
 
 import numpy as np
 from picows import WSMsgType
 from picows.picows import _make_test_ws_frame
 
+from bench.timing import min_interleaved
 from models.drift import DriftModel
 from models.simulate import simulate_runs
 from service.dataplane.connection import StreamConnection
@@ -136,9 +138,11 @@ def rows(quick: bool = False) -> list[dict]:
     for frame, n_frames in ((10, counts[10]), (256, counts[256])):
         for label in ("after power-on", "a day after power-on"):
             start_s = START_S[label]
-            # interleaved, best of both: the machine's noise is slower than a pass
-            plain = min(handle_us(model, frame, n_frames, start_s) for _ in range(2))
-            sigma = min(handle_us(model, frame, n_frames, start_s, True) for _ in range(2))
+            # interleaved, the best of each: the machine's noise is slower than a pass
+            plain, sigma = min_interleaved(
+                partial(handle_us, model, frame, n_frames, start_s),
+                partial(handle_us, model, frame, n_frames, start_s, True),
+            )
             out.append(
                 {
                     "benchmark": f"stream handler with uncertainty, frames of {frame}, {label}",

@@ -14,3 +14,13 @@ def best_of_s(work: Callable[[], object], passes: int = 3) -> float:
         work()
         best = min(best, time.perf_counter() - started)
     return best
+
+
+def min_interleaved(a: Callable[[], float], b: Callable[[], float], rounds: int = 5):
+    """(the least of `rounds` calls of a, and of b), the calls alternating: a slow spell of
+    the machine falls on both alike."""
+    best_a = best_b = float("inf")
+    for _ in range(rounds):
+        best_a = min(best_a, a())
+        best_b = min(best_b, b())
+    return best_a, best_b

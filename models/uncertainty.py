@@ -284,8 +284,10 @@ class StreamSigma:
     for the next seconds, in order): `values` for a frame of Python floats, `into` for
     an array."""
 
-    #: Seconds of σ tabulated at a time.
+    #: Seconds of σ tabulated at a time; a frame spanning fewer than FEW_S is written one
+    #: slice a second.
     AHEAD_S = 64
+    FEW_S = 8
 
     def __init__(self, model: ErrorModel, origin: float, windowless: bool) -> None:
         self.model, self.origin, self.windowless = model, origin, windowless
@@ -312,13 +314,28 @@ class StreamSigma:
         return [table[math.floor(t - origin) - lo] for t in times]
 
     def into(self, t: np.ndarray, out: np.ndarray) -> np.ndarray:
-        """σ of samples `t` (an array), written into `out`."""
-        seconds = np.floor(t - self.origin) if self.origin else np.floor(t)
-        first, last = int(seconds[0]), int(seconds[-1])
+        """σ of samples `t` (an increasing array), written into `out`: each second's value
+        repeated over its samples (where each second starts: a search of the few whole
+        seconds the frame spans, not a pass over its samples)."""
+        tau = t - self.origin if self.origin else t
+        first, last = math.floor(tau[0]), math.floor(tau[-1])
         self._cover(first, last)
-        seconds -= self._lo
-        # (a take into a strided column costs three times one into a fresh array)
-        out[...] = self._table.take(seconds.astype(np.intp), mode="clip")
+        lo = first - self._lo
+        if first == last:  # a frame within one second
+            out[...] = self._list[lo]
+            return out
+        # where each second ends (the last one: at the frame's end), then its samples: a
+        # slice each for a frame of a few seconds, one repeat for more
+        ends = np.searchsorted(tau, np.arange(float(first + 1), float(last + 2)))
+        if last - first < self.FEW_S:
+            start = 0
+            for k, end in enumerate(ends.tolist(), lo):
+                out[start:end] = self._list[k]
+                start = end
+            return out
+        counts = ends.copy()
+        counts[1:] -= ends[:-1]
+        out[...] = np.repeat(self._table[lo : lo + last - first + 1], counts)
         return out
 
 

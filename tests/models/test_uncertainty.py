@@ -3,6 +3,8 @@ held-out residuals of the served candidate; calibrated on power-ons it never saw
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -131,13 +133,17 @@ def test_sigma_is_that_of_each_whole_second_however_the_samples_come(wander_mode
     stream = model.stream_evaluator(t0, 0.4)
     late = dense + 86400.0
     whole = model.sigma(late, t0=t0, first=0.4)
-    got = []
-    for lo in range(0, len(late), 37):
-        frame = late[lo : lo + 37]
-        if lo % 2:
+    got, lo = [], 0
+    # frames within one second, over a few seconds, over many
+    for k, size in enumerate(itertools.cycle([37, 3, 1, 12, 300])):
+        if lo >= len(late):
+            break
+        frame = late[lo : lo + size]
+        if k % 2:
             got += stream.values(frame.tolist())
         else:
             got += stream.into(frame, np.empty(len(frame))).tolist()
+        lo += size
     assert got == whole.tolist()
     out = np.zeros((len(dense), 2))
     assert model.sigma(dense, t0=t0, out=out[:, 1]) is not None
