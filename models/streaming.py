@@ -313,8 +313,7 @@ class StreamCompensator:
         # resolved once per model: a frame calls them directly (a validated frame's times
         # are finite and increasing)
         self._shapes = {a: model.shape_function(a, increasing=True) for a in self.axes}
-        self._sigmas: tuple | None = None  # (uncertainty: resolved at the first σ)
-        self._tables: tuple | None = None  # (and the tables of σ by second)
+        self._sigmas: tuple | None = None  # (uncertainty: resolved at the first sample)
 
     def _refresh_small(self) -> None:
         """A frame's work once the anchor window is behind (or there is none), per axis:
@@ -339,8 +338,10 @@ class StreamCompensator:
         self._steady = tuple(steady)
         sigmas = ()
         if self.uncertainty:
-            tables = self._sigma_tables()
-            sigmas = (None,) if tables is None else tuple(table.values for table in tables)
+            sigmas = (None,)  # before the first sample: push_rows
+            if self._t0 is not None:
+                paths = self._axis_sigmas()
+                sigmas = tuple(None if table is None else table.values for table, _ in paths)
         self._small_sigmas = sigmas
         if all(shape_list is not None for _, shape_list, _ in steady) and None not in sigmas:
             self._small = self._steady
@@ -445,29 +446,28 @@ class StreamCompensator:
 
     def _fill_sigma(self, wide: np.ndarray, temp: np.ndarray | None) -> None:
         """Write each axis's σ (mg) into the last columns of rows [t, axes…, σ…]."""
-        if self._sigmas is None:  # resolved once the stream's first sample is known
-            model, first = self.model, self._t0
-            self._sigmas = tuple(
-                model.uncertainty_function(a, self.anchor_s, first) for a in self.axes
-            )
         t = wide[:, 0]
-        tables = self._sigma_tables()
-        for k in range(len(self.axes)):
-            column = wide[:, 1 + len(self.axes) + k]
-            if tables is not None:
-                tables[k].into(t, column)
+        for k, (table, sigma) in enumerate(self._axis_sigmas(), 1 + len(self.axes)):
+            if table is not None:
+                table.into(t, wide[:, k])
             else:
-                self._sigmas[k](t, temp, out=column)
+                sigma(t, temp, out=wide[:, k])
 
-    def _sigma_tables(self) -> tuple | None:
-        """Each axis's table of σ by second of the stream (`DriftModel.
-        uncertainty_stream_function`), once the first sample is known; None when an axis
-        has none (a model of temperature) or before the first sample."""
-        if self._tables is None and self._t0 is not None:
-            model, first = self.model, self._t0
-            tables = [model.uncertainty_stream_function(a, self.anchor_s, first) for a in self.axes]
-            self._tables = () if None in tables else tuple(tables)
-        return self._tables or None
+    def _axis_sigmas(self) -> tuple:
+        """Per axis, resolved once the stream's first sample is known: (its table of σ by
+        second, `DriftModel.uncertainty_stream_function`, and None; or, for a model of
+        temperature, None and its σ per sample, `DriftModel.uncertainty_function`)."""
+        if self._sigmas is None:
+            model, anchor_s, first = self.model, self.anchor_s, self._t0
+            paths = []
+            for axis in self.axes:
+                table = model.uncertainty_stream_function(axis, anchor_s, first)
+                per_sample = None
+                if table is None:
+                    per_sample = model.uncertainty_function(axis, anchor_s, first)
+                paths.append((table, per_sample))
+            self._sigmas = tuple(paths)
+        return self._sigmas
 
     def _compensate_block(self, block: _Block, denoised: Mapping[str, np.ndarray]) -> np.ndarray:
         out = np.column_stack([block.t] + [denoised[a] for a in self.axes])

@@ -28,7 +28,6 @@ from service.platform.tables import Device
 from service.queries import devices as device_queries
 from service.queries.keys import authenticate
 from service.serving.cache import ModelCache
-from service.streaming.registry import StreamRegistry
 from service.streaming.services import StreamServices
 from service.training.waiters import JobWaiters
 from service.upload.body import UploadLimits
@@ -62,10 +61,6 @@ def engine_of(conn: HTTPConnection) -> Engine:
 
 def job_waiters_of(conn: HTTPConnection) -> JobWaiters:
     return conn.app.state.job_waiters
-
-
-def streams_of(conn: HTTPConnection) -> StreamRegistry:
-    return conn.app.state.streams
 
 
 def upload_limits_of(conn: HTTPConnection) -> UploadLimits:
