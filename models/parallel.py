@@ -1,8 +1,10 @@
 """The axes of one fit on threads, their results taken in order.
 
 Each axis's `models.selection.AxisEngine` (denoising, σ searches) is independent of the
-others', and much of it is numpy and FFT work that runs without the GIL, so two axes on two
-threads finish sooner than one after the other (`python -m bench.parallel_axes`). The
+others'. On long runs most of it is numpy and FFT work that runs without the GIL, so two
+axes on two threads finish sooner than one after the other (`python -m bench.parallel_axes`).
+On short runs it is many small array operations, each holding the GIL, and two threads
+only contend for it: those fits run one axis after the other (`threads_for`). The
 caller still takes the engines in axis order, so whatever it does with them (fitting,
 evaluating, writing the results) happens in the same order as without threads.
 """
@@ -17,13 +19,25 @@ from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import TypeVar
 
-__all__ = ["MAX_PARALLEL_SAMPLES", "THREADS", "AxisProgress", "in_order", "threads_for"]
+__all__ = [
+    "MAX_PARALLEL_SAMPLES",
+    "MIN_PARALLEL_SAMPLES",
+    "THREADS",
+    "AxisProgress",
+    "in_order",
+    "threads_for",
+]
 
 T = TypeVar("T")
 Item = TypeVar("Item")
 
 #: Threads for the axes of one fit: one per core (and at most one per axis).
 THREADS = max(1, os.cpu_count() or 1)
+#: Below this many samples (every run of a fit together) the axes are built one at a time:
+#: two threads made such fits slower, ×1.24 at 5 runs × 2,000 samples and ×1.18 at
+#: 5 × 10,000, and faster from about 90,000 on (×0.83 at 3 × 30,000, ×0.87 at 5 × 20,000,
+#: ×0.78 for one 86,400-sample run), measured in process on two cores.
+MIN_PARALLEL_SAMPLES = 80_000
 #: Above this many samples (every run of a fit together) the axes are built one at a
 #: time: an engine peaks at about 80 bytes a sample (490 MB for 6 runs of a million), and
 #: two at once would add as much again to a large job's memory.
@@ -31,9 +45,9 @@ MAX_PARALLEL_SAMPLES = 2_000_000
 
 
 def threads_for(n_samples: int) -> int:
-    """Threads for the axes of a fit of `n_samples` samples (`THREADS`, or 1 past
-    `MAX_PARALLEL_SAMPLES`)."""
-    return THREADS if n_samples <= MAX_PARALLEL_SAMPLES else 1
+    """Threads for the axes of a fit of `n_samples` samples: `THREADS` from
+    `MIN_PARALLEL_SAMPLES` to `MAX_PARALLEL_SAMPLES`, else 1."""
+    return THREADS if MIN_PARALLEL_SAMPLES <= n_samples <= MAX_PARALLEL_SAMPLES else 1
 
 
 def in_order(

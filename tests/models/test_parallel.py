@@ -61,6 +61,7 @@ def test_progress_is_the_mean_over_the_axes():
 def test_a_fit_on_threads_is_the_fit_one_axis_after_the_other(monkeypatch):
     # Same choices, evaluation and artifact bytes, whatever the number of threads.
     runs = simulate_runs(4, seed=5, n_samples=600, axes=("x", "y", "z"), A_jitter=0.2)
+    monkeypatch.setattr(parallel, "MIN_PARALLEL_SAMPLES", 0)  # threads for a fit this small
     out = {}
     for threads in (1, 2):
         monkeypatch.setattr(parallel, "THREADS", threads)
@@ -68,3 +69,11 @@ def test_a_fit_on_threads_is_the_fit_one_axis_after_the_other(monkeypatch):
         metrics = fit_and_evaluate(model, runs)
         out[threads] = (json.dumps(metrics), model.to_bytes())
     assert out[1] == out[2]
+
+
+def test_threads_only_for_fits_long_enough_to_gain(monkeypatch):
+    monkeypatch.setattr(parallel, "THREADS", 2)
+    assert parallel.threads_for(parallel.MIN_PARALLEL_SAMPLES - 1) == 1  # GIL-bound: 1
+    assert parallel.threads_for(parallel.MIN_PARALLEL_SAMPLES) == 2
+    assert parallel.threads_for(parallel.MAX_PARALLEL_SAMPLES) == 2
+    assert parallel.threads_for(parallel.MAX_PARALLEL_SAMPLES + 1) == 1  # memory: 1
