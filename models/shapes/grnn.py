@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import functools
 import math
+import weakref
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -148,19 +149,26 @@ class GrnnLattice:
         steps = cv_steps(xs, self.union.min(axis=0))
         self.cv = LatticeCV(xs, y, groups, len(units), steps)
         self.shifts = np.array([0.0 if math.isnan(u.offset) else u.offset for u in units])
-        self.searches: list[GrnnSearch] = []
+        # Weak: each search holds this lattice, and a cycle would keep an axis's engine
+        # (hundreds of MB on long runs) alive until the next cycle collection.
+        self._searches: list[weakref.ref[GrnnSearch]] = []
         self._raw: LatticeCV | None = None
         self._unit_sigma: dict[int, np.ndarray] = {}
 
     def run(self, progress: Callable[[float], None] | None = None) -> None:
         """Score every registered candidate at every σ of the union, then choose σ."""
+        searches = [s for s in (ref() for ref in self._searches) if s is not None]
         for i, sigma in enumerate(self.union):
             if progress is not None:
                 progress(i / self.union.shape[0])
-            for search in self.searches:
+            for search in searches:
                 search.score(i, sigma)
-        for search in self.searches:
+        for search in searches:
             search.choose()
+
+    def register(self, search: GrnnSearch) -> None:
+        """Score `search` in `run` (held weakly: its engine holds it)."""
+        self._searches.append(weakref.ref(search))
 
     def unit_sigma(self, unit: int, n_blocks: int) -> np.ndarray:
         """σ of a GRNN on one training unit alone, by its own contiguous blocks in time
@@ -202,7 +210,7 @@ class GrnnSearch(ShapeSearch):
             if len(train) >= 2 and level in lattice.grids
         }
         self._sigma: dict = {}
-        lattice.searches.append(self)
+        lattice.register(self)
 
     def _shifts(self) -> np.ndarray | None:
         return self.lattice.shifts if self.anchored else None

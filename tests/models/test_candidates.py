@@ -250,3 +250,23 @@ def test_with_an_anchor_a_temperature_that_varies_within_runs_serves_the_anchore
     )
     loro = metrics["axes"]["x"]["loro"]
     assert row(loro, model.choice_["x"])["rms"] < 0.5 * row(loro, "anchored_constant")["rms"]
+
+
+def test_an_engine_is_freed_when_released_not_at_the_next_cycle_collection():
+    # An axis's engine weighs hundreds of MB on long runs: a reference cycle inside it would
+    # keep every axis's engine of a fit alive at once (a 6 × 1 M-sample fit peaked at 2.5 GiB
+    # instead of 1.3). With time and temperature, every GRNN lattice and search is built.
+    import gc
+    import weakref
+
+    runs = simulate_runs(3, seed=4, n_samples=400, axes=("x",))
+    gc.collect()
+    gc.disable()
+    try:
+        engine = _engine(runs, anchor_s=20.0)
+        assert engine._lattices, "no GRNN lattice was built: the test checks nothing"
+        refs = [weakref.ref(x) for x in (engine, *engine._lattices.values())]
+        del engine
+        assert [r() for r in refs] == [None] * len(refs)
+    finally:
+        gc.enable()
