@@ -35,8 +35,8 @@ Item = TypeVar("Item")
 THREADS = max(1, os.cpu_count() or 1)
 #: Below this many samples (every run of a fit together) the axes are built one at a time:
 #: two threads made such fits slower, ×1.24 at 5 runs × 2,000 samples and ×1.18 at
-#: 5 × 10,000, and faster from about 90,000 on (×0.83 at 3 × 30,000, ×0.87 at 5 × 20,000,
-#: ×0.78 for one 86,400-sample run), measured in process on two cores.
+#: 5 × 10,000, and faster in every case measured from 86,400 on (×0.78 for one 86,400-sample
+#: run, ×0.83 at 3 × 30,000, ×0.87 at 5 × 20,000), measured in process on two cores.
 MIN_PARALLEL_SAMPLES = 80_000
 #: Above this many samples (every run of a fit together) the axes are built one at a
 #: time: an engine peaks at about 80 bytes a sample (490 MB for 6 runs of a million), and

@@ -4,6 +4,9 @@ worse than raw; soaks get the degree they support."""
 
 from __future__ import annotations
 
+import gc
+import weakref
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -256,9 +259,6 @@ def test_an_engine_is_freed_when_released_not_at_the_next_cycle_collection():
     # An axis's engine weighs hundreds of MB on long runs: a reference cycle inside it would
     # keep every axis's engine of a fit alive at once (a 6 × 1 M-sample fit peaked at 2.5 GiB
     # instead of 1.3). With time and temperature, every GRNN lattice and search is built.
-    import gc
-    import weakref
-
     runs = simulate_runs(3, seed=4, n_samples=400, axes=("x",))
     gc.collect()
     gc.disable()
