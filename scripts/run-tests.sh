@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # Run the whole suite on SQLite and PostgreSQL. PostgreSQL is started if it is down (on this
 # machine's cluster); under CI the PostgreSQL tests fail, rather than skip, when it is
-# unreachable. Extra arguments go to pytest.
+# unreachable. The test files are shared out over DRIFT_TEST_WORKERS pytest-xdist workers
+# (default: one per core, at most 4; 0 runs them in this process); each worker has its own
+# throwaway PostgreSQL database and free ports. Extra arguments go to pytest.
 set -u
 cd "$(dirname "$0")/.."
 PG_URL=${DRIFT_TEST_POSTGRES_URL:-postgresql+psycopg://postgres@127.0.0.1:5432/test}
@@ -27,4 +29,6 @@ if ! pg_up; then
   pg_up || echo "PostgreSQL is unreachable at $PG_URL: its tests will $( [ -n "${CI:-}" ] && echo fail || echo skip )"
 fi
 
-exec .venv/bin/pytest "$@"
+cores=$(nproc 2>/dev/null || echo 1)
+WORKERS=${DRIFT_TEST_WORKERS:-$(( cores < 4 ? cores : 4 ))}
+exec .venv/bin/pytest -n "$WORKERS" --dist loadfile "$@"

@@ -5,16 +5,57 @@ from __future__ import annotations
 import os
 import uuid
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import pytest
 from sqlalchemy import Engine, create_engine, func, select, text
 from sqlalchemy.engine import make_url
 
+from tests import tally
 from tests.processes import ADMIN_TOKEN, drift_serve_process
 from tests.skips import unavailable
 from tests.streams import PORTS, connect
 
 DEFAULT_PG_URL = "postgresql+psycopg://postgres@127.0.0.1:5432/test"
+
+# ------------------------------------------------------------------- order and tally
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    """The files holding a `slow` test first, each file's tests together and in order:
+    pytest-xdist deals files out in this order, so the long ones start at once instead of
+    running alone at the end."""
+    slow_files = {item.path for item in items if item.get_closest_marker("slow")}
+    items.sort(key=lambda item: item.path not in slow_files)  # stable: order kept within
+
+
+def pytest_sessionfinish(session) -> None:
+    """A pytest-xdist worker sends its tally to the controller."""
+    output = getattr(session.config, "workeroutput", None)
+    if output is not None:
+        output["trust_tally"] = tally.dumps()
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node, error) -> None:
+    """The controller adds up a finished worker's tally."""
+    text = getattr(node, "workeroutput", {}).get("trust_tally")
+    if text:
+        tally.merge(text)
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config) -> None:
+    if not tally.COUNTS:
+        return
+    tr = terminalreporter
+    tr.section("trust tally (inputs tried / faults injected → outcomes)")
+    for kind in sorted(tally.COUNTS):
+        outcomes = ", ".join(f"{o}={n}" for o, n in sorted(tally.COUNTS[kind].items()))
+        total = sum(tally.COUNTS[kind].values())
+        tr.write_line(f"{kind:<44} total={total:<6} {outcomes}")
+    path = os.environ.get("DRIFT_TRUST_REPORT")
+    if path:
+        Path(path).write_text(tally.dumps())
 
 
 @pytest.fixture(scope="session")

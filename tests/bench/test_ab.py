@@ -8,6 +8,8 @@ import pytest
 
 from bench import ab
 
+pytestmark = pytest.mark.slow
+
 
 def test_rows_of_both_trees_are_paired_with_their_medians_and_ratio():
     base = [{"a (s)": 1.0, "b (s)": 5.0}, {"a (s)": 3.0, "b (s)": 5.0}, {"a (s)": 2.0}]

@@ -7,14 +7,12 @@ file, written there as JSON.
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import subprocess
 import sys
 import tempfile
 import uuid
-from collections import defaultdict
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -23,6 +21,7 @@ import pytest
 from sqlalchemy import create_engine, text
 from sqlalchemy.engine import make_url
 
+from tests import tally as tally_counts
 from tests.conftest import DEFAULT_PG_URL
 from tests.processes import ADMIN_TOKEN, Proc, free_port
 from tests.skips import unavailable
@@ -32,36 +31,21 @@ PG_BIN = Path(os.environ.get("DRIFT_TEST_PG_BIN", "/usr/lib/postgresql/15/bin"))
 
 # ------------------------------------------------------------------------------- tally
 
-_TALLY: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
-
 
 class Tally:
-    """tally(kind, outcome, n=1): count `n` inputs/faults of `kind` that ended in `outcome`."""
+    """tally(kind, outcome, n=1): count `n` inputs/faults of `kind` that ended in `outcome`
+    (`tests.tally`; printed by `tests/conftest.py` at the end of the session)."""
 
     def __call__(self, kind: str, outcome: str, n: int = 1) -> None:
-        _TALLY[kind][outcome] += n
+        tally_counts.add(kind, outcome, n)
 
     def get(self, kind: str, outcome: str) -> int:
-        return _TALLY.get(kind, {}).get(outcome, 0)
+        return tally_counts.COUNTS.get(kind, {}).get(outcome, 0)
 
 
 @pytest.fixture(scope="session")
 def tally() -> Tally:
     return Tally()
-
-
-def pytest_terminal_summary(terminalreporter, exitstatus, config) -> None:
-    if not _TALLY:
-        return
-    tr = terminalreporter
-    tr.section("trust tally (inputs tried / faults injected → outcomes)")
-    for kind in sorted(_TALLY):
-        outcomes = ", ".join(f"{o}={n}" for o, n in sorted(_TALLY[kind].items()))
-        total = sum(_TALLY[kind].values())
-        tr.write_line(f"{kind:<44} total={total:<6} {outcomes}")
-    path = os.environ.get("DRIFT_TRUST_REPORT")
-    if path:
-        Path(path).write_text(json.dumps(_TALLY, indent=2, sort_keys=True))
 
 
 # ---------------------------------------------------------------------------- processes

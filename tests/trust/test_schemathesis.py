@@ -25,6 +25,8 @@ from tests.processes import Proc
 from tests.trust.conftest import fresh_pg_database
 from tests.trust.helpers import seed_runs, train
 
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).parents[2]
 SEEDS = (1, 2, 3)
 EXAMPLES = int(os.environ.get("DRIFT_SCHEMATHESIS_EXAMPLES", "40"))
