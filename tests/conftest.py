@@ -22,11 +22,17 @@ DEFAULT_PG_URL = "postgresql+psycopg://postgres@127.0.0.1:5432/test"
 
 
 def pytest_collection_modifyitems(config, items) -> None:
-    """The files holding a `slow` test first, each file's tests together and in order:
-    pytest-xdist deals files out in this order, so the long ones start at once instead of
-    running alone at the end."""
-    slow_files = {item.path for item in items if item.get_closest_marker("slow")}
-    items.sort(key=lambda item: item.path not in slow_files)  # stable: order kept within
+    """The files holding a `slow` test first, the longest first (`slow(minutes=…)`, a rough
+    figure; 1 unless given), each file's tests together and in order: pytest-xdist deals
+    files out in this order, so the long ones start at once instead of running alone at
+    the end."""
+    minutes: dict = {}
+    for item in items:
+        marker = item.get_closest_marker("slow")
+        if marker is not None:
+            given = float(marker.kwargs.get("minutes", 1))
+            minutes[item.path] = max(minutes.get(item.path, 0.0), given)
+    items.sort(key=lambda item: -minutes.get(item.path, 0.0))  # stable: order kept within
 
 
 def pytest_sessionfinish(session) -> None:

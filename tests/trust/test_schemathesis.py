@@ -25,7 +25,7 @@ from tests.processes import Proc
 from tests.trust.conftest import fresh_pg_database
 from tests.trust.helpers import seed_runs, train
 
-pytestmark = pytest.mark.slow
+pytestmark = pytest.mark.slow(minutes=4)
 
 ROOT = Path(__file__).parents[2]
 SEEDS = (1, 2, 3)
