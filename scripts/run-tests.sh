@@ -31,4 +31,6 @@ fi
 
 cores=$(nproc 2>/dev/null || echo 1)
 WORKERS=${DRIFT_TEST_WORKERS:-$(( cores < 4 ? cores : 4 ))}
-exec .venv/bin/pytest -n "$WORKERS" --dist loadfile "$@"
+# a file per worker, dealt out in collection order (tests/conftest.py puts the long ones
+# first), not by its number of tests
+exec .venv/bin/pytest -n "$WORKERS" --dist loadfile --no-loadscope-reorder "$@"

@@ -45,9 +45,9 @@ def pytest_sessionfinish(session) -> None:
 @pytest.hookimpl(optionalhook=True)
 def pytest_testnodedown(node, error) -> None:
     """The controller adds up a finished worker's tally."""
-    text = getattr(node, "workeroutput", {}).get("trust_tally")
-    if text:
-        tally.merge(text)
+    counts = getattr(node, "workeroutput", {}).get("trust_tally")
+    if counts:
+        tally.merge(counts)
 
 
 def pytest_terminal_summary(terminalreporter, exitstatus, config) -> None:

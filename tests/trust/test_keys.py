@@ -8,6 +8,7 @@ import json
 import logging
 import subprocess
 import time
+import types
 
 import pytest
 from sqlalchemy import inspect, select
@@ -15,7 +16,7 @@ from starlette.websockets import WebSocketDisconnect
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from tests.processes import drift_command, wait_until
+from tests.processes import drift_command
 from tests.service.helpers import ADMIN, run_body, seed_device, sim_runs, train
 from tests.trust.conftest import OTHER, OWN
 from tests.trust.helpers import ws_url
@@ -310,9 +311,14 @@ def test_tokens_never_in_a_served_process_log(trained_server, tally, port):
         assert not found, where
 
 
-def test_rate_limit_per_key_429_with_retry_after(settings, make_key, tally):
+def test_rate_limit_per_key_429_with_retry_after(settings, make_key, tally, monkeypatch):
+    from service.platform import ratelimit
     from tests.service.helpers import make_client
 
+    # The buckets' clock stands still unless the test moves it: 8 requests are "quick"
+    # however long a loaded machine takes to serve them.
+    now = [1000.0]
+    monkeypatch.setattr(ratelimit, "time", types.SimpleNamespace(monotonic=lambda: now[0]))
     with make_client(settings, rate_limit_per_min=60, rate_limit_burst=5) as limited:
         from service.platform.db import session_scope
         from service.queries.keys import create_key
@@ -333,13 +339,11 @@ def test_rate_limit_per_key_429_with_retry_after(settings, make_key, tally):
         # another key has its own bucket; open endpoints are never limited
         assert limited.get("/v1/devices", headers=bearer(b)).status_code == 200
         assert limited.get("/healthz").status_code == 200
-        # after Retry-After the key is served again
-        wait_until(
-            lambda: limited.get("/v1/devices", headers=bearer(a)).status_code == 200,
-            retry + 2.0,
-            "the limited key to be served again",
-            step=0.25,
-        )
+        # just before Retry-After the key is still refused; after it, it is served again
+        now[0] += retry - 0.5
+        assert limited.get("/v1/devices", headers=bearer(a)).status_code == 429
+        now[0] += 0.5
+        assert limited.get("/v1/devices", headers=bearer(a)).status_code == 200
         tally("keys: rate-limited key served again after Retry-After", "200")
     with make_client(settings) as unlimited:  # default: off
         assert all(
