@@ -11,10 +11,10 @@ import pytest
 from sqlalchemy import Engine, create_engine, func, select, text
 from sqlalchemy.engine import make_url
 
-from tests import tally
 from tests.processes import ADMIN_TOKEN, drift_serve_process
 from tests.skips import unavailable
 from tests.streams import PORTS, connect
+from tests.tally import TALLY
 
 DEFAULT_PG_URL = "postgresql+psycopg://postgres@127.0.0.1:5432/test"
 
@@ -39,29 +39,30 @@ def pytest_sessionfinish(session) -> None:
     """A pytest-xdist worker sends its tally to the controller."""
     output = getattr(session.config, "workeroutput", None)
     if output is not None:
-        output["trust_tally"] = tally.dumps()
+        output["trust_tally"] = TALLY.dumps()
 
 
 @pytest.hookimpl(optionalhook=True)
 def pytest_testnodedown(node, error) -> None:
     """The controller adds up a finished worker's tally."""
-    counts = getattr(node, "workeroutput", {}).get("trust_tally")
-    if counts:
-        tally.merge(counts)
+    sent = getattr(node, "workeroutput", {}).get("trust_tally")
+    if sent:
+        TALLY.merge(sent)
 
 
 def pytest_terminal_summary(terminalreporter, exitstatus, config) -> None:
-    if not tally.COUNTS:
+    counts = TALLY.counts
+    if not counts:
         return
     tr = terminalreporter
     tr.section("trust tally (inputs tried / faults injected → outcomes)")
-    for kind in sorted(tally.COUNTS):
-        outcomes = ", ".join(f"{o}={n}" for o, n in sorted(tally.COUNTS[kind].items()))
-        total = sum(tally.COUNTS[kind].values())
+    for kind in sorted(counts):
+        outcomes = ", ".join(f"{o}={n}" for o, n in sorted(counts[kind].items()))
+        total = sum(counts[kind].values())
         tr.write_line(f"{kind:<44} total={total:<6} {outcomes}")
     path = os.environ.get("DRIFT_TRUST_REPORT")
     if path:
-        Path(path).write_text(tally.dumps())
+        Path(path).write_text(TALLY.dumps())
 
 
 @pytest.fixture(scope="session")

@@ -21,10 +21,10 @@ import pytest
 from sqlalchemy import create_engine, text
 from sqlalchemy.engine import make_url
 
-from tests import tally as tally_counts
 from tests.conftest import DEFAULT_PG_URL
 from tests.processes import ADMIN_TOKEN, Proc, free_port
 from tests.skips import unavailable
+from tests.tally import TALLY, Tally
 
 ADMIN = {"Authorization": f"Bearer {ADMIN_TOKEN}"}
 PG_BIN = Path(os.environ.get("DRIFT_TEST_PG_BIN", "/usr/lib/postgresql/15/bin"))
@@ -32,20 +32,10 @@ PG_BIN = Path(os.environ.get("DRIFT_TEST_PG_BIN", "/usr/lib/postgresql/15/bin"))
 # ------------------------------------------------------------------------------- tally
 
 
-class Tally:
-    """tally(kind, outcome, n=1): count `n` inputs/faults of `kind` that ended in `outcome`
-    (`tests.tally`; printed by `tests/conftest.py` at the end of the session)."""
-
-    def __call__(self, kind: str, outcome: str, n: int = 1) -> None:
-        tally_counts.add(kind, outcome, n)
-
-    def get(self, kind: str, outcome: str) -> int:
-        return tally_counts.COUNTS.get(kind, {}).get(outcome, 0)
-
-
 @pytest.fixture(scope="session")
 def tally() -> Tally:
-    return Tally()
+    """The session's trust tally (`tests.tally`; printed by `tests/conftest.py`)."""
+    return TALLY
 
 
 # ---------------------------------------------------------------------------- processes
