@@ -294,13 +294,15 @@ class StreamSigma:
         self._lo = 0  # the table's first second
         self._table = np.empty(0)
         self._list: list[float] = []
+        self._edges = np.empty(0)  # where each second of the table ends: its next second
 
     def _cover(self, lo: int, hi: int) -> None:
         """Make the table hold seconds lo … hi."""
         if lo < self._lo or hi >= self._lo + len(self._list):
-            seconds = np.arange(float(lo), float(max(hi + 1, lo + self.AHEAD_S)))
-            self._table = self.model.at_seconds(seconds, self.windowless)
+            seconds = np.arange(float(lo), float(max(hi + 1, lo + self.AHEAD_S)) + 1.0)
+            self._table = self.model.at_seconds(seconds[:-1], self.windowless)
             self._list = self._table.tolist()
+            self._edges = seconds[1:]
             self._lo = lo
 
     def values(self, times: Sequence[float]) -> list[float]:
@@ -325,8 +327,10 @@ class StreamSigma:
             out[...] = self._list[lo]
             return out
         # where each second ends (the last one: at the frame's end), then its samples: a
-        # slice each for a frame of a few seconds, one repeat for more
-        ends = np.searchsorted(tau, np.arange(float(first + 1), float(last + 2)))
+        # slice each for a frame of a few seconds, one repeat for more (the arrays' own
+        # methods: numpy's functions add a dispatch as long as a few seconds' search)
+        stop = lo + last - first + 1
+        ends = tau.searchsorted(self._edges[lo:stop])
         if last - first < self.FEW_S:
             start = 0
             for k, end in enumerate(ends.tolist(), lo):
@@ -335,7 +339,7 @@ class StreamSigma:
             return out
         counts = ends.copy()
         counts[1:] -= ends[:-1]
-        out[...] = np.repeat(self._table[lo : lo + last - first + 1], counts)
+        out[...] = self._table[lo:stop].repeat(counts)
         return out
 
 
