@@ -3,11 +3,12 @@
     python -m bench.ab REV [--only handler] [--rounds 5] [--quick]
 
 REV is checked out in a temporary git worktree. Each round runs `python -m bench.run
---only SUITES --json` in REV's tree, then in this one, with this Python and each tree's
-own modules first on the path, so the VM's drifting speed falls on both alike (this machine
-varies by tens of percent within minutes). Prints, for every row both trees measure, each
-tree's runs, their medians and the ratio this/REV (above 1: this tree measures more; for
-a time, slower). Both trees run with this virtual environment's packages.
+--only SUITES --json` in both trees, REV first in even rounds and this tree first in odd
+ones (ABBA), with this Python and each tree's own modules first on the path, so the VM's
+drifting speed falls on both alike (this machine varies by tens of percent within
+minutes) and neither tree always pays for the other's aftermath. Prints, for every row
+both trees measure, each tree's runs, their medians and the ratio this/REV (above 1: this
+tree measures more; for a time, slower). Both trees run with this virtual environment's packages.
 """
 
 from __future__ import annotations
@@ -40,6 +41,13 @@ def run_suites(tree: Path, only: str, quick: bool) -> dict[str, float]:
         for r in rows
         if _is_number(r["measured"])
     }
+
+
+def round_order(k: int, base_tree: Path) -> tuple[Path, Path]:
+    """The trees of round k: REV first in even rounds, this tree first in odd ones (ABBA),
+    so that neither always runs after the other: a run can slow the next (a database's
+    vacuum after a suite's writes, a warm or cold page cache), and the machine drifts."""
+    return (base_tree, ROOT) if k % 2 == 0 else (ROOT, base_tree)
 
 
 def _is_number(value: object) -> bool:
@@ -101,8 +109,9 @@ def main(argv: list[str] | None = None) -> int:
             base_runs, this_runs = [], []
             for k in range(args.rounds):
                 print(f"[ab] round {k + 1} of {args.rounds}", file=sys.stderr, flush=True)
-                base_runs.append(run_suites(base_tree, args.only, args.quick))
-                this_runs.append(run_suites(ROOT, args.only, args.quick))
+                for tree in round_order(k, base_tree):
+                    runs = base_runs if tree == base_tree else this_runs
+                    runs.append(run_suites(tree, args.only, args.quick))
         finally:
             subprocess.run(
                 ["git", "-C", str(ROOT), "worktree", "remove", "--force", str(base_tree)],

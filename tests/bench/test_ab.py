@@ -24,6 +24,12 @@ def test_rows_of_both_trees_are_paired_with_their_medians_and_ratio():
     assert "| a (s) | 2 (1, 3, 2) | 3 (4, 2, 3) | × 1.500 |" in table
 
 
+def test_rounds_alternate_which_tree_runs_first(tmp_path):
+    # ABBA: neither tree always runs after the other (and pays for its aftermath)
+    orders = [ab.round_order(k, tmp_path) for k in range(4)]
+    assert orders == [(tmp_path, ab.ROOT), (ab.ROOT, tmp_path)] * 2
+
+
 def test_an_ab_of_this_tree_against_head_runs_both_and_cleans_up(capsys):
     inside = subprocess.run(
         ["git", "-C", str(ab.ROOT), "rev-parse", "--is-inside-work-tree"],
