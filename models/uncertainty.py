@@ -284,17 +284,15 @@ class StreamSigma:
     for the next seconds, in order): `values` for a frame of Python floats, `into` for
     an array."""
 
-    #: Seconds of σ tabulated at a time; a frame spanning fewer than FEW_S is written one
-    #: slice a second.
+    #: Seconds of σ tabulated at a time.
     AHEAD_S = 64
-    FEW_S = 8
 
     def __init__(self, model: ErrorModel, origin: float, windowless: bool) -> None:
         self.model, self.origin, self.windowless = model, origin, windowless
         self._lo = 0  # the table's first second
         self._table = np.empty(0)
         self._list: list[float] = []
-        self._edges = np.empty(0)  # where each second of the table ends: its next second
+        self._seconds = np.empty(0)  # the table's seconds, and the one after its last
 
     def _cover(self, lo: int, hi: int) -> None:
         """Make the table hold seconds lo … hi."""
@@ -302,7 +300,7 @@ class StreamSigma:
             seconds = np.arange(float(lo), float(max(hi + 1, lo + self.AHEAD_S)) + 1.0)
             self._table = self.model.at_seconds(seconds[:-1], self.windowless)
             self._list = self._table.tolist()
-            self._edges = seconds[1:]
+            self._seconds = seconds
             self._lo = lo
 
     def values(self, times: Sequence[float]) -> list[float]:
@@ -326,20 +324,12 @@ class StreamSigma:
         if first == last:  # a frame within one second
             out[...] = self._list[lo]
             return out
-        # where each second ends (the last one: at the frame's end), then its samples: a
-        # slice each for a frame of a few seconds, one repeat for more (the arrays' own
-        # methods: numpy's functions add a dispatch as long as a few seconds' search)
+        # where each second starts (the first: at 0; then the frame's end), then its
+        # samples, in one repeat (the arrays' own methods: numpy's functions add a
+        # dispatch as long as a few seconds' search)
         stop = lo + last - first + 1
-        ends = tau.searchsorted(self._edges[lo:stop])
-        if last - first < self.FEW_S:
-            start = 0
-            for k, end in enumerate(ends.tolist(), lo):
-                out[start:end] = self._list[k]
-                start = end
-            return out
-        counts = ends.copy()
-        counts[1:] -= ends[:-1]
-        out[...] = self._table[lo:stop].repeat(counts)
+        bounds = tau.searchsorted(self._seconds[lo : stop + 1])
+        out[...] = self._table[lo:stop].repeat(bounds[1:] - bounds[:-1])
         return out
 
 
