@@ -31,7 +31,7 @@ its blocks):
 
 A sample's σ is that of the whole second of τ it lies in: each second a body covers is
 evaluated once (`at_seconds`), and a stream reads its frames' from a table of the coming
-minute (`StreamSigma`), with the same bits.
+minutes (`StreamSigma`), with the same bits.
 
 Assumptions: the held-out power-ons' errors are representative of a new one's (the same
 device, the same kind of runs); the error is stationary in T within the training range
@@ -223,7 +223,7 @@ class ErrorModel:
 
     def stream_evaluator(self, t0: float | None, first: float) -> StreamSigma | None:
         """σ of a stream's frames (`sigma(t, t0=t0, first=first)`, the same bits), from a
-        table of `at_seconds` computed a minute ahead: a frame reads its seconds' values
+        table of `at_seconds` computed minutes ahead: a frame reads its seconds' values
         instead of evaluating them. None for a model with a temperature term (σ then
         depends on each sample's temperature: `sigma` does it)."""
         if self.temperature is not None:
@@ -284,8 +284,10 @@ class StreamSigma:
     for the next seconds, in order): `values` for a frame of Python floats, `into` for
     an array."""
 
-    #: Seconds of σ tabulated at a time.
-    AHEAD_S = 64
+    #: Seconds of σ tabulated past the last one asked. A table costs about the same from
+    #: 64 to 256 seconds (a fixed 7 µs), and long frames (4,096 samples at 100 Hz span
+    #: 41 s) would otherwise rebuild it every other frame.
+    AHEAD_S = 256
 
     def __init__(self, model: ErrorModel, origin: float, windowless: bool) -> None:
         self.model, self.origin, self.windowless = model, origin, windowless
@@ -297,7 +299,7 @@ class StreamSigma:
     def _cover(self, lo: int, hi: int) -> None:
         """Make the table hold seconds lo … hi."""
         if lo < self._lo or hi >= self._lo + len(self._list):
-            seconds = np.arange(float(lo), float(max(hi + 1, lo + self.AHEAD_S)) + 1.0)
+            seconds = np.arange(float(lo), float(hi + self.AHEAD_S) + 2.0)
             self._table = self.model.at_seconds(seconds[:-1], self.windowless)
             self._list = self._table.tolist()
             self._seconds = seconds
