@@ -428,19 +428,32 @@ class DriftModel:
 
         return evaluate
 
-    def uncertainty_stream_function(
-        self, axis: str, anchor_s: float | None, first_t_s: float
-    ) -> StreamSigma | None:
-        """`uncertainty` of `axis` for one stream's frames, with `anchor_s`, whose first
-        sample is `first_t_s` (`ErrorModel.stream_evaluator`: the same bits, read from a
-        table of its seconds); None for a model of temperature (`uncertainty_function`)."""
+    def uncertainty_tables(
+        self, axes: Sequence[str], anchor_s: float | None, first_t_s: float
+    ) -> list[tuple[list[int], StreamSigma]]:
+        """`uncertainty` for one stream's frames, with `anchor_s`, whose first sample is
+        `first_t_s`, of the axes among `axes` whose model reads no temperature: (their
+        positions in `axes`, one `StreamSigma` for them) for each group of axes whose τ
+        counts from the same origin (the same bits, read from one table of their seconds).
+        The other axes' σ is per sample (`uncertainty_function`)."""
         self._check_fitted()
-        model = self.error_models_.get(axis)
-        if model is None or self._shape(axis).uses_temperature:
-            return None
         first = float(first_t_s)
-        windowed = anchor_s is not None and self.anchored_[axis]
-        return model.stream_evaluator(first if windowed else None, first)
+        groups: dict[tuple[bool, bool], list[int]] = {}
+        for k, axis in enumerate(axes):
+            model = self.error_models_.get(axis)
+            if model is None or self._shape(axis).uses_temperature:
+                continue
+            windowed = anchor_s is not None and self.anchored_[axis]
+            groups.setdefault((model.anchored, windowed), []).append(k)
+        return [
+            (
+                ks,
+                StreamSigma(
+                    [self.error_models_[axes[k]] for k in ks], first if windowed else None, first
+                ),
+            )
+            for (_, windowed), ks in groups.items()
+        ]
 
     @property
     def has_error_model_(self) -> bool:

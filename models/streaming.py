@@ -231,7 +231,7 @@ class StreamCompensator:
         work (frames of ten samples): the same checks, the same offset rule and the same
         bits. The rows of the answer come back flattened the same way; None, with nothing
         changed, when the frame needs push_rows: a denoised stream, an anchor window still
-        open, a shape (or, asked for, a σ: `ErrorModel.stream_evaluator`) with no
+        open, a shape (or, asked for, a σ: `StreamSigma`) with no
         plain-Python path, a frame that fails a check (push_rows says which)."""
         small = self._small
         width = self.n_columns
@@ -240,11 +240,11 @@ class StreamCompensator:
             return None
         if not self._small_ok(values, times):
             return None
-        n_axes, stride = len(self.axes), self._out_columns
+        stride = self._out_columns
         out = [0.0] * (len(times) * stride)
         out[::stride] = times
-        for k, sigma in enumerate(self._small_sigmas, 1 + n_axes):
-            out[k::stride] = sigma(times)
+        for columns, put_sigma in self._small_sigmas:
+            put_sigma(times, out, columns, stride)
         for k, (_, shape, offset) in enumerate(small, 1):
             drift = shape(times)
             if drift is None:
@@ -337,13 +337,16 @@ class StreamCompensator:
             )
         self._steady = tuple(steady)
         sigmas = ()
+        plain = True  # σ, when asked for, has a plain-Python path
         if self.uncertainty:
-            sigmas = (None,)  # before the first sample: push_rows
-            if self._t0 is not None:
-                paths = self._axis_sigmas()
-                sigmas = tuple(None if table is None else table.values for table, _ in paths)
+            plain = self._t0 is not None  # before the first sample: push_rows
+            if plain:
+                tables, per_sample = self._sigma_paths()
+                plain = not per_sample
+                n_axes = len(self.axes)
+                sigmas = tuple(([1 + n_axes + k for k in ks], t.put) for ks, t, _ in tables)
         self._small_sigmas = sigmas
-        if all(shape_list is not None for _, shape_list, _ in steady) and None not in sigmas:
+        if all(shape_list is not None for _, shape_list, _ in steady) and plain:
             self._small = self._steady
 
     def _small_ok(self, values: Sequence[float], times: Sequence[float]) -> bool:
@@ -447,26 +450,37 @@ class StreamCompensator:
     def _fill_sigma(self, wide: np.ndarray, temp: np.ndarray | None) -> None:
         """Write each axis's σ (mg) into the last columns of rows [t, axes…, σ…]."""
         t = wide[:, 0]
-        for k, (table, sigma) in enumerate(self._axis_sigmas(), 1 + len(self.axes)):
-            if table is not None:
-                table.into(t, wide[:, k])
-            else:
-                sigma(t, temp, out=wide[:, k])
+        tables, per_sample = self._sigma_paths()
+        for _, table, columns in tables:
+            wide[:, columns] = table.at(t)
+        for k, sigma in per_sample:
+            sigma(t, temp, out=wide[:, k])
 
-    def _axis_sigmas(self) -> tuple:
-        """Per axis, resolved once the stream's first sample is known: (its table of σ by
-        second, `DriftModel.uncertainty_stream_function`, and None; or, for a model of
-        temperature, None and its σ per sample, `DriftModel.uncertainty_function`)."""
+    def _sigma_paths(self) -> tuple[tuple, tuple]:
+        """How the answers' σ columns are written, resolved once the stream's first sample
+        is known: (the tables, each (its axes' positions, one `StreamSigma` for them
+        (`DriftModel.uncertainty_tables`), their σ columns: one axis's column, a slice
+        when they are consecutive)), and, for an axis whose model reads temperature, (its
+        σ column, its σ per sample, `DriftModel.uncertainty_function`)."""
         if self._sigmas is None:
             model, anchor_s, first = self.model, self.anchor_s, self._t0
-            paths = []
-            for axis in self.axes:
-                table = model.uncertainty_stream_function(axis, anchor_s, first)
-                per_sample = None
-                if table is None:
-                    per_sample = model.uncertainty_function(axis, anchor_s, first)
-                paths.append((table, per_sample))
-            self._sigmas = tuple(paths)
+            start = 1 + len(self.axes)
+            tables, covered = [], set()
+            for ks, table in model.uncertainty_tables(self.axes, anchor_s, first):
+                if len(ks) == 1:  # one axis: its column (its table is a plain array)
+                    columns = start + ks[0]
+                elif ks == list(range(ks[0], ks[-1] + 1)):
+                    columns = slice(start + ks[0], start + ks[-1] + 1)
+                else:
+                    columns = [start + k for k in ks]
+                tables.append((ks, table, columns))
+                covered.update(ks)
+            per_sample = tuple(
+                (start + k, model.uncertainty_function(axis, anchor_s, first))
+                for k, axis in enumerate(self.axes)
+                if k not in covered
+            )
+            self._sigmas = (tuple(tables), per_sample)
         return self._sigmas
 
     def _compensate_block(self, block: _Block, denoised: Mapping[str, np.ndarray]) -> np.ndarray:

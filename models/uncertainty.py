@@ -29,9 +29,14 @@ its blocks):
 6. σ is never below the white-noise floor of a 60 s mean: the runs' noise level (the BM
    estimate of §4) over √(samples in 60 s).
 
-A sample's σ is that of the whole second of τ it lies in: each second a body covers is
-evaluated once (`at_seconds`), and a stream reads its frames' from a table of the coming
-minutes (`StreamSigma`), with the same bits.
+A sample's σ is that of the whole second of τ it lies in, and a second's that of its
+step of τ: whole seconds below 2**STEP_BITS s, then steps that keep τ's first STEP_BITS
+bits (HdrHistogram's buckets: 2 s from 256 s, 4 s from 512 s, …, 512 s from 18 h), at
+most 1/128 of τ (σ moves over one by that times its slope in log-log: under 1 % unless σ
+more than doubles as τ doubles). Each second a body covers is evaluated
+once (`at_seconds`), and a stream reads its frames' from a table of the coming minutes, a
+column per axis (`StreamSigma`), with the same bits; a frame within one step (most frames,
+past the first minutes) takes one value.
 
 Assumptions: the held-out power-ons' errors are representative of a new one's (the same
 device, the same kind of runs); the error is stationary in T within the training range
@@ -58,9 +63,12 @@ __all__ = [
     "AVERAGING_S",
     "ErrorModel",
     "Residual",
+    "STEP_BITS",
+    "StreamSigma",
     "block_means",
     "calibration",
     "fit_error_model",
+    "step_start",
     "summarise_calibration",
 ]
 
@@ -71,6 +79,9 @@ BINS_PER_DECADE = 4
 MIN_PER_BIN = 6
 #: The coverage band, in σ.
 BAND = 2.0
+#: σ is resolved to steps of τ that keep its first STEP_BITS bits (whole seconds below
+#: 2**STEP_BITS s; a step is at most 1/2**(STEP_BITS - 1) of τ).
+STEP_BITS = 8
 
 
 @dataclass
@@ -141,13 +152,13 @@ class ErrorModel:
         out: np.ndarray | None = None,
     ) -> np.ndarray:
         """σ (mg) at samples `t` (s since power-on), taken at the whole second of τ each
-        sample lies in (σ describes 60 s means; the seconds a body covers are evaluated
-        once each). `t0`: the first sample of the stream or body when it gives an anchor
-        window (an anchored axis then takes the device's own offset after it); an anchored
-        axis without one keeps the training runs' mean offset throughout, and adds its σ
-        in quadrature, τ counting from `first` (the stream's first sample; default
-        `t[0]`). `out`: where to write it (a column of an answer's rows), else a new
-        array."""
+        sample lies in, and that second's step (`at_seconds`; σ describes 60 s means; the
+        seconds a body covers are evaluated once each). `t0`: the first sample of the
+        stream or body when it gives an anchor window (an anchored axis then takes the
+        device's own offset after it); an anchored axis without one keeps the training
+        runs' mean offset throughout, and adds its σ in quadrature, τ counting from `first`
+        (the stream's first sample; default `t[0]`). `out`: where to write it (a column of
+        an answer's rows), else a new array."""
         t = np.asarray(t, dtype=np.float64)
         if t.size == 0:
             return np.empty(t.shape) if out is None else out
@@ -175,10 +186,11 @@ class ErrorModel:
         return out
 
     def at_seconds(self, seconds: np.ndarray, windowless: bool = False) -> np.ndarray:
-        """σ (mg) at whole seconds of τ, before any temperature term (elementwise: a
-        second's σ is the same in every call). `windowless`: an anchored axis asked without
+        """σ (mg) at whole seconds of τ, each at the first second of its step
+        (`step_start`), before any temperature term (elementwise: a second's σ is the same
+        in every call). `windowless`: an anchored axis asked without
         its anchor window."""
-        sigma = self._of_tau(seconds)
+        sigma = self._of_tau(step_start(seconds))
         if self.anchored:
             window = self.window_sigma_mg or 0.0
             if windowless:
@@ -220,16 +232,6 @@ class ErrorModel:
         σ = √(σ² + q (τ − τ_last))."""
         end = float(self.sigma_mg[-1])
         return float(self.tau_s[-1]), end * end, self.tail_q
-
-    def stream_evaluator(self, t0: float | None, first: float) -> StreamSigma | None:
-        """σ of a stream's frames (`sigma(t, t0=t0, first=first)`, the same bits), from a
-        table of `at_seconds` computed minutes ahead: a frame reads its seconds' values
-        instead of evaluating them. None for a model with a temperature term (σ then
-        depends on each sample's temperature: `sigma` does it)."""
-        if self.temperature is not None:
-            return None
-        origin = (float(t0) if t0 is not None else float(first)) if self.anchored else 0.0
-        return StreamSigma(self, origin, self.anchored and t0 is None)
 
     def _beyond(self, temp: np.ndarray) -> np.ndarray:
         info = self.temperature
@@ -279,60 +281,105 @@ class ErrorModel:
 
 
 class StreamSigma:
-    """σ of one stream's frames (increasing times), read from a table of
-    `ErrorModel.at_seconds` that runs `AHEAD_S` past the last second asked (a stream asks
-    for the next seconds, in order): `values` for a frame of Python floats, `into` for
-    an array."""
+    """σ of one stream's frames (increasing times) for one or more axes whose τ counts
+    from the same origin, read from one table of `ErrorModel.at_seconds` (a column per
+    axis; one axis's a plain array) that runs `AHEAD_S` past the last second asked (a
+    stream asks for the next seconds, in order): `put` for a frame of Python floats, `at`
+    for an array. One table for the axes, so a frame's seconds are searched once, not once
+    an axis.
+
+    `models`: the axes' error models (none with a temperature term: σ then depends on each
+    sample's temperature, `ErrorModel.sigma` does it); `t0`: the stream's anchor window's
+    first sample, or None without a window; `first`: the stream's first sample. The same
+    bits as `ErrorModel.sigma(t, t0=t0, first=first)`."""
 
     #: Seconds of σ tabulated past the last one asked. A table costs about the same from
     #: 64 to 256 seconds (a fixed 7 µs), and long frames (4,096 samples at 100 Hz span
     #: 41 s) would otherwise rebuild it every other frame.
     AHEAD_S = 256
 
-    def __init__(self, model: ErrorModel, origin: float, windowless: bool) -> None:
-        self.model, self.origin, self.windowless = model, origin, windowless
+    def __init__(self, models: Sequence[ErrorModel], t0: float | None, first: float) -> None:
+        anchored = {m.anchored for m in models}
+        if len(anchored) != 1 or any(m.temperature is not None for m in models):
+            raise ValueError("one table holds axes of one kind of τ, with no temperature term")
+        self.models = tuple(models)
+        self.anchored = anchored.pop()
+        self.windowless = self.anchored and t0 is None
+        self.origin = (float(t0) if t0 is not None else float(first)) if self.anchored else 0.0
         self._lo = 0  # the table's first second
+        self._hi = -1  # and its last
         self._table = np.empty(0)
-        self._list: list[float] = []
+        self._lists: list[list[float]] = [[] for _ in self.models]
         self._seconds = np.empty(0)  # the table's seconds, and the one after its last
+        self._same_until: list[int] = []  # per row: the last row of its run of equal rows
 
     def _cover(self, lo: int, hi: int) -> None:
-        """Make the table hold seconds lo … hi."""
-        if lo < self._lo or hi >= self._lo + len(self._list):
-            seconds = np.arange(float(lo), float(hi + self.AHEAD_S) + 2.0)
-            self._table = self.model.at_seconds(seconds[:-1], self.windowless)
-            self._list = self._table.tolist()
-            self._seconds = seconds
-            self._lo = lo
+        """Make the table hold seconds lo … hi (the callers check first whether it does:
+        a frame's call costs as much as the check)."""
+        seconds = np.arange(float(lo), float(hi + self.AHEAD_S) + 2.0)
+        columns = [m.at_seconds(seconds[:-1], self.windowless) for m in self.models]
+        # one axis: a plain array (a row of one and its repeat cost more)
+        self._table = table = columns[0] if len(columns) == 1 else np.column_stack(columns)
+        self._lists = [c.tolist() for c in columns]
+        self._seconds = seconds
+        self._lo, self._hi = lo, hi + self.AHEAD_S
+        # where each run of equal rows (one step of τ) ends, for every row
+        changes = table[1:] != table[:-1]
+        ends = np.flatnonzero(changes if changes.ndim == 1 else changes.any(axis=1))
+        ends = np.append(ends, len(table) - 1)
+        self._same_until = ends.repeat(np.diff(ends, prepend=-1)).tolist()
 
-    def values(self, times: Sequence[float]) -> list[float]:
-        """σ of samples given as Python floats."""
+    def put(self, times: Sequence[float], out: list, columns: Sequence[int], stride: int) -> None:
+        """σ of samples given as Python floats, written into rows flattened into `out` (each
+        axis's at `out[column::stride]`)."""
         origin = self.origin
         first, last = math.floor(times[0] - origin), math.floor(times[-1] - origin)
-        self._cover(first, last)
-        table, lo = self._list, self._lo
-        if first == last:  # a frame within one second: one value
-            return [table[first - lo]] * len(times)
-        return [table[math.floor(t - origin) - lo] for t in times]
+        if first < self._lo or last > self._hi:
+            self._cover(first, last)
+        lo = self._lo
+        row = first - lo
+        # (a counter, not zip: a frame's whole call is about a microsecond)
+        j = 0
+        if last - lo <= self._same_until[row]:  # a frame within one step
+            n = len(times)
+            for values in self._lists:
+                out[columns[j] :: stride] = [values[row]] * n
+                j += 1
+            return
+        index = [math.floor(t - origin) - lo for t in times]
+        for values in self._lists:
+            out[columns[j] :: stride] = [values[i] for i in index]
+            j += 1
 
-    def into(self, t: np.ndarray, out: np.ndarray) -> np.ndarray:
-        """σ of samples `t` (an increasing array), written into `out`: each second's value
-        repeated over its samples (where each second starts: a search of the few whole
-        seconds the frame spans, not a pass over its samples)."""
+    def at(self, t: np.ndarray) -> np.ndarray:
+        """σ of samples `t` (an increasing array): each second's σ (a row of the axes', or
+        one axis's value) repeated over its samples (where each second starts: a search of
+        the few whole seconds the frame spans, not a pass over its samples); for a frame
+        within one step of τ, its one value (a row) to broadcast."""
         tau = t - self.origin if self.origin else t
         first, last = math.floor(tau[0]), math.floor(tau[-1])
-        self._cover(first, last)
+        if first < self._lo or last > self._hi:
+            self._cover(first, last)
         lo = first - self._lo
-        if first == last:  # a frame within one second
-            out[...] = self._list[lo]
-            return out
+        if last - self._lo <= self._same_until[lo]:  # a frame within one step
+            return self._table[lo]
         # where each second starts (the first: at 0; then the frame's end), then its
         # samples, in one repeat (the arrays' own methods: numpy's functions add a
         # dispatch as long as a few seconds' search)
         stop = lo + last - first + 1
         bounds = tau.searchsorted(self._seconds[lo : stop + 1])
-        out[...] = self._table[lo:stop].repeat(bounds[1:] - bounds[:-1])
-        return out
+        return self._table[lo:stop].repeat(bounds[1:] - bounds[:-1], axis=0)
+
+
+def step_start(seconds: np.ndarray) -> np.ndarray:
+    """The first second of the step of τ each whole second lies in: itself below
+    2**STEP_BITS, else itself with all but its first STEP_BITS bits cleared (exact: the
+    seconds are whole numbers of float64, split by frexp)."""
+    if not seconds.size or seconds.max() < 1 << STEP_BITS:
+        return seconds
+    mantissa, exponent = np.frexp(seconds)  # seconds = mantissa · 2**exponent, 0.5 ≤ m < 1
+    coarse = np.ldexp(np.floor(np.ldexp(mantissa, STEP_BITS)), exponent - STEP_BITS)
+    return np.where(seconds < 1 << STEP_BITS, seconds, coarse)
 
 
 def _random_walk(tau: np.ndarray, last: float, base: float, q: float) -> np.ndarray:

@@ -414,3 +414,51 @@ def test_push_values_with_uncertainty_gives_the_bits_of_push_rows(
     frames = range(0, run.n_samples, 10)
     window = sum(1 for lo in frames if anchor_s and rows[lo, 0] - rows[0, 0] < anchor_s)
     assert taken == len(frames) - max(window, 1)
+
+
+def _with_axis_of(model: DriftModel, other: DriftModel, axis: str) -> DriftModel:
+    """A copy of `model` whose `axis` is `other`'s (its candidate, shape, error model…): a
+    version whose axes chose unlike candidates, as selection may leave them."""
+    mixed = DriftModel.from_bytes(model.to_bytes())
+    for name, value in vars(other).items():
+        if name.endswith("_") and isinstance(value, dict) and axis in value:
+            getattr(mixed, name)[axis] = value[axis]
+    mixed.features_ = sorted(set(model.features_) | set(other.features_))
+    mixed.has_temperature_ = "temperature" in mixed.features_
+    return mixed
+
+
+@pytest.mark.parametrize("z_from", ["anchored", "temperature"])
+def test_streamed_uncertainty_of_axes_with_unlike_candidates(z_from):
+    # σ of axes anchored and not, and of a model of temperature, side by side: the axes
+    # whose τ counts from one origin share a table (x and z, not consecutive, when both are
+    # anchored), the others have their own; the bits of the batch σ
+    runs = simulate_runs(n_runs=4, seed=8, n_samples=2000, axes=("x", "y", "z"))
+    anchored = DriftModel(**CANDIDATE_PARAMS["anchored"]).fit(runs[:3])
+    mixed = _with_axis_of(anchored, DriftModel(method="paper").fit(runs[:3]), "y")
+    if z_from == "temperature":
+        mixed = _with_axis_of(mixed, DriftModel(**CANDIDATE_PARAMS[z_from]).fit(runs[:3]), "z")
+    assert [mixed.anchored_[a] for a in "xyz"] == [True, False, z_from == "anchored"]
+    run = runs[3]
+    temp = run.temperature_c if mixed.has_temperature_ else None
+    rows = np.column_stack(
+        [run.t_s + 5e4, run.axes["x"], run.axes["y"], run.axes["z"]]
+        + ([temp] if temp is not None else [])
+    )
+    for anchor_s in (None, 45.0):
+        sc = StreamCompensator(mixed, denoise="off", anchor_s=anchor_s, uncertainty=True)
+        cuts = _frames(run.n_samples, np.random.default_rng(9), max_frame=400)
+        got = np.concatenate([sc.push_rows(rows[a:b]) for a, b in cuts])
+        for k, axis in enumerate("xyz"):
+            sigma = mixed.uncertainty(axis, rows[:, 0], temp, anchor_s=anchor_s)
+            assert np.array_equal(got[:, 4 + k], sigma)
+        batch = mixed.compensate(
+            rows[:, 0],
+            {a: rows[:, 1 + k] for k, a in enumerate("xyz")},
+            temperature_c=temp,
+            anchor_s=anchor_s,
+        )
+        assert np.array_equal(got[:, 1:4], np.column_stack([batch[a] for a in "xyz"]))
+        tables = mixed.uncertainty_tables(list("xyz"), anchor_s, float(rows[0, 0]))
+        expected = [[0, 2], [1]] if z_from == "anchored" else [[0], [1]]
+        assert sorted(ks for ks, _ in tables) == expected

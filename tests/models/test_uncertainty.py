@@ -11,7 +11,16 @@ import pytest
 from models.drift import DriftModel
 from models.evaluation import fit_and_evaluate
 from models.simulate import DeviceSpec, simulate_runs
-from models.uncertainty import AVERAGING_S, ErrorModel, Residual, block_means, fit_error_model
+from models.uncertainty import (
+    AVERAGING_S,
+    STEP_BITS,
+    ErrorModel,
+    Residual,
+    StreamSigma,
+    block_means,
+    fit_error_model,
+    step_start,
+)
 
 #: A bias that wanders as a random walk of known rate beside offsets that do not repeat.
 Q = 0.05  # mg/√s
@@ -129,9 +138,9 @@ def test_sigma_is_that_of_each_whole_second_however_the_samples_come(wander_mode
     alone = [model.sigma(np.array([v]), t0=t0, first=0.4)[0] for v in sparse]
     assert model.sigma(sparse, t0=t0, first=0.4).tolist() == alone
     # a stream's frames, in order, from its table of seconds (frames of Python floats and
-    # arrays alike), a day after power-on too
-    stream = model.stream_evaluator(t0, 0.4)
-    late = dense + 86400.0
+    # arrays alike), from power-on through the steps of τ, and a day after it
+    stream = StreamSigma([model, model], t0, 0.4)  # one table, two columns
+    late = np.concatenate([dense, dense + 86400.0])
     whole = model.sigma(late, t0=t0, first=0.4)
     got, lo = [], 0
     # frames within one second, over a few seconds, over many
@@ -140,11 +149,49 @@ def test_sigma_is_that_of_each_whole_second_however_the_samples_come(wander_mode
             break
         frame = late[lo : lo + size]
         if k % 2:
-            got += stream.values(frame.tolist())
+            flat = [0.0] * (3 * len(frame))  # rows [t, σ, σ]
+            stream.put(frame.tolist(), flat, [1, 2], 3)
+            first, second = flat[1::3], flat[2::3]
         else:
-            got += stream.into(frame, np.empty(len(frame))).tolist()
+            rows = np.broadcast_to(stream.at(frame), (len(frame), 2))
+            first, second = rows.T.tolist()
+        assert first == second
+        got += first
         lo += size
     assert got == whole.tolist()
     out = np.zeros((len(dense), 2))
     assert model.sigma(dense, t0=t0, out=out[:, 1]) is not None
     assert np.array_equal(out[:, 1], sigma)
+
+
+def test_sigma_steps_keep_the_first_bits_of_tau(wander_model):
+    # whole seconds below 256 s, then steps of at most 1/128 of τ, exact (a Python
+    # integer's bits as reference); σ is that of the step's first second, and moves by
+    # under 1 % over a step (this σ grows no faster than τ past the window's first minute)
+    seconds = np.concatenate(
+        [np.arange(0.0, 3000.0), 2.0 ** np.arange(7, 40), 86400.0 + np.arange(5000.0), [2e6]]
+    )
+    steps = step_start(seconds)
+
+    def reference(n: int) -> int:
+        shift = max(n.bit_length() - STEP_BITS, 0)
+        return n >> shift << shift
+
+    assert steps.tolist() == [float(reference(int(n))) for n in seconds]
+    assert np.all(steps <= seconds)
+    assert np.all(seconds - steps < np.maximum(1.0, seconds / 2 ** (STEP_BITS - 1)))
+    assert np.array_equal(step_start(steps), steps)
+    assert np.array_equal(seconds[seconds < 256], steps[seconds < 256])
+    day = (seconds >= 86400.0) & (seconds < 86400.0 + 5000.0)
+    assert set(np.diff(np.unique(steps[day]))) == {512.0}  # a day after power-on
+    model = wander_model.error_models_["x"]
+    stepped = model.at_seconds(seconds)
+    assert np.array_equal(stepped, model.at_seconds(steps))
+    exact = np.maximum(model._of_tau(seconds), model.floor_mg)
+    after = seconds >= (model.window_s or 0.0) + 60.0
+    assert np.all(np.abs(stepped[after] / exact[after] - 1.0) < 0.01)
+    # a stream's frame within one step takes one value, broadcast (one axis: a scalar)
+    stream = StreamSigma([model], None, 0.4)
+    frame = 86400.0 + np.arange(4096) / 100.0
+    assert np.shape(stream.at(frame)) == ()
+    assert np.shape(StreamSigma([model, model], None, 0.4).at(frame)) == (2,)
