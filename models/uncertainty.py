@@ -50,6 +50,7 @@ every outer fold, with an error model built from that fold's training runs alone
 from __future__ import annotations
 
 import math
+from bisect import bisect_left
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -283,7 +284,7 @@ class ErrorModel:
 class StreamSigma:
     """σ of one stream's frames (increasing times) for one or more axes whose τ counts
     from the same origin, read from one table of `ErrorModel.at_seconds` (a column per
-    axis; one axis's a plain array) that runs `AHEAD_S` past the last second asked (a
+    axis; one axis's a plain array) that runs minutes past the last second asked (a
     stream asks for the next seconds, in order): `put` for a frame of Python floats, `at`
     for an array. One table for the axes, so a frame's seconds are searched once, not once
     an axis.
@@ -293,10 +294,11 @@ class StreamSigma:
     first sample, or None without a window; `first`: the stream's first sample. The same
     bits as `ErrorModel.sigma(t, t0=t0, first=first)`."""
 
-    #: Seconds of σ tabulated past the last one asked. A table costs about the same from
-    #: 64 to 256 seconds (a fixed 7 µs), and long frames (4,096 samples at 100 Hz span
-    #: 41 s) would otherwise rebuild it every other frame.
+    #: Seconds of σ tabulated past the last one asked, at least, and FRAMES_AHEAD frames'
+    #: span: a table costs about the same from 64 to 256 seconds (a fixed 7 µs), and long
+    #: frames (4,096 samples at 100 Hz span 41 s) would otherwise rebuild it every few.
     AHEAD_S = 256
+    FRAMES_AHEAD = 16
 
     def __init__(self, models: Sequence[ErrorModel], t0: float | None, first: float) -> None:
         anchored = {m.anchored for m in models}
@@ -311,23 +313,30 @@ class StreamSigma:
         self._table = np.empty(0)
         self._lists: list[list[float]] = [[] for _ in self.models]
         self._seconds = np.empty(0)  # the table's seconds, and the one after its last
-        self._same_until: list[int] = []  # per row: the last row of its run of equal rows
+        self._changes: list[int] = []  # the rows after which the next differs
 
     def _cover(self, lo: int, hi: int) -> None:
         """Make the table hold seconds lo … hi (the callers check first whether it does:
         a frame's call costs as much as the check)."""
-        seconds = np.arange(float(lo), float(hi + self.AHEAD_S) + 2.0)
+        end = hi + max(self.AHEAD_S, self.FRAMES_AHEAD * (hi - lo + 1))
+        seconds = np.arange(float(lo), float(end) + 2.0)
         columns = [m.at_seconds(seconds[:-1], self.windowless) for m in self.models]
         # one axis: a plain array (a row of one and its repeat cost more)
         self._table = table = columns[0] if len(columns) == 1 else np.column_stack(columns)
         self._lists = [c.tolist() for c in columns]
         self._seconds = seconds
-        self._lo, self._hi = lo, hi + self.AHEAD_S
-        # where each run of equal rows (one step of τ) ends, for every row
+        self._lo, self._hi = lo, end
+        # the rows after which the next differs (a step of τ ends there, or the window)
         changes = table[1:] != table[:-1]
-        ends = np.flatnonzero(changes if changes.ndim == 1 else changes.any(axis=1))
-        ends = np.append(ends, len(table) - 1)
-        self._same_until = ends.repeat(np.diff(ends, prepend=-1)).tolist()
+        self._changes = np.flatnonzero(changes if changes.ndim == 1 else changes.any(1)).tolist()
+
+    def _one_value(self, row: int, last_row: int) -> bool:
+        """Whether the table holds one value (a row) from `row` to `last_row`."""
+        if row == last_row:  # a frame within one second (short frames: most)
+            return True
+        changes = self._changes
+        k = bisect_left(changes, row)
+        return k == len(changes) or changes[k] >= last_row
 
     def put(self, times: Sequence[float], out: list, columns: Sequence[int], stride: int) -> None:
         """σ of samples given as Python floats, written into rows flattened into `out` (each
@@ -340,7 +349,7 @@ class StreamSigma:
         row = first - lo
         # (a counter, not zip: a frame's whole call is about a microsecond)
         j = 0
-        if last - lo <= self._same_until[row]:  # a frame within one step
+        if self._one_value(row, last - lo):  # a frame within one step
             n = len(times)
             for values in self._lists:
                 out[columns[j] :: stride] = [values[row]] * n
@@ -361,7 +370,7 @@ class StreamSigma:
         if first < self._lo or last > self._hi:
             self._cover(first, last)
         lo = first - self._lo
-        if last - self._lo <= self._same_until[lo]:  # a frame within one step
+        if self._one_value(lo, last - self._lo):  # a frame within one step
             return self._table[lo]
         # where each second starts (the first: at 0; then the frame's end), then its
         # samples, in one repeat (the arrays' own methods: numpy's functions add a
@@ -372,14 +381,16 @@ class StreamSigma:
 
 
 def step_start(seconds: np.ndarray) -> np.ndarray:
-    """The first second of the step of τ each whole second lies in: itself below
-    2**STEP_BITS, else itself with all but its first STEP_BITS bits cleared (exact: the
-    seconds are whole numbers of float64, split by frexp)."""
-    if not seconds.size or seconds.max() < 1 << STEP_BITS:
-        return seconds
-    mantissa, exponent = np.frexp(seconds)  # seconds = mantissa · 2**exponent, 0.5 ≤ m < 1
-    coarse = np.ldexp(np.floor(np.ldexp(mantissa, STEP_BITS)), exponent - STEP_BITS)
-    return np.where(seconds < 1 << STEP_BITS, seconds, coarse)
+    """The first second of the step of τ each whole second (≥ 0) lies in: itself with all
+    but its first STEP_BITS bits cleared, so itself below 2**STEP_BITS (exact: a whole
+    number of float64 whose low mantissa bits are masked off, one operation for all)."""
+    bits = np.ascontiguousarray(seconds, dtype=np.float64).view(np.uint64) & _STEP_MASK
+    return bits.view(np.float64)
+
+
+#: Keeps a float64's sign, exponent and its first STEP_BITS significant bits (the
+#: implicit one and STEP_BITS − 1 of the 52 stored).
+_STEP_MASK = np.uint64(~((1 << (53 - STEP_BITS)) - 1) & 0xFFFF_FFFF_FFFF_FFFF)
 
 
 def _random_walk(tau: np.ndarray, last: float, base: float, q: float) -> np.ndarray:
