@@ -295,8 +295,8 @@ class StreamSigma:
     bits as `ErrorModel.sigma(t, t0=t0, first=first)`."""
 
     #: Seconds of σ tabulated past the last one asked, at least, and FRAMES_AHEAD frames'
-    #: span: a table costs about the same from 64 to 256 seconds (a fixed 7 µs), and long
-    #: frames (4,096 samples at 100 Hz span 41 s) would otherwise rebuild it every few.
+    #: span: a table's cost is mostly fixed (a few numpy calls, whatever its length), and
+    #: long frames (4,096 samples at 100 Hz span 41 s) would otherwise rebuild it every few.
     AHEAD_S = 256
     FRAMES_AHEAD = 16
 
