@@ -438,21 +438,16 @@ class DriftModel:
         The other axes' σ is per sample (`uncertainty_function`)."""
         self._check_fitted()
         first = float(first_t_s)
-        groups: dict[tuple[bool, bool], list[int]] = {}
+        t0 = first if anchor_s is not None else None  # the window's start (anchored axes')
+        groups: dict[bool, list[int]] = {}  # anchored or not: τ from the window or power-on
         for k, axis in enumerate(axes):
             model = self.error_models_.get(axis)
             if model is None or self._shape(axis).uses_temperature:
                 continue
-            windowed = anchor_s is not None and self.anchored_[axis]
-            groups.setdefault((model.anchored, windowed), []).append(k)
+            groups.setdefault(model.anchored, []).append(k)
         return [
-            (
-                ks,
-                StreamSigma(
-                    [self.error_models_[axes[k]] for k in ks], first if windowed else None, first
-                ),
-            )
-            for (_, windowed), ks in groups.items()
+            (ks, StreamSigma([self.error_models_[axes[k]] for k in ks], t0, first))
+            for ks in groups.values()
         ]
 
     @property

@@ -343,8 +343,7 @@ class StreamCompensator:
             if plain:
                 tables, per_sample = self._sigma_paths()
                 plain = not per_sample
-                n_axes = len(self.axes)
-                sigmas = tuple(([1 + n_axes + k for k in ks], t.put) for ks, t, _ in tables)
+                sigmas = tuple((listed, table.put) for table, _, listed in tables)
         self._small_sigmas = sigmas
         if all(shape_list is not None for _, shape_list, _ in steady) and plain:
             self._small = self._steady
@@ -451,29 +450,31 @@ class StreamCompensator:
         """Write each axis's σ (mg) into the last columns of rows [t, axes…, σ…]."""
         t = wide[:, 0]
         tables, per_sample = self._sigma_paths()
-        for _, table, columns in tables:
+        for table, columns, _ in tables:
             wide[:, columns] = table.at(t)
         for k, sigma in per_sample:
             sigma(t, temp, out=wide[:, k])
 
     def _sigma_paths(self) -> tuple[tuple, tuple]:
         """How the answers' σ columns are written, resolved once the stream's first sample
-        is known: (the tables, each (its axes' positions, one `StreamSigma` for them
-        (`DriftModel.uncertainty_tables`), their σ columns: one axis's column, a slice
-        when they are consecutive)), and, for an axis whose model reads temperature, (its
-        σ column, its σ per sample, `DriftModel.uncertainty_function`)."""
+        is known: (the tables, each (one `StreamSigma` for its axes
+        (`DriftModel.uncertainty_tables`), their σ columns as an index of the rows (one
+        axis's column, a slice when they are consecutive), and as a list (`put`'s))),
+        and, for an axis whose model reads temperature, (its σ column, its σ per sample,
+        `DriftModel.uncertainty_function`)."""
         if self._sigmas is None:
             model, anchor_s, first = self.model, self.anchor_s, self._t0
             start = 1 + len(self.axes)
             tables, covered = [], set()
             for ks, table in model.uncertainty_tables(self.axes, anchor_s, first):
+                listed = [start + k for k in ks]
                 if len(ks) == 1:  # one axis: its column (its table is a plain array)
-                    columns = start + ks[0]
+                    columns = listed[0]
                 elif ks == list(range(ks[0], ks[-1] + 1)):
-                    columns = slice(start + ks[0], start + ks[-1] + 1)
+                    columns = slice(listed[0], listed[-1] + 1)
                 else:
-                    columns = [start + k for k in ks]
-                tables.append((ks, table, columns))
+                    columns = listed
+                tables.append((table, columns, listed))
                 covered.update(ks)
             per_sample = tuple(
                 (start + k, model.uncertainty_function(axis, anchor_s, first))
