@@ -58,10 +58,7 @@ def take(session: Session, job_id: str, now: datetime, worker_id: str, lease_unt
         )
         .execution_options(synchronize_session=False)
     )
-    if result.rowcount != 1:
-        return False
-    publish(session, JobFinished(job_id))  # wakes ?wait=true requests, on commit
-    return True
+    return result.rowcount == 1
 
 
 def _update_held(session: Session, job_id: str, worker_id: str, **values) -> bool:
@@ -109,7 +106,10 @@ def finish(
         )
         .execution_options(synchronize_session=False)
     )
-    return result.rowcount == 1
+    if result.rowcount != 1:
+        return False
+    publish(session, JobFinished(job_id))  # wakes ?wait=true requests, on commit
+    return True
 
 
 def counts_by_status(session: Session) -> dict[str, int]:

@@ -10,7 +10,7 @@ import pytest
 from service.api import versions
 from service.serving.notify import JobFinished, decode, encode
 from service.training.waiters import JobWaiters
-from tests.service.helpers import seed_device, train
+from tests.service.helpers import ADMIN, seed_device, train
 
 
 def test_a_waiter_is_woken_by_its_job_only():
@@ -86,3 +86,6 @@ def test_a_notice_from_another_process_wakes_the_waiter(db_url, settings):
         job = train(a, "WAIT-2", {"params": {"sigma": 10.0}}, wait=False).json()["job"]
         with b.app.state.job_waiters.watching(job["id"]) as finished:
             assert finished.wait(60), "no notice reached the other app"
+            # woken by the finish, not by the claim: the job is over when the notice comes
+            status = b.get(f"/v1/jobs/{job['id']}", headers=ADMIN).json()["status"]
+            assert status == "succeeded", status
