@@ -14,7 +14,13 @@ candidate best in hindsight, one for all folds). The cases:
   0.1 mg/√s), whose warm-up repeats beside turn-on offsets that do not and a random walk
   that makes whole power-ons differ (several times in RMS from one to the next), and whose
   drift is thermal with a lagging element and a hysteresis loop over a 5–24 °C day, trained
-  on four power-ons and on a single one.
+  on four power-ons and on a single one;
+- simulated look-alikes of what real devices showed: a warm-up that repeats across six
+  power-ons of 2.8 h under a wandering random walk and a different turn-on offset each
+  time; one day-long run whose temperature sweeps slowly over 20 °C under a cubic law in
+  T, scored on the next day (what serving does with it); four soaks, each at one fixed
+  temperature. On these the served choice is held against the best single candidate
+  (on the next day's run for the day-long one, whose table is that run's).
 
     python -m bench.bench_selection [--quick] [--markdown FILE]
 """
@@ -92,8 +98,47 @@ def simulated(case: str, quick: bool):
     return runs, how
 
 
+def look_alikes(quick: bool) -> list[tuple[str, str, list, dict, dict]]:
+    """(name, how, runs, params, check) of the look-alikes of real devices' structure;
+    check: {"oracle": the most auto may be over the best candidate, "validation": the
+    run scored instead of the folds}."""
+    out = []
+    n = 2500 if quick else 10000
+    spec = DeviceSpec(warmup_mg=1.5, tau_w_s=300.0, sigma_b0_mg=2.0, rw_mg_per_sqrt_s=0.01,
+                      white_mg=0.3, spike_rate=0.0, temp_coeff_mg_per_c=-0.5, temp_rise_c=3.0,
+                      tau_t_s=3000.0)  # fmt: skip
+    runs = simulate_runs(6, seed=21, spec=spec, n_samples=n, sample_rate_hz=1.0)
+    how = (
+        "six power-ons of 2.8 h at 1 Hz: a warm-up that repeats (A = 1.5 mg, τ = 5 min, then "
+        "−0.5 mg/°C of a 3 °C self-heating over 50 min) under a random walk of 0.01 mg/√s "
+        "and a turn-on offset of σ_b0 = 2 mg"
+    )
+    out.append(("look-alike: warm-up repeats, six power-ons", how, runs, {"anchor_s": 60.0},
+                {"oracle": 1.05}))  # fmt: skip
+    spec = DeviceSpec(warmup_mg=0.5, sigma_b0_mg=1.0, rw_mg_per_sqrt_s=0.002, temp_rise_c=0.0,
+                      temp_cycle_c=10.0, temp_cycle_s=86400.0, temp0_c=14.5,
+                      temp_coeff_mg_per_c=0.1, temp_cubic_mg_per_c3=0.0015, temp_lag_s=900.0,
+                      white_mg=1.0, spike_rate=0.0)  # fmt: skip
+    days = simulate_runs(2, seed=21, spec=spec, n_samples=2160 if quick else 8640,
+                         sample_rate_hz=0.1)  # fmt: skip
+    how = (
+        "one day at 0.1 Hz, 4.5–24.5 °C in a daily sweep, 0.1 mg/°C + 0.0015 mg/°C³ about "
+        "14.5 °C, element lag 15 min, random walk 0.002 mg/√s; trained on the first day, "
+        "scored on the next (another phase of the sweep)"
+    )
+    out.append(("look-alike: one day, cubic in T", how, days, {},
+                {"oracle": 1.05, "validation": True}))  # fmt: skip
+    spec = DeviceSpec(temp_coeff_mg_per_c=0.2, temp0_c=22.0, temp_rise_c=0.0, tau_t_s=300.0,
+                      temp0_jitter_c=0.0, warmup_mg=0.5, sigma_b0_mg=0.3,
+                      rw_mg_per_sqrt_s=0.002, white_mg=1.0, spike_rate=0.0)  # fmt: skip
+    soaks = simulate_runs(4, seed=7, spec=spec, n_samples=600, ambient_c=[10.0, 22.0, 35.0, 28.0])
+    how = "four power-ons of 10 min, each soaked at one temperature (10, 22, 35, 28 °C), 0.2 mg/°C"
+    out.append(("look-alike: soaks at four temperatures", how, soaks, {}, {"oracle": 1.2}))
+    return out
+
+
 def cases(quick: bool):
-    """(name, how, runs, params) of every case."""
+    """(name, how, runs, params, check) of every case (check: see `look_alikes`)."""
     out = []
     runs = mpu_runs([MPU6050_SAMPLE])
     how = "MPU6050, the shipped recording (one power-on of 64 s, 100 Hz; blocks of it)"
@@ -113,17 +158,20 @@ def cases(quick: bool):
     runs, how = simulated("thermal", quick)
     out.append(("simulated: thermal", how, runs, {"anchor_s": 600.0}))
     out.append(("simulated: thermal, one power-on", how + "; trained on one", runs[:1], {}))
-    return out
+    return [(*case, {}) for case in out] + look_alikes(quick)
 
 
-def axis_summary(entry: dict) -> dict:
-    """Per candidate the LORO median and worst RMS; auto, baseline and oracle."""
+def axis_summary(entry: dict, validation: bool = False) -> dict:
+    """Per candidate the LORO median and worst RMS (`validation`: the validation run's
+    RMS, twice); auto, baseline and oracle."""
     loro = entry["loro"]
     eligible = entry["eligible"]
 
     def figures(name: str) -> tuple[float, float] | None:
-        r = row(loro, "wp_denoised" if name == "identity" else name)
-        return None if r is None else (r["rms"], r["rms_worst"])
+        r = row(entry["validation"] if validation else loro, _row_name(name))
+        if r is None:
+            return None
+        return (r["rms"], r["rms"]) if validation else (r["rms"], r["rms_worst"])
 
     table = {name: figures(name) for name in entry["candidates"]}
     auto = figures("auto")
@@ -139,14 +187,25 @@ def axis_summary(entry: dict) -> dict:
         "baseline": baseline,
         "oracle": oracle,
         "eligible": eligible,
+        "scored_on": "the next run" if validation else "folds",
     }
 
 
-def evaluate_case(runs, params: dict) -> dict[str, dict]:
+def _row_name(name: str) -> str:
+    return "wp_denoised" if name == "identity" else name
+
+
+def evaluate_case(runs, params: dict, check: dict) -> dict[str, dict]:
+    """Every axis's summary; with check["validation"], the last run is scored, not trained."""
     axes = [a for a in AXES if all(a in r.axes for r in runs)]
     model = DriftModel(**params, axes=axes)
-    metrics = fit_and_evaluate(model, runs)
-    return {axis: axis_summary(entry) for axis, entry in metrics["axes"].items()}
+    validation = runs[-1] if check.get("validation") else None
+    metrics = fit_and_evaluate(model, runs, validation_run=validation)
+    out = {}
+    for axis, entry in metrics["axes"].items():
+        out[axis] = axis_summary(entry, validation is not None)
+        out[axis]["oracle_target"] = check.get("oracle")
+    return out
 
 
 def markdown(results: list[tuple[str, str, dict]]) -> str:
@@ -178,9 +237,10 @@ def markdown(results: list[tuple[str, str, dict]]) -> str:
                     if on
                 ]
                 lines.append(f"| {cand} | {fig[0]:.4f} | {fig[1]:.4f} | {', '.join(marks)} |")
-            lines.append(
-                f"| **auto (nested)** | **{s['auto'][0]:.4f}** | **{s['auto'][1]:.4f}** | |"
-            )
+            auto = "auto (served)" if s["scored_on"] == "the next run" else "auto (nested)"
+            lines.append(f"| **{auto}** | **{s['auto'][0]:.4f}** | **{s['auto'][1]:.4f}** | |")
+            if s["scored_on"] == "the next run":
+                lines += ["", "Each row's RMS is on the next day's run, trained on the first."]
             cal = s["calibration"]
             if cal.get("n_means"):
                 lines += [
@@ -230,10 +290,27 @@ def rows(quick: bool = False, results: list | None = None) -> list[dict]:
                     "ok": bool(auto[0] <= base[0] * (1 + 1e-9)),
                 }
             )
+            if s["oracle_target"] is not None:
+                out.append(oracle_row(name, axis, s))
             cal = s["calibration"]
             if cal.get("n_means", 0) >= MIN_MEANS:
                 out.append(uncertainty_row(name, axis, cal, s["scheme"]))
     return out
+
+
+def oracle_row(name: str, axis: str, s: dict) -> dict:
+    """Auto against the best single candidate in hindsight, on a look-alike."""
+    auto, oracle, target = s["auto"][0], s["table"][s["oracle"]][0], s["oracle_target"]
+    return {
+        "benchmark": f"auto vs the best candidate, {name}, axis {axis}",
+        "measured": auto / oracle,
+        "unit": "× the best candidate's median"
+        + (" (next run)" if s["scored_on"] != "folds" else ""),
+        "reference": f"auto {auto:.3f} mg, serves {s['served']}; "
+        f"best {s['oracle']} {oracle:.3f} mg",
+        "target": f"≤ {target:g}",
+        "ok": bool(auto <= target * oracle),
+    }
 
 
 #: A case's calibration is a row when it holds at least this many held-out 60 s means.
@@ -260,9 +337,9 @@ def uncertainty_row(name: str, axis: str, cal: dict, scheme: str) -> dict:
 
 def run_cases(quick: bool) -> list[tuple[str, str, dict]]:
     results = []
-    for name, how, runs, params in cases(quick):
+    for name, how, runs, params, check in cases(quick):
         print(f"[selection] {name}", file=sys.stderr, flush=True)
-        results.append((name, how, evaluate_case(runs, params)))
+        results.append((name, how, evaluate_case(runs, params, check)))
     return results
 
 

@@ -11,8 +11,9 @@ containing the simpler one as a limit (docs/method.md §7):
 - with an anchor window: offset-only anchoring → the anchored constant (the device's own
   offset plus the training runs' mean departure from theirs after the window; 0:
   offset-only) → the anchored polynomial in temperature, 1 → 2 → 3 (all coefficients 0:
-  offset-only) → the anchored GRNN on time (relative to each run's window mean; σ → ∞:
-  the anchored constant) → the GRNNs on temperature and on (time, temperature).
+  offset-only) → the anchored GRNNs on time: the shape less its own mean over the window
+  (σ → ∞: offset-only), and the shape learnt on each run's drift less its window mean
+  (σ → ∞: the anchored constant) → the GRNNs on temperature and on (time, temperature).
 
 Temperature rungs stand on the ladder when the runs qualify (`models.selection`).
 To add a candidate: add its row here, and if its shape is new, a shape class with its
@@ -43,18 +44,15 @@ class Candidate:
     anchored: bool
     description: str
     degree: int | None = None  # the polynomial's
+    #: How an anchored candidate takes a run's own offset (`models.folds`): False, the
+    #: window's mean drift (a shape of time learnt relative to it); True, what the shape
+    #: leaves in the window (a shape of temperature fitted with one offset per run, and
+    #: §7's shape of time less its own mean over the window).
+    offset_after_shape: bool = False
 
     @property
     def uses_temperature(self) -> bool:
         return "temperature" in self.features
-
-    @property
-    def offset_after_shape(self) -> bool:
-        """How an anchored candidate takes a run's own offset (`models.folds`): a shape of
-        time is learnt relative to the window's mean drift, which is the offset; a shape
-        of temperature is fitted with one offset per run, and the offset is what the shape
-        leaves in the window."""
-        return self.anchored and self.uses_temperature
 
 
 def _poly(degree: int, anchored: bool) -> Candidate:
@@ -63,7 +61,7 @@ def _poly(degree: int, anchored: bool) -> Candidate:
         how = "ArduPilot's form: without constant, beside the device's own offset"
         return Candidate(
             f"anchored_{word}_temperature", "polynomial", ("temperature",), True,
-            f"polynomial of degree {degree} in temperature; {how}", degree,
+            f"polynomial of degree {degree} in temperature; {how}", degree, True,
         )  # fmt: skip
     return Candidate(
         f"{word}_temperature", "polynomial", ("temperature",), False,
@@ -94,12 +92,22 @@ CANDIDATES: dict[str, Candidate] = {
         ),  # fmt: skip
         *(_poly(d, True) for d in (1, 2, 3)),
         Candidate(
+            "anchored_shape",
+            "grnn",
+            ("t",),
+            True,
+            "GRNN of drift against time less its own mean over the anchor window, beside "
+            "the device's own offset (σ → ∞: offset-only)",
+            offset_after_shape=True,
+        ),
+        Candidate(
             "anchored",
             "grnn",
             ("t",),
             True,
-            "GRNN of drift against time, beside the device's own offset",
-        ),  # fmt: skip
+            "GRNN of each run's drift less its window mean, beside the device's own offset "
+            "(σ → ∞: the anchored constant)",
+        ),
         Candidate("temperature_only", "grnn", ("temperature",), False, "GRNN on temperature"),
         Candidate(
             "temperature",
@@ -128,6 +136,7 @@ ANCHORED_LADDER = (
     "anchored_linear_temperature",
     "anchored_quadratic_temperature",
     "anchored_cubic_temperature",
+    "anchored_shape",
     "anchored",
     "temperature_only",
     "temperature",
@@ -168,9 +177,10 @@ def search_for(
     lattices: dict[tuple[str, ...], GrnnLattice],
     sigma: float | str,
     n_blocks: int,
+    sigma_rule: str = "min",
 ) -> ShapeSearch:
     """The search of `candidate` on an axis's units (GRNNs of one feature set share a
-    lattice, made on first use in `lattices`)."""
+    lattice, made on first use in `lattices`; `sigma_rule`, `choose_sigma`'s rule)."""
     anchoring = (candidate.anchored, candidate.offset_after_shape)
     if candidate.shape == "none":
         return NoShapeSearch(units, levels, *anchoring)
@@ -183,4 +193,7 @@ def search_for(
         lattice = lattices[candidate.features] = GrnnLattice(
             units, levels, candidate.features, sigma
         )
-    return GrnnSearch(units, levels, *anchoring, lattice, n_blocks)
+    # σ pairs of a GRNN on (t, T) keep the one-standard-error rule: their minimum lies at
+    # the 2-D lattice's resolution, where its binning decides more than the data do
+    rule = sigma_rule if len(candidate.features) == 1 else "one_se"
+    return GrnnSearch(units, levels, *anchoring, lattice, n_blocks, rule)

@@ -45,7 +45,7 @@ import numpy as np
 from models.candidates import CANDIDATES
 from models.jsonable import jsonable
 from models.selection import AxisEngine, Choice
-from models.uncertainty import AVERAGING_S, Residual, calibration, summarise_calibration
+from models.uncertainty import AVERAGING_S, calibration, summarise_calibration
 
 __all__ = [
     "ROW_ORDER",
@@ -169,7 +169,7 @@ def _description(name: str) -> str:
 def _table(engine: AxisEngine, unit: int, level, auto: str) -> dict:
     """Table 1 of `unit`, its candidates trained on the training units of `level`."""
     u = engine.units[unit]
-    rate = mean_rate_hz(u.t)
+    rate = u.rate_hz
     train = [g for g in engine.train_units(level) if g != unit]
     series: dict[str, np.ndarray] = {"raw": u.raw, "wp_denoised": u.dn}
     extra: dict[str, dict] = {}
@@ -189,14 +189,15 @@ def _table(engine: AxisEngine, unit: int, level, auto: str) -> dict:
             extra["paper_no_output_denoise"] = extra["paper"]
     series["auto"] = u.dn if auto == "identity" else engine.series(auto, unit, level)
     extra["auto"] = {"choice": auto, "sigma": engine.sigma(auto, level)}
-    raw_m = metrics(u.raw)
+    raw_m = metrics(u.score(u.raw))
     rows = []
     for name in ROW_ORDER:
         if name not in series:
             continue
-        m = metrics(series[name])
+        scored = u.score(series[name])  # a fold of one run: its blocks' cores
+        m = metrics(scored)
         r = {"name": name, "description": _description(name), **m, **reductions(m, raw_m)}
-        r["allan_adev_mg"] = allan_deviation(series[name], rate) if name in _ALLAN_ROWS else {}
+        r["allan_adev_mg"] = allan_deviation(scored, rate) if name in _ALLAN_ROWS else {}
         r.update(extra.get(name, {}))
         rows.append(r)
     t = u.t
@@ -204,7 +205,7 @@ def _table(engine: AxisEngine, unit: int, level, auto: str) -> dict:
         "axis": engine.axis,
         "validation_run": u.name,
         "training_runs": [engine.units[g].name for g in train],
-        "n_samples": int(len(t)),
+        "n_samples": int(len(u.score(t))),
         "duration_s": float(t[-1] - t[0]),
         "mean_rate_hz": rate,
         "anchor_s": engine.anchor_s,
@@ -289,7 +290,8 @@ def _calibrate(engine: AxisEngine, k: int, name: str) -> dict | None:
     if model is None or error is None:
         return None
     u = engine.units[k]
-    return calibration(model, Residual(u.t, error, u.window), u.temp)
+    temp = None if u.temp is None else u.score(u.temp)
+    return calibration(model, engine.residual(k, error), temp)
 
 
 def serve(engine: AxisEngine, entry: dict) -> Choice | None:
@@ -409,7 +411,7 @@ def format_table(table: Mapping, title: str | None = None) -> str:
     else:
         trained = len(table["training_runs"])
         by_runs = table.get("scheme", "leave-one-run-out") == "leave-one-run-out"
-        what = "runs" if by_runs else "blocks"
+        what = "runs" if by_runs else "folds"
         anchor = table.get("anchor_s")
         window = "no anchor window" if anchor is None else f"anchor window W = {anchor:g} s"
         lines.append(

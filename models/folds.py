@@ -1,8 +1,9 @@
 """The cross-validation units of one axis, and the one rule by which a unit is compensated:
 in training folds, in the evaluation and in serving alike.
 
-A unit is a run (leave-one-run-out), or a contiguous block of the single run. With an
-anchor window W, a run's first W seconds are its *window*.
+A unit is a run (leave-one-run-out), or, with a single run, one of its folds: short blocks
+of it in time dealt round-robin (`interleaved_folds`), each block scored on its core only.
+With an anchor window W, a run's first W seconds are its *window*.
 
 The anchoring rule (docs/method.md §7). An anchored candidate's shape s is fitted on the
 training runs; a run's own offset b is taken from its window; a sample inside the window is
@@ -25,8 +26,10 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = [
+    "BLOCKS_PER_FOLD",
     "Unit",
     "fold_errors",
+    "interleaved_folds",
     "mean_offset",
     "own_offset",
     "residual",
@@ -37,11 +40,13 @@ __all__ = [
 
 @dataclass
 class Unit:
-    """One cross-validation unit: a run, or a block of the single run.
+    """One cross-validation unit: a run, or a fold of the single run.
 
     dn is the denoised drift (the raw drift when not denoising); window marks the samples
-    in the first W seconds (None without an anchor, and for blocks); offset is the raw
-    drift's mean there (nan without a window)."""
+    in the first W seconds (None without an anchor, and for a fold of one run); offset is
+    the raw drift's mean there (nan without a window); rate_hz is its run's mean sample
+    rate; scored marks the samples its fold error is taken over (None: all; a fold of one
+    run leaves out its blocks' ends, see `interleaved_folds`). Every sample trains."""
 
     name: str
     t: np.ndarray
@@ -50,14 +55,52 @@ class Unit:
     dn: np.ndarray
     window: np.ndarray | None
     offset: float
+    rate_hz: float
+    scored: np.ndarray | None = None
 
-    @property
-    def duration_s(self) -> float:
-        return float(self.t[-1] - self.t[0])
+    def score(self, x: np.ndarray) -> np.ndarray:
+        """The part of a series over this unit's samples that its fold error counts."""
+        return x if self.scored is None else x[self.scored]
 
 
 def rms(x: np.ndarray) -> float:
     return math.sqrt(float(np.mean(np.square(x))))
+
+
+#: A single run's folds are each made of this many blocks (fewer on a short run).
+BLOCKS_PER_FOLD = 4
+
+
+def interleaved_folds(
+    t: np.ndarray, n_folds: int, min_buffer_s: float = 0.0
+) -> tuple[list[np.ndarray], list[np.ndarray], float]:
+    """A single run's folds (docs/method.md, "One run"): the run cut into n_folds ×
+    `BLOCKS_PER_FOLD` blocks of equal sample counts, dealt round-robin, so that every fold
+    spans the run and its temperatures; each block scored on its core only, a buffer of
+    a quarter of the block (at least `min_buffer_s`) left out at each end, so that no
+    scored sample lies within the buffer of a sample the other folds train on. Returns
+    (each fold's sample indices, each fold's scored mask over them, the buffer in s)."""
+    t = np.asarray(t, dtype=np.float64)
+    n, k = t.shape[0], int(n_folds)
+    duration = float(t[-1] - t[0])
+    m = BLOCKS_PER_FOLD
+    # fewer blocks where a block would be under 8 samples or shorter than 4 buffers
+    while m > 1 and (n < 8 * k * m or duration / (k * m) < 4 * min_buffer_s):
+        m -= 1
+    edges = [(i * n) // (k * m) for i in range(k * m + 1)]
+    buffer_s = max(duration / (k * m) / 4, float(min_buffer_s))
+    rows: list[list[np.ndarray]] = [[] for _ in range(k)]
+    cores: list[list[np.ndarray]] = [[] for _ in range(k)]
+    for b in range(k * m):
+        block = np.arange(edges[b], edges[b + 1])
+        tb = t[block]
+        rows[b % k].append(block)
+        cores[b % k].append((tb - tb[0] >= buffer_s) & (tb[-1] - tb >= buffer_s))
+    folds = [np.concatenate(r) for r in rows]
+    scored = [np.concatenate(c) for c in cores]
+    if not all(c.any() for c in scored):  # blocks too short for a core: score them whole
+        scored, buffer_s = [np.ones(f.shape[0], dtype=bool) for f in folds], 0.0
+    return folds, scored, buffer_s
 
 
 def own_offset(raw_window: np.ndarray, shape_window: np.ndarray, after_shape: bool) -> float:
@@ -136,5 +179,5 @@ def fold_errors(
             offset = mean_offset(
                 units, others, lambda r, rows, o=others: values(r, o, rows), after_shape
             )
-        out.append(rms(residual(units[u], shape, anchored, offset, after_shape)))
+        out.append(rms(units[u].score(residual(units[u], shape, anchored, offset, after_shape))))
     return np.array(out)

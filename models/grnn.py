@@ -281,10 +281,18 @@ class LatticeCV:
     the groups' convolutions are the GRNN of any subset evaluated at every cell. With
     `shifts`, group g's targets are taken as y − shifts[g] (each run relative to its own
     turn-on offset): A_g − shifts[g]·B_g, so shifted targets cost nothing more.
+    `scored` (n,) bool: the samples a group's fold error is taken over (all by default);
+    every sample trains.
     """
 
     def __init__(
-        self, xs: np.ndarray, y: np.ndarray, groups: np.ndarray, n_groups: int, steps
+        self,
+        xs: np.ndarray,
+        y: np.ndarray,
+        groups: np.ndarray,
+        n_groups: int,
+        steps,
+        scored: np.ndarray | None = None,
     ) -> None:
         xs = np.asarray(xs, dtype=np.float64)
         y = np.asarray(y, dtype=np.float64)
@@ -306,6 +314,7 @@ class LatticeCV:
         self.b = b.astype(np.float64)
         self.count = np.bincount(groups, minlength=self.n_groups).astype(np.float64)
         self.occ = [np.flatnonzero(self.b[g] > 0) for g in range(self.n_groups)]
+        self._scored = None if scored is None else np.asarray(scored, dtype=bool)
         self._take = [slice(None) if o.shape[0] == m else o for o in self.occ]
         self.b_occ = [self.b[g, o] for g, o in enumerate(self.occ)]
         # each sample's position among its group's occupied cells (to map predictions)
@@ -334,15 +343,35 @@ class LatticeCV:
         self.a = a.reshape(self.n_groups, m)
         with np.errstate(invalid="ignore", divide="ignore"):
             mean = np.where(self.b > 0, self.a / self.b, 0.0)
+        self.mean_occ = [mean[g, o] for g, o in enumerate(self.occ)]
+        if self._scored is not None:
+            self._score_sums(yc)
         resid = mean.reshape(-1)[self._key]  # in place: a job holds millions of samples
         np.subtract(yc, resid, out=resid)
         del yc
         resid *= resid
         self.ss_within = np.bincount(self._groups, weights=resid, minlength=self.n_groups)
-        self.mean_occ = [mean[g, o] for g, o in enumerate(self.occ)]
+        if self._scored is None:  # a fold's error is over all its samples
+            self.score_count, self.score_ss = self.count, self.ss_within
+            self.score_b_occ, self.score_mean_occ = self.b_occ, self.mean_occ
         self._fa = self._spectra(self.a)
         self._cached = None
         self._exact: HeldOutSums | None = None  # built at the first cell that needs it
+
+    def _score_sums(self, yc: np.ndarray) -> None:
+        """What `fold_errors` sums over: each group's scored samples per occupied cell
+        (their count and mean target) and their spread within the cells."""
+        m = self.b.shape[1]
+        key, groups, y = self._key[self._scored], self._groups[self._scored], yc[self._scored]
+        b = np.bincount(key, minlength=self.n_groups * m).reshape(self.n_groups, m)
+        a = np.bincount(key, weights=y, minlength=self.n_groups * m).reshape(self.n_groups, m)
+        mean = np.divide(a, b, out=np.zeros_like(a), where=b > 0)
+        self.score_count = np.bincount(groups, minlength=self.n_groups).astype(np.float64)
+        self.score_ss = np.bincount(
+            groups, weights=(y - mean.reshape(-1)[key]) ** 2, minlength=self.n_groups
+        )
+        self.score_b_occ = [b[g, o].astype(np.float64) for g, o in enumerate(self.occ)]
+        self.score_mean_occ = [mean[g, o] for g, o in enumerate(self.occ)]
 
     def _spectra(self, arrays: np.ndarray) -> np.ndarray:
         """Spectra of per-group lattice arrays (n_groups, cells), axes in FFT order."""
@@ -458,8 +487,9 @@ class LatticeCV:
     def fold_errors(
         self, sigma, excluded: Sequence[int] = (), shifts: np.ndarray | None = None
     ) -> np.ndarray:
-        """RMS of each group's held-out residuals (n_groups,), each trained on every group
-        but itself and `excluded`; NaN for the excluded groups."""
+        """RMS of each group's held-out residuals (n_groups,) over its scored samples,
+        each trained on every group but itself and `excluded`; NaN for the excluded
+        groups."""
         out = np.full(self.n_groups, np.nan)
         sums = self._training_sums(sigma, excluded, shifts)
         for g in range(self.n_groups):
@@ -468,11 +498,12 @@ class LatticeCV:
             if not self._training(g, excluded):
                 raise ValueError("no group left to train on")
             r = self._held_out_sums(sigma, g, excluded, shifts, sums)
-            np.subtract(self.mean_occ[g], r, out=r)  # residuals, in place
+            np.subtract(self.score_mean_occ[g], r, out=r)  # residuals, in place
             if shifts is not None:
                 r -= shifts[g]
             r *= r
-            out[g] = math.sqrt((_dot(self.b_occ[g], r) + self.ss_within[g]) / self.count[g])
+            total = _dot(self.score_b_occ[g], r) + self.score_ss[g]
+            out[g] = math.sqrt(total / self.score_count[g])
         return out
 
     def predict_at(

@@ -49,7 +49,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from models.candidates import ANCHORED_LADDER, CANDIDATES, LADDER, Candidate, search_for
-from models.folds import Unit, mean_offset, own_offset, residual
+from models.folds import Unit, interleaved_folds, mean_offset, own_offset, residual
 from models.params import MIN_TEMPERATURE_SPAN_C
 from models.shapes import FittedShape
 from models.shapes.base import ShapeSearch
@@ -67,6 +67,8 @@ Progress = Callable[[str, float], None]
 MIN_FOLDS = 3
 #: The evaluation's least-squares row: a polynomial of this degree in time.
 LS_DEGREE = 3
+#: Fold errors are compared as logs, floored here (mg): an exact fit is not infinitely good.
+TINY_MG = 1e-9
 
 
 @dataclass(frozen=True)
@@ -102,27 +104,32 @@ def _standard_error(x: np.ndarray) -> float:
 
 def choose(order: Sequence[str], errors: dict[str, np.ndarray]) -> tuple[str, dict]:
     """The one-standard-error choice among candidates `order` (simplest first, the foot
-    leading) from their per-fold errors (each an array over the same folds): the first
-    within one standard error of the best, by both measures of it: its mean error within
-    the standard error (over folds) of the best one's error, and its excess over the best
-    within the standard error of their paired, fold-by-fold difference (the folds share
-    their difficulty: a candidate worse than the best in every fold is not within reach
-    however much the folds differ from one another). The foot with fewer than `MIN_FOLDS`
-    folds. Returns (name, evidence)."""
+    leading) from their per-fold errors (each an array over the same folds), on the log
+    of the errors: power-ons differ several-fold in RMS, so a candidate's gain in a fold
+    is a ratio, and one power-on with a large wander must not swamp the others. The best
+    has the lowest mean log error (geometric mean); the choice is the first candidate
+    within one standard error of it by both measures: its excess within the standard
+    error (over folds) of the best one's log error, and within the standard error of
+    their paired, fold-by-fold difference (the folds share their difficulty: a candidate
+    worse than the best in every fold is not within reach however much the folds differ
+    from one another). The foot with fewer than `MIN_FOLDS` folds. Returns (name,
+    evidence)."""
     names = [n for n in order if n in errors]
-    means = {n: float(np.mean(errors[n])) for n in names}
+    logs = {n: np.log(np.maximum(errors[n], TINY_MG)) for n in names}
+    means = {n: float(np.mean(logs[n])) for n in names}
     best = min(names, key=lambda n: means[n])
     folds = errors[best].size
-    se = _standard_error(errors[best])
+    se = _standard_error(logs[best])
     rows = {}
     for n in names:
         excess = means[n] - means[best]
-        paired_se = _standard_error(errors[n] - errors[best])
+        paired_se = _standard_error(logs[n] - logs[best])
         rows[n] = {
             "fold_errors_mg": [float(e) for e in errors[n]],
-            "mean_error_mg": means[n],
-            "excess_over_best_mg": excess,
-            "paired_standard_error_mg": paired_se,
+            "mean_error_mg": float(np.mean(errors[n])),
+            "geometric_mean_error_mg": math.exp(means[n]),
+            "excess_over_best_log": excess,
+            "paired_standard_error_log": paired_se,
             "within_one_se": excess <= se and excess <= paired_se,
         }
     chosen = next(n for n in names if rows[n]["within_one_se"])
@@ -139,10 +146,21 @@ def choose(order: Sequence[str], errors: dict[str, np.ndarray]) -> tuple[str, di
         "chosen": chosen,
         "best": best,
         "baseline": names[0],
-        "standard_error_mg": se,
+        "standard_error_log": se,
         "reason": reason,
         "candidates": rows,
     }
+
+
+def anchored_form(c: Candidate) -> str:
+    """How an anchored candidate takes the device's own offset, and its flat limit."""
+    if c.shape == "none":
+        return "the window's mean drift alone"
+    if not c.offset_after_shape:
+        return "each run's drift less its window mean (flat limit: the anchored constant)"
+    if c.uses_temperature:
+        return "one offset per run, what the shape leaves in the window (flat limit: offset-only)"
+    return "the shape less its own mean over the window (flat limit: offset-only)"
 
 
 def _run_name(run, i: int | None = None) -> str:
@@ -176,13 +194,14 @@ class AxisEngine:
         self._progress = progress
         self.denoised: list[WPDenoiseResult | None] = []
         self.anchor_s = config.anchor_s
+        self.buffer_s: float | None = None  # a single run's folds' buffer (s)
         self._build_units(validation)
         self.n = len(self.units) - (1 if self.validation is not None else 0)
         training = list(range(self.n))
         self.levels: dict = {None: training}
         if nested:
             self.levels.update({k: [g for g in training if g != k] for k in training})
-        self.anchoring = self.anchor_s is not None and self.scheme == "leave-one-run-out"
+        self.anchoring = self.anchor_s is not None and self.by_runs
         self._explain()
         self._searches: dict[str, ShapeSearch] = {}
         self._lattices: dict[tuple[str, ...], GrnnLattice] = {}
@@ -197,6 +216,7 @@ class AxisEngine:
                 self._lattices,
                 config.sigma,
                 config.n_blocks,
+                "min" if config.candidate is None else "one_se",
             )
         if config.candidate is not None and config.candidate not in self._searches:
             raise ValueError(f"candidate {config.candidate!r} cannot be fitted on these runs")
@@ -232,22 +252,25 @@ class AxisEngine:
         else:
             k = int(cfg.n_blocks)
             run = self.runs[0]
-            n = run.n_samples
-            if n < 2 * k:
-                raise ValueError(f"a single run needs at least {2 * k} samples for {k} blocks")
-            self.scheme = f"blocked-{k}"
-            edges = [(i * n) // k for i in range(k + 1)]
-            for i in range(k):
-                part = slice(edges[i], edges[i + 1])
-                units.append(self._unit(f"block {i + 1}/{k}", run, denoised[0], part, False))
+            if run.n_samples < 2 * k:
+                raise ValueError(f"a single run needs at least {2 * k} samples for {k} folds")
+            self.scheme = f"interleaved-{k}"
+            t = np.asarray(run.t_s, dtype=np.float64)
+            folds, scored, self.buffer_s = interleaved_folds(t, k, self.anchor_s or 0.0)
+            for i, (rows, core) in enumerate(zip(folds, scored, strict=True)):
+                unit = self._unit(f"fold {i + 1}/{k}", run, denoised[0], rows, False)
+                unit.scored = core
+                units.append(unit)
         self.validation = None
         if validation is not None:
             self.validation = len(units)
             units.append(self._unit(_run_name(validation), validation, denoised[-1], slice(None)))
         self.units = units
 
-    def _unit(self, name, run, dn, part: slice, windowed: bool = True) -> Unit:
-        t = np.asarray(run.t_s, dtype=np.float64)[part]
+    def _unit(self, name, run, dn, part: slice | np.ndarray, windowed: bool = True) -> Unit:
+        t_all = np.asarray(run.t_s, dtype=np.float64)
+        rate = (t_all.shape[0] - 1) / max(float(t_all[-1] - t_all[0]), 1e-9)
+        t = t_all[part]
         raw = run.drift(self.axis)[part]
         temp = None if run.temperature_c is None else np.asarray(run.temperature_c, float)[part]
         window, offset = None, float("nan")
@@ -255,7 +278,7 @@ class AxisEngine:
             window = (t - t[0]) < self.anchor_s
             window[0] = True  # at least one sample
             offset = float(np.mean(raw[window]))
-        return Unit(name, t, temp, raw, np.asarray(dn)[part], window, offset)
+        return Unit(name, t, temp, raw, np.asarray(dn)[part], window, offset, rate)
 
     def _explain(self) -> None:
         """The notes that say why candidates are left out (every level's reasons)."""
@@ -268,13 +291,23 @@ class AxisEngine:
                 self.notes.append(
                     f"temperature candidates: the runs span {span:.2f} °C, under {minimum:g} °C"
                 )
-        if self.anchor_s is not None and self.scheme != "leave-one-run-out":
+        if not self.by_runs:
+            self.notes.append(
+                "shapes of time since power-on: not with a single run (one power-on cannot "
+                "show whether its course in time repeats at the next)"
+            )
+        if self.anchor_s is not None and not self.by_runs:
             self.notes.append(
                 "anchored candidates: not with a single run (one power-on cannot show how "
                 "the turn-on offset repeats)"
             )
         elif self.anchor_s is None:
             self.notes.append("anchored candidates: only with anchor_s (an anchor window)")
+
+    @property
+    def by_runs(self) -> bool:
+        """Whether the units are runs (else folds of a single run)."""
+        return self.scheme == "leave-one-run-out"
 
     def temperature_span(self, train: Sequence[int]) -> float:
         temps = [self.units[g].temp for g in train]
@@ -295,6 +328,8 @@ class AxisEngine:
     def _qualifies(self, name: str, level) -> bool:
         """Whether candidate `name` stands on the ladder of `level`."""
         c = CANDIDATES[name]
+        if c.shape == "grnn" and "t" in c.features and not self.by_runs:
+            return False
         if c.uses_temperature:
             span = self.temperature_span(self.levels[level])
             if span < self.config.min_temperature_span_c:
@@ -342,6 +377,10 @@ class AxisEngine:
         search = self._searches.get(name)
         return None if search is None else search.sigma(level)
 
+    def sigma_rule(self, name: str) -> str | None:
+        """How GRNN candidate `name`'s σ is chosen in its rung (`choose_sigma`'s rule)."""
+        return getattr(self._searches.get(name), "rule", None)
+
     def sigma_curve(self, name: str, level) -> dict:
         """The σ search of GRNN candidate `name` at `level`: σ values and mean fold RMS."""
         curve = self._searches[name].curve(level)
@@ -363,6 +402,10 @@ class AxisEngine:
         name, evidence = choose(ladder, errors)
         for n, row in evidence["candidates"].items():
             row["sigma"] = self.sigma(n, level)
+            if CANDIDATES[n].shape == "grnn":  # σ from flat to sharp, and where it stopped
+                row["sigma_path"] = {**self.sigma_curve(n, level), "rule": self.sigma_rule(n)}
+            if CANDIDATES[n].anchored:
+                row["anchored_form"] = anchored_form(CANDIDATES[n])
         name, evidence["raw_gate"] = self._never_worse(name, level, errors)
         if name != evidence["chosen"]:
             evidence["chosen"] = name
@@ -420,11 +463,8 @@ class AxisEngine:
         """The white-noise floor of a 60 s mean (mg): the training runs' noise level (the
         BM estimate, or the raw drift's differences without denoising) over √(samples in
         60 s)."""
-        levels, rates = [], []
-        for g in self.levels[None]:
-            u = self.units[g]
-            if len(u.t) > 1:
-                rates.append((len(u.t) - 1) / max(u.duration_s, 1e-9))
+        levels = []
+        rates = [self.units[g].rate_hz for g in self.levels[None]]
         for res in self.denoised[: len(self.runs)]:
             if res is not None:
                 levels.append(float(res.sigma))
@@ -443,8 +483,14 @@ class AxisEngine:
             error = self.series(name, u, level, raw=True)
             if error is None:
                 return None
-            out.append(Residual(self.units[u].t, error, self.units[u].window))
+            out.append(self.residual(u, error))
         return out
+
+    def residual(self, unit: int, error: np.ndarray) -> Residual:
+        """A unit's output error over the samples its fold error counts (`Unit.score`)."""
+        u = self.units[unit]
+        window = None if u.window is None else u.score(u.window)
+        return Residual(u.score(u.t), u.score(error), window)
 
     def error_model(self, name: str, level=None) -> ErrorModel | None:
         """The error model of candidate `name` at `level` (`models.uncertainty`) from its

@@ -3,7 +3,7 @@
 Per axis and run, in mg:
 
     y(t) = ref + b0_run + A_run (1 − e^(−t/τ_w,run)) + c_T (T_e(t) − T₀) + c_2 (T_e(t) − T₀)²
-           + h·tanh(Ṫ_e / r_h) + b_GM(t) + b_RW(t) + w(t) + spikes,
+           + c_3 (T_e(t) − T₀)³ + h·tanh(Ṫ_e / r_h) + b_GM(t) + b_RW(t) + w(t) + spikes,
 
 quantised to multiples of 1000 / lsb_per_g mg (one LSB). t is seconds since power-on.
 
@@ -18,11 +18,11 @@ quantised to multiples of 1000 / lsb_per_g mg (one LSB). t is seconds since powe
   quantised to `temp_step_c` like a sensor, and fresh noise (white, Gauss–Markov, random
   walk, spikes).
 - Thermal drift beyond the linear term (all off by default): an ambient cycle of amplitude C
-  (`temp_cycle_c`) and period P; a quadratic c_2; a sensing element whose temperature T_e
-  lags the temperature sensor's by a first-order τ (`temp_lag_s`; with no lag T_e is the
-  sensor's reading), and a hysteresis of half-width h that follows the sign of its rate
-  of change (`temp_hysteresis_mg`, open at |Ṫ_e| ≈ r_h): the same temperature is met
-  at different offsets warming and cooling, which no function of T alone can follow.
+  (`temp_cycle_c`) and period P; a quadratic c_2 and a cubic c_3; a sensing element whose
+  temperature T_e lags the temperature sensor's by a first-order τ (`temp_lag_s`; with no
+  lag T_e is the sensor's reading), and a hysteresis of half-width h that follows the sign
+  of its rate of change (`temp_hysteresis_mg`, open at |Ṫ_e| ≈ r_h): the same temperature
+  is met at different offsets warming and cooling, which no function of T alone can follow.
   `sigma_b0_mg` large makes the turn-on offset not repeat; `A_jitter` / `tau_jitter`
   make the warm-up shape vary per run (the cases where anchoring helps or hurts).
 - `simulate_runs(...) -> list[Run]` (deterministic for a seed); with
@@ -72,6 +72,7 @@ class DeviceSpec:
     temp_cycle_c: float = 0.0  # C: amplitude of an ambient temperature cycle
     temp_cycle_s: float = 86400.0  # P: its period
     temp_quad_mg_per_c2: float = 0.0  # c_2: quadratic thermal coefficient
+    temp_cubic_mg_per_c3: float = 0.0  # c_3: cubic thermal coefficient
     temp_lag_s: float = 0.0  # τ of the sensing element behind the temperature sensor
     temp_hysteresis_mg: float = 0.0  # h: half-width of the thermal hysteresis
     temp_hysteresis_rate_c_per_s: float = 2e-4  # r_h: |dT_e/dt| at which it is 76 % open
@@ -140,7 +141,7 @@ def true_drift(
     tau_w_s: float | None = None,
 ) -> np.ndarray:
     """Noise-free drift (mg): b₀ + A (1 − e^(−t/τ_w)) + c_T (T − T₀) + c_2 (T − T₀)² +
-    h·tanh(Ṫ / r_h), with T the sensing element's temperature.
+    c_3 (T − T₀)³ + h·tanh(Ṫ / r_h), with T the sensing element's temperature.
 
     b0_mg / warmup_mg / tau_w_s default to the spec's (device mean); pass a run's own
     values (from `SimulatedTruth`) for that run's truth. Temperature None: no T terms.
@@ -155,6 +156,8 @@ def true_drift(
         out = out + spec.temp_coeff_mg_per_c * d
         if spec.temp_quad_mg_per_c2:
             out = out + spec.temp_quad_mg_per_c2 * d * d
+        if spec.temp_cubic_mg_per_c3:
+            out = out + spec.temp_cubic_mg_per_c3 * d * d * d
         if spec.temp_hysteresis_mg and len(t) > 1:
             rate = np.gradient(np.asarray(temperature_c, float), t)
             out = out + spec.temp_hysteresis_mg * np.tanh(rate / spec.temp_hysteresis_rate_c_per_s)

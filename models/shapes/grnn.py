@@ -147,7 +147,12 @@ class GrnnLattice:
         groups = np.concatenate([np.full(x.shape[0], g) for g, x in enumerate(self.xs)])
         y = np.concatenate([u.dn for u in units])
         steps = cv_steps(xs, self.union.min(axis=0))
-        self.cv = LatticeCV(xs, y, groups, len(units), steps)
+        scored = None
+        if any(u.scored is not None for u in units):
+            scored = np.concatenate(
+                [np.ones(u.t.shape[0], bool) if u.scored is None else u.scored for u in units]
+            )
+        self.cv = LatticeCV(xs, y, groups, len(units), steps, scored)
         self.shifts = np.array([0.0 if math.isnan(u.offset) else u.offset for u in units])
         # Weak: each search holds this lattice, and a cycle would keep an axis's engine
         # (hundreds of MB on long runs) alive until the next cycle collection.
@@ -193,15 +198,25 @@ def _row_of(union: np.ndarray, sigma: np.ndarray) -> int:
 
 class GrnnSearch(ShapeSearch):
     """A GRNN of the drift against `lattice.features`, absolute or anchored, its σ chosen
-    per level by the one-standard-error rule over the level's grid (`choose_sigma`); with
-    a single training unit, by that unit's own blocks in time (`GRNN`'s rule)."""
+    per level over the level's grid by `choose_sigma`'s `rule`: "min", the lowest mean
+    fold error, inside the automatic choice (whose ladder rule then judges the rung once,
+    σ → ∞ being the rung below it); "one_se" for a GRNN fitted on its own. With a single
+    training unit, σ comes from that unit's own blocks in time (`GRNN`'s rule)."""
 
     def __init__(
-        self, units, levels, anchored: bool, after_shape: bool, lattice: GrnnLattice, n_blocks: int
+        self,
+        units,
+        levels,
+        anchored: bool,
+        after_shape: bool,
+        lattice: GrnnLattice,
+        n_blocks: int,
+        rule: str = "min",
     ) -> None:
         super().__init__(units, levels, anchored, after_shape)
         self.lattice = lattice
         self.n_blocks = int(n_blocks)
+        self.rule = rule
         self.features = lattice.features
         n = lattice.union.shape[0]
         self._curves = {
@@ -247,7 +262,7 @@ class GrnnSearch(ShapeSearch):
                 self._sigma[level] = grid[0]
             elif len(train) >= 2:
                 curve = self._curves[level][self.lattice.rows[level]]
-                self._sigma[level] = grid[choose_sigma(grid, curve)]
+                self._sigma[level] = grid[choose_sigma(grid, curve, self.rule)]
             else:  # one training unit: its own σ search by contiguous blocks in time
                 self._sigma[level] = self.lattice.unit_sigma(train[0], self.n_blocks)
 

@@ -9,8 +9,8 @@ Per axis it prints which model the automatic choice serves and why (every candid
 leave-one-run-out errors), then Table 1 of the validation run and, with --loro, the
 medians over the leave-one-run-out folds. --simulate: a paper-like device
 (models.simulate defaults): 9 runs, train on the first 8, validate on the 9th.
---csv: one run per file (a single file is evaluated on contiguous blocks of it, and its
-table is the blocks' medians), columns `t_s,<axes>[,temp_c]`; axis columns
+--csv: one run per file (a single file is evaluated on interleaved folds of it, and its
+table is the folds' medians), columns `t_s,<axes>[,temp_c]`; axis columns
 named `x,y,z` (unit from --unit) or e.g. `ax_g,ay_g,az_g` (unit from the suffix: _g, _mg,
 _ms2, _lsb). The reference per axis is not in the files: the nominal input is used, i.e.
 the run's mean rounded to the nearest whole g (0 or ±1 g on a level rig); it is printed.
@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -180,11 +181,11 @@ def run(args: argparse.Namespace) -> int:
         missing = [a for a in axes if any(a not in r.axes for r in runs)]
         if missing:
             raise ValueError(f"axis {missing[0]!r} is missing from at least one run")
-        if len(runs) == 1:  # one power-on: contiguous blocks of it are the folds
+        if len(runs) == 1:  # one power-on: interleaved blocks of it are the folds
             if args.validate_on is not None:
                 raise ValueError("--validate-on needs at least 2 runs")
             validation, train = None, runs
-            progress(f"one run ({runs[0].run_id}): evaluated on contiguous blocks of it")
+            progress(f"one run ({runs[0].run_id}): evaluated on interleaved folds of it")
         else:
             iv = _pick(runs, args.validate_on)
             validation = runs[iv]
@@ -217,7 +218,7 @@ def run(args: argparse.Namespace) -> int:
             print()
         if (args.loro or entry["validation"] is None) and entry["loro"]:
             by_runs = entry["scheme"] == "leave-one-run-out"
-            title = "Leave-one-run-out" if by_runs else "Contiguous blocks of the one run"
+            title = "Leave-one-run-out" if by_runs else "Interleaved folds of the one run"
             print(evaluation.format_table(entry["loro"], title=title))
             print()
     return 0
@@ -234,15 +235,23 @@ def format_choice(axis: str, entry: dict) -> str:
         )
     rows = served.get("candidates") or {}
     if rows:
-        lines.append(f"one standard error of the best: {served['standard_error_mg']:.4f} mg")
-        lines.append(f"{'candidate':<28}{'mean err /mg':>13}{'excess /mg':>12}  within  σ")
+        se = 100 * math.expm1(served["standard_error_log"])
+        lines.append(f"one standard error of the best: {se:.1f} % of its fold error")
+        lines.append(f"{'candidate':<28}{'geo. mean /mg':>14}{'excess %':>10}  within  σ")
         for name, r in rows.items():
             mark = "*" if name == served["choice"] else " "
+            excess = 100 * math.expm1(r["excess_over_best_log"])
             lines.append(
-                f"{mark}{name:<27}{r['mean_error_mg']:>13.4f}{r['excess_over_best_mg']:>12.4f}"
+                f"{mark}{name:<27}{r['geometric_mean_error_mg']:>14.4f}{excess:>10.1f}"
                 f"  {'yes' if r['within_one_se'] else 'no ':>6}  "
                 f"{format_sigma(r['sigma'])}"
             )
+        for name, r in rows.items():
+            if r.get("sigma_path"):
+                lines.append(f"σ of {name}: {format_path(r['sigma_path'])}")
+        form = rows.get(served["choice"], {}).get("anchored_form")
+        if form:
+            lines.append(f"anchored form: {form}")
     lines.extend(f"note: {n}" for n in entry.get("notes", []))
     lines.append(format_calibration(entry.get("calibration")))
     return "\n".join(lines)
@@ -257,6 +266,14 @@ def format_calibration(cal: dict | None) -> str:
         f"held-out {cal['averaging_s']:g} s means; sharpness {cal['sharpness']:.2f} "
         f"(median σ {cal['median_sigma_mg']:.3g} mg over their RMS {cal['rms_of_means_mg']:.3g} mg)"
     )
+
+
+def format_path(path: dict | None) -> str:
+    """Where a GRNN rung's σ search stopped along its path from flat to sharp."""
+    if not path or not path.get("sigma"):
+        return "—"
+    how = "the lowest mean error" if path["rule"] == "min" else "one standard error's rule"
+    return f"{how} over {len(path['sigma'])} σ of its grid, from sharp to flat"
 
 
 def format_sigma(sigma: float | list[float] | None) -> str:

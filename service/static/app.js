@@ -674,7 +674,7 @@
     raw: "raw", wp_denoised: "WP denoised only", grnn_only: "GRNN only", least_squares: "least squares (deg. 3)",
     paper: "paper (BM-WP + GRNN)", paper_no_output_denoise: "paper, no output denoise",
     identity: "identity (none)", constant: "constant offset", offset_only_anchor: "offset-only anchor",
-    anchored_constant: "own offset + mean departure", anchored: "anchored GRNN on t",
+    anchored_constant: "own offset + mean departure", anchored: "anchored GRNN on t (run-relative)", anchored_shape: "anchored GRNN on t (less its window mean)",
     linear_temperature: "line in T (PX4 form)", quadratic_temperature: "quadratic in T (PX4 form)",
     cubic_temperature: "cubic in T (PX4)", anchored_linear_temperature: "line in T + own offset",
     anchored_quadratic_temperature: "quadratic in T + own offset",
@@ -706,6 +706,15 @@
     drawBars($("eval-bars"), rows);
   }
 
+  /** A GRNN rung's σ search, from flat to sharp: how many σ it scored, by which rule σ was
+   *  taken, and the error at the flat end against the one taken. */
+  function sigmaPath(path) {
+    if (!path || !path.sigma || !path.sigma.length) return "—";
+    const n = path.sigma.length, errs = path.rms_mg || [];
+    const flat = errs.length ? errs[errs.length - 1] : null, best = errs.length ? Math.min(...errs.filter((e) => e != null)) : null;
+    return `${path.rule === "min" ? "lowest error" : "one SE"} of ${n} σ; flat ${fmt(flat, 3)} → ${fmt(best, 3)} mg`;
+  }
+
   /** The "why this model" panel: the choice served on the axis, every candidate's
    *  cross-validated errors, the choice of each fold and the quality gate. */
   function renderWhy() {
@@ -723,18 +732,23 @@
     const rows = s.candidates || {};
     if (Object.keys(rows).length) {
       const table = h("table", { id: "why-table", class: "eval" },
-        h("caption", {}, `Candidates on axis ${axis}, simplest first: leave-one-run-out error on the training runs (mg); ` +
-          `one standard error of the best: ${fmt(s.standard_error_mg, 3)} mg`),
+        h("caption", {}, `Candidates on axis ${axis}, simplest first: cross-validated error on the training runs ` +
+          `(geometric mean over folds, mg); one standard error of the best: ${fmt(100 * Math.expm1(s.standard_error_log), 1)} %`),
         h("thead", {}, h("tr", {},
-          h("th", { scope: "col" }, "Candidate"), h("th", { scope: "col", class: "num" }, "mean error"),
-          h("th", { scope: "col", class: "num" }, "excess over best"),
-          h("th", { scope: "col" }, "within 1 SE"), h("th", { scope: "col" }, "σ"))),
+          h("th", { scope: "col" }, "Candidate"), h("th", { scope: "col", class: "num" }, "error"),
+          h("th", { scope: "col", class: "num" }, "excess over best %"),
+          h("th", { scope: "col" }, "within 1 SE"), h("th", { scope: "col" }, "σ"),
+          h("th", { scope: "col" }, "σ path"))),
         h("tbody", {}, ...Object.entries(rows).map(([name, r]) => h("tr", { dataset: { candidate: name }, class: name === s.choice ? "row-paper" : "" },
           h("th", { scope: "row", title: name }, LABELS[name] || name),
-          h("td", { class: "num" }, fmt(r.mean_error_mg, 3)), h("td", { class: "num" }, fmt(r.excess_over_best_mg, 3)),
+          h("td", { class: "num" }, fmt(r.geometric_mean_error_mg, 3)),
+          h("td", { class: "num" }, fmt(100 * Math.expm1(r.excess_over_best_log), 1)),
           h("td", {}, r.within_one_se ? "yes" : "no"),
-          h("td", {}, r.sigma == null ? "—" : fmtSig(r.sigma))))));
+          h("td", {}, r.sigma == null ? "—" : fmtSig(r.sigma)),
+          h("td", { class: "path" }, sigmaPath(r.sigma_path))))));
       box.append(h("div", { class: "table-wrap" }, table));
+      const form = (rows[s.choice] || {}).anchored_form;
+      if (form) box.append(h("p", { id: "why-form", class: "note" }, `Anchored form: ${form}.`));
     }
     if (entry.loro && entry.loro.choices) {
       box.append(h("p", { class: "note" }, "Chosen inside each leave-one-run-out fold, on that fold's training runs alone: " +

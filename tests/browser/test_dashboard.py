@@ -156,7 +156,23 @@ def test_dashboard_end_to_end(page, server: Server, seeded: dict, shot) -> None:
     )
     assert [name for name, _ in shown] == list(served["candidates"])
     for name, mean in shown:
-        assert mean == f"{served['candidates'][name]['mean_error_mg']:.3f}"
+        assert mean == f"{served['candidates'][name]['geometric_mean_error_mg']:.3f}"
+    # each GRNN rung's σ path: how many σ it scored, by which rule σ was taken from them
+    paths = dict(
+        page.eval_on_selector_all(
+            "#why-table tbody tr",
+            "trs => trs.map(tr => [tr.dataset.candidate, tr.querySelector('td.path').textContent])",
+        )
+    )
+    grnn = [n for n, r in served["candidates"].items() if r.get("sigma_path")]
+    assert grnn, "no GRNN rung on the ladder: the σ path is not shown"
+    for name, text in paths.items():
+        path = served["candidates"][name].get("sigma_path")
+        if path:
+            rule = "lowest error" if path["rule"] == "min" else "one SE"
+            assert text.startswith(f"{rule} of {len(path['sigma'])} σ"), (name, text)
+        else:
+            assert text == "—", (name, text)
     # ... and the axis's notes: why candidates were left out of its ladder
     notes = metrics["axes"]["x"]["notes"]
     assert (

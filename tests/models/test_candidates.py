@@ -27,7 +27,7 @@ LIMIT_MG = 1e-9
 def test_every_candidate_stands_on_a_ladder():
     assert set(LADDER) | set(ANCHORED_LADDER) == set(CANDIDATES)
     assert LADDER[0] == "identity" and ANCHORED_LADDER[0] == "offset_only_anchor"
-    assert all(CANDIDATES[n].anchored for n in ANCHORED_LADDER[:5])
+    assert all(CANDIDATES[n].anchored for n in ANCHORED_LADDER[:7])
     assert not any(CANDIDATES[n].anchored for n in LADDER)
 
 
@@ -43,10 +43,11 @@ def _engine(runs, **config) -> AxisEngine:
     anchor_s=st.sampled_from([5.0, 30.0]),
 )
 def test_each_richer_rung_contains_the_simpler_as_a_limit(seed, n_runs, spread, anchor_s):
-    """At σ → ∞ the paper's GRNN is the constant offset and the anchored GRNN the anchored
-    constant; the anchored constant at 0 is offset-only anchoring; a polynomial whose top
-    coefficient is 0 is the degree below, and the anchored polynomial at 0 is offset-only
-    (its offset rule then gives offset-only's offsets): each to 1e-9 mg."""
+    """At σ → ∞ the paper's GRNN is the constant offset, the anchored GRNN the anchored
+    constant and the anchored GRNN less its window mean offset-only anchoring; the anchored
+    constant at 0 is offset-only anchoring; a polynomial whose top coefficient is 0 is the
+    degree below, and the anchored polynomial at 0 is offset-only (its offset rule then
+    gives offset-only's offsets): each to 1e-9 mg."""
     spec = DeviceSpec(sigma_b0_mg=spread, temp_rise_c=12.0, tau_t_s=150.0)
     runs = simulate_runs(n_runs, seed=seed, spec=spec, n_samples=256)
     flat = _engine(runs, sigma=FLAT, anchor_s=anchor_s, min_temperature_span_c=1.0)
@@ -61,6 +62,10 @@ def test_each_richer_rung_contains_the_simpler_as_a_limit(seed, n_runs, spread, 
             anchored = flat.series("anchored", unit, level)
             anchored_constant = flat.series("anchored_constant", unit, level)
             np.testing.assert_allclose(anchored, anchored_constant, rtol=0, atol=LIMIT_MG)
+            # §7's form, the shape less its own window mean: flat, it is offset-only
+            shape = flat.series("anchored_shape", unit, level)
+            offset_only = flat.series("offset_only_anchor", unit, level)
+            np.testing.assert_allclose(shape, offset_only, rtol=0, atol=LIMIT_MG)
     u = flat.units[0]
     zeros = np.zeros(u.t.shape)
     others = list(range(1, n_runs))

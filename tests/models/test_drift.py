@@ -211,15 +211,17 @@ def test_unit_factors():
         to_mg([1.0], "furlong")
 
 
-def test_single_run_with_auto_sigma_uses_blocked_folds_in_time():
-    # docs/method.md §6: with one run, sigma="auto" validates on contiguous blocks in time.
+def test_single_run_is_validated_on_interleaved_folds():
+    # docs/method.md §7, "One run": short blocks dealt round-robin to five folds.
     run = simulate_runs(n_runs=1, seed=9, n_samples=1024)[0]
     model = DriftModel(method="paper").fit([run])
-    assert model.selection_["x"]["scheme"] == "blocked-5"
+    assert model.selection_["x"]["scheme"] == "interleaved-5"
     assert np.isfinite(model.sigma_["x"]) and model.sigma_["x"] > 0
     auto = DriftModel(anchor_s=30.0).fit([run])
-    assert auto.selection_["x"]["scheme"] == "blocked-5"
+    assert auto.selection_["x"]["scheme"] == "interleaved-5"
     assert not auto.anchored_["x"]  # one power-on says nothing of the offset's repeatability
+    # nor of whether its course in time repeats: no shape of time stands on its ladder
+    assert auto.choice_["x"] in ("identity", "constant")
     assert any("single run" in note for note in auto.notes_)
 
 

@@ -179,7 +179,12 @@ def test_offset_only_anchor_beats_paper_when_offset_does_not_repeat():
         entry = ev.evaluate_model_version(runs, {"anchor_s": 30.0}, ["x"])["axes"]["x"]
         loro = entry["loro"]
         assert ev.row(loro, "offset_only_anchor")["rms"] < ev.row(loro, "paper")["rms"]
-        assert entry["served"]["choice"] in ("offset_only_anchor", "anchored_constant", "anchored")
+        assert entry["served"]["choice"] in (
+            "offset_only_anchor",
+            "anchored_constant",
+            "anchored_shape",
+            "anchored",
+        )
         assert ev.row(loro, "auto")["rms"] <= 1.05 * ev.row(loro, "offset_only_anchor")["rms"]
 
 
@@ -251,14 +256,18 @@ def test_one_standard_error_rule_between_candidates():
     }
     name, evidence = choose(order, errors)
     assert evidence["best"] == "anchored" and name == "anchored"
-    assert evidence["standard_error_mg"] == pytest.approx(np.std(errors["anchored"], ddof=1) / 2)
+    logs = np.log(errors["anchored"])  # the rule weighs each fold's error as a ratio
+    assert evidence["standard_error_log"] == pytest.approx(np.std(logs, ddof=1) / 2)
+    assert evidence["candidates"]["anchored"]["geometric_mean_error_mg"] == pytest.approx(
+        np.exp(logs.mean())
+    )
     # within one standard error of the best, and not worse in every fold, the simpler
     # candidate is served
     errors["offset_only_anchor"] = np.array([0.70, 1.75, 1.00, 1.00])  # mean 1.1125 < 1.129
     name, evidence = choose(order, errors)
     assert name == "offset_only_anchor" and evidence["best"] == "anchored"
     row = evidence["candidates"]["offset_only_anchor"]
-    assert row["within_one_se"] and row["excess_over_best_mg"] <= row["paired_standard_error_mg"]
+    assert row["within_one_se"] and row["excess_over_best_log"] <= row["paired_standard_error_log"]
     assert "baseline" in evidence["reason"]
     # the same mean, but worse than the best in every fold by about as much: the folds'
     # own difficulty cannot hide that, and the richer candidate is served
@@ -266,14 +275,33 @@ def test_one_standard_error_rule_between_candidates():
     name, evidence = choose(order, errors)
     assert name == "anchored"
     row = evidence["candidates"]["offset_only_anchor"]
-    assert row["excess_over_best_mg"] <= evidence["standard_error_mg"]
-    assert row["excess_over_best_mg"] > row["paired_standard_error_mg"]
+    assert row["excess_over_best_log"] <= evidence["standard_error_log"]
+    assert row["excess_over_best_log"] > row["paired_standard_error_log"]
     assert not row["within_one_se"]
     # two folds are too few to leave the baseline
     two = {n: e[:2] for n, e in errors.items()}
     two["offset_only_anchor"] = np.array([5.0, 6.0])
     name, evidence = choose(order, two)
     assert name == "offset_only_anchor" and "too few" in evidence["reason"]
+
+
+def test_one_power_on_with_a_large_wander_does_not_swamp_the_others():
+    """Four power-ons where the shape takes 40 % off and one whose wander is five times the
+    others', where it does a little worse: by mean errors in mg the one fold hides the
+    four and the baseline is within reach; as ratios per fold it is not."""
+    order = ["offset_only_anchor", "anchored"]
+    errors = {
+        "offset_only_anchor": np.array([1.0, 1.0, 1.0, 1.0, 5.0]),
+        "anchored": np.array([0.6, 0.6, 0.6, 0.6, 6.5]),
+    }
+    assert (
+        np.mean(errors["anchored"])
+        < np.mean(errors["offset_only_anchor"])
+        < 1.02 * np.mean(errors["anchored"])
+    )
+    name, evidence = choose(order, errors)
+    assert name == "anchored" and evidence["best"] == "anchored"
+    assert not evidence["candidates"]["offset_only_anchor"]["within_one_se"]
 
 
 def test_quality_gate():
@@ -291,7 +319,7 @@ def test_quality_gate():
 # --------------------------------------------------------------------------- service entry
 
 
-def test_evaluate_model_version_is_json_and_single_run_uses_blocks():
+def test_evaluate_model_version_is_json_and_single_run_uses_interleaved_folds():
     runs = simulate_runs(n_runs=4, seed=6, n_samples=256, axes=("x", "y"))
     res = ev.evaluate_model_version(runs[:3], {"level": 4}, ["x", "y"], validation_run=runs[3])
     json.dumps(res, allow_nan=False)
@@ -301,7 +329,7 @@ def test_evaluate_model_version_is_json_and_single_run_uses_blocks():
     one = ev.evaluate_model_version(runs[:1], {"level": 4}, ["x"], validation_run=runs[3])
     json.dumps(one, allow_nan=False)
     loro = one["axes"]["x"]["loro"]
-    assert loro["scheme"] == "blocked-5" and len(loro["folds"]) == 5
+    assert loro["scheme"] == "interleaved-5" and len(loro["folds"]) == 5
     assert one["axes"]["x"]["validation"] is not None
 
 
@@ -349,7 +377,7 @@ def test_cli_csv_the_shipped_real_recording():
     assert rc == 0, err
     assert "reference used for set1-unmoved-x-pointing-forward" in out
     assert "z=+1000" in out  # Z up: the nominal input is +1 g
-    assert "axis z: serves " in out and "Contiguous blocks of the one run" in out
+    assert "axis z: serves " in out and "Interleaved folds of the one run" in out
     for name in ("raw", "wp_denoised", "grnn_only", "least_squares", "paper", "auto"):
         lines = [ln for ln in out.splitlines() if re.match(rf"{name} +-?\d", ln)]
         assert len(lines) == 1, name
@@ -358,7 +386,7 @@ def test_cli_csv_the_shipped_real_recording():
     assert rc == 0, err
     res = json.loads(out)
     assert res["source"]["csv"][0]["units"] == {"x": "g", "y": "g", "z": "g"}
-    assert res["axes"]["y"]["scheme"] == "blocked-5"
+    assert res["axes"]["y"]["scheme"] == "interleaved-5"
     _finite_rows(res["axes"]["y"]["loro"]["median"])
 
 

@@ -156,6 +156,8 @@ def test_evaluate_reads_like_a_report(capsys):
     assert "trained on 8 runs" in out and "units" not in out
     assert "no anchor window" in out and "anchor window W =" not in out
     assert re.search(r"uncertainty: ±2σ holds \d+\.\d % of \d+ held-out 60 s means", out)
+    # the GRNN rung's σ path: where the search stopped, and by which rule
+    assert re.search(r"σ of paper: the lowest mean error over \d+ σ of its grid", out)
     for line in out.splitlines():
         if re.match(r"^[ *]\w+\s+-?\d+\.\d{4}\s", line):  # a row of the candidates' table
             sigma = line.split()[-1]

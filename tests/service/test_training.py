@@ -38,7 +38,11 @@ def queued(settings):
         with session_scope(factory) as s:
             device = s.scalars(select(Device).where(Device.serial == "T-1")).one()
             request = TrainingRequest.model_validate(
-                {"axes": ["y"], "validation_run_id": ids[1], "params": {"sigma": 12.0}}
+                {
+                    "axes": ["y"],
+                    "validation_run_id": ids[1],
+                    "params": {"method": "paper", "sigma": 12.0},
+                }
             )
             job, created = enqueue_training(s, device, request)
             assert created
