@@ -187,8 +187,10 @@ def _table(engine: AxisEngine, unit: int, level, auto: str) -> dict:
         if name == "paper":
             series["paper_no_output_denoise"] = u.raw - engine.values("paper", unit, level)
             extra["paper_no_output_denoise"] = extra["paper"]
-    series["auto"] = u.dn if auto == "identity" else engine.series(auto, unit, level)
-    extra["auto"] = {"choice": auto, "sigma": engine.sigma(auto, level)}
+    served = u.dn if auto == "identity" else engine.series(auto, unit, level)
+    if served is not None:  # a named candidate this fold's training runs cannot fit: no row
+        series["auto"] = served
+        extra["auto"] = {"choice": auto, "sigma": engine.sigma(auto, level)}
     raw_m = metrics(u.score(u.raw))
     rows = []
     for name in ROW_ORDER:

@@ -54,7 +54,7 @@ from models.params import MIN_TEMPERATURE_SPAN_C
 from models.shapes import FittedShape
 from models.shapes.base import ShapeSearch
 from models.shapes.grnn import GrnnLattice
-from models.shapes.polynomial import PolynomialSums
+from models.shapes.polynomial import PolynomialSums, supported_degree
 from models.uncertainty import AVERAGING_S, ErrorModel, Residual, fit_error_model
 from models.wavelet import WPDenoiseResult, wp_denoise
 
@@ -228,6 +228,11 @@ class AxisEngine:
                 self.report(stage, 0.1 + 0.7 * (i + fraction) / count)
 
             lattice.run(step)
+        named = config.candidate
+        if named is not None and not self._searches[named].usable(None):
+            raise ValueError(
+                f"candidate {named!r} cannot be fitted on these runs: " + self._why(named)
+            )
         self.eligible = self.ladder(None)
         self.rows = [n for n in CANDIDATES if n in self._searches and self._row(n)]
         self._ls_sums: PolynomialSums | None = None
@@ -336,6 +341,19 @@ class AxisEngine:
                 return False
         search = self._searches.get(name)
         return search is not None and search.usable(level)
+
+    def _why(self, name: str) -> str:
+        """Why candidate `name` cannot be fitted on every training unit."""
+        c = CANDIDATES[name]
+        if c.shape == "polynomial":
+            temps = [self.units[g].temp for g in self.levels[None]]
+            degree = supported_degree(temps, c.anchored)
+            need = f"degree {c.degree} needs them at {c.degree + 1} levels at least"
+            if degree < 0:
+                within = " within each run (the anchored form's offsets take the rest)"
+                return f"their temperatures do not vary{within if c.anchored else ''} ({need})"
+            return f"their temperatures support a polynomial of degree {degree} at most ({need})"
+        return "its inputs do not determine it"
 
     def _row(self, name: str) -> bool:
         """Whether candidate `name` is a row of the evaluation: the ladder's rungs, the

@@ -159,6 +159,7 @@ class GrnnLattice:
         self._searches: list[weakref.ref[GrnnSearch]] = []
         self._raw: LatticeCV | None = None
         self._unit_sigma: dict[int, np.ndarray] = {}
+        self._shared: dict | None = None  # within `run`: one level's anchored predictions
 
     def run(self, progress: Callable[[float], None] | None = None) -> None:
         """Score every registered candidate at every σ of the union, then choose σ."""
@@ -166,10 +167,30 @@ class GrnnLattice:
         for i, sigma in enumerate(self.union):
             if progress is not None:
                 progress(i / self.union.shape[0])
-            for search in searches:
-                search.score(i, sigma)
+            for level in self.levels:
+                # the anchored forms differ only in how a run's offset is taken: one level's
+                # held-out predictions at σ serve them all (held for that level alone)
+                self._shared = {}
+                for search in searches:
+                    search.score(i, sigma, level)
+        self._shared = None
         for search in searches:
             search.choose()
+
+    def shifted_values(self, sigma, unit: int, train: Sequence[int], rows) -> np.ndarray:
+        """The GRNN of `train`'s window-relative targets (each run less its window offset)
+        at samples `rows` of `unit`; within `run`, computed once for every anchored search
+        of the lattice (`rows` all of the unit's samples, or its window)."""
+        kind = "all" if isinstance(rows, slice) else "window"
+        if kind == "window" and rows is not self.units[unit].window:
+            kind = None
+        key = (unit, tuple(train), kind)
+        if self._shared is not None and kind is not None and key in self._shared:
+            return self._shared[key]
+        out = self.cv.predict_at(sigma, unit, rows, train, self.shifts)
+        if self._shared is not None and kind is not None:
+            self._shared[key] = out
+        return out
 
     def register(self, search: GrnnSearch) -> None:
         """Score `search` in `run` (held weakly: its engine holds it)."""
@@ -227,31 +248,29 @@ class GrnnSearch(ShapeSearch):
         self._sigma: dict = {}
         lattice.register(self)
 
-    def _shifts(self) -> np.ndarray | None:
-        return self.lattice.shifts if self.anchored else None
-
     def _values_at(self, sigma, unit, train, rows) -> np.ndarray:
-        return self.lattice.cv.predict_at(sigma, unit, rows, train, self._shifts())
+        if self.anchored:
+            return self.lattice.shifted_values(sigma, unit, train, rows)
+        return self.lattice.cv.predict_at(sigma, unit, rows, train)
 
-    def score(self, i: int, sigma: np.ndarray) -> None:
-        """The fold errors of every level whose grid holds σ (union row `i`)."""
-        cv = self.lattice.cv
-        for level, curve in self._curves.items():
-            if i not in self.lattice.rows[level]:
-                continue
-            train = self.levels[level]
-            if self.anchored:
-                errors = fold_errors(
-                    self.units,
-                    train,
-                    True,
-                    lambda u, others, rows, s=sigma: self._values_at(s, u, others, rows),
-                    self.after_shape,
-                )
-            else:  # the sums at the units' cells: the same RMS without forming residuals
-                excluded = [g for g in range(len(self.units)) if g not in set(train)]
-                errors = cv.fold_errors(sigma, excluded)[train]
-            curve[i] = errors
+    def score(self, i: int, sigma: np.ndarray, level) -> None:
+        """The fold errors of `level` at σ (union row `i`), when its grid holds σ."""
+        curve = self._curves.get(level)
+        if curve is None or i not in self.lattice.rows[level]:
+            return
+        train = self.levels[level]
+        if self.anchored:
+            errors = fold_errors(
+                self.units,
+                train,
+                True,
+                lambda u, others, rows: self._values_at(sigma, u, others, rows),
+                self.after_shape,
+            )
+        else:  # the sums at the units' cells: the same RMS without forming residuals
+            excluded = [g for g in range(len(self.units)) if g not in set(train)]
+            errors = self.lattice.cv.fold_errors(sigma, excluded)[train]
+        curve[i] = errors
 
     def choose(self) -> None:
         for level, train in self.levels.items():

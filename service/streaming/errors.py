@@ -57,6 +57,8 @@ def parse_json(text: str) -> dict:
             message = json.loads(text)
         except ValueError as exc:
             raise invalid(f"invalid JSON: {exc}") from exc
+        except RecursionError:  # nested deeper than orjson's 1,024 levels and Python's stack
+            raise invalid("invalid JSON: nested too deeply") from None
     if not isinstance(message, dict):
         raise invalid("a text message must be a JSON object")
     return message

@@ -225,6 +225,25 @@ def test_soaks_at_four_temperatures_serve_a_polynomial_in_temperature():
     assert all("cubic_temperature" not in ladder for ladder in fold_ladders.values())
 
 
+@pytest.mark.parametrize("anchor_s", [None, 60.0])
+def test_a_named_cubic_on_soaks_trains_or_says_what_the_runs_support(anchor_s):
+    """Four soaks support a cubic, but a fold's three do not: the evaluation goes on without
+    that fold's row. Three soaks support a quadratic at most, and the fit says so."""
+    runs = _soak_runs(rise_c=0.0)
+    model = DriftModel(method="cubic", anchor_s=anchor_s)
+    if anchor_s is None:
+        metrics = fit_and_evaluate(model, runs)
+        assert model.choice_["x"] == "cubic_temperature"
+        loro = metrics["axes"]["x"]["loro"]
+        assert all(np.isfinite(r["rms"]) for fold in loro["folds"] for r in fold["rows"])
+    else:  # the anchored form learns from what varies within each run: nothing here
+        with pytest.raises(ValueError, match="do not vary within each run"):
+            fit_and_evaluate(model, runs)
+    three = "support a polynomial of degree 2 at most" if anchor_s is None else "do not vary"
+    with pytest.raises(ValueError, match=three):
+        fit_and_evaluate(DriftModel(method="cubic", anchor_s=anchor_s), runs[:3])
+
+
 @pytest.mark.parametrize("rise_c", [0.0, 3.0])
 def test_soaks_train_with_an_anchor(rise_c):
     """The same soaks with an anchor window: it trains (no anchored polynomial can be learnt

@@ -37,12 +37,15 @@ T, AX = samples(n=64)
 GOOD_JSON = _samples(0, T[:8].tolist(), AX["x"][:8].tolist(), AX["y"][:8].tolist())
 GOOD_BIN = binary_frame(0, T[:8], {a: v[:8] for a, v in AX.items()})
 HUGE = 2 * 1024 * 1024  # > settings.max_ws_frame_bytes (1 MiB)
+DEEP = "[" * 1100 + "]" * 1100  # past orjson's depth limit and Python's recursion limit
 
 # (name, start message or None for "send the first message as is", frames, close, status)
 CASES = [
     ("binary where the start text is expected", None, [GOOD_BIN], CLOSE_UNSUPPORTED, 400),
     ("start that is not JSON", None, ["{start"], CLOSE_INVALID, 422),
     ("start that is a JSON list", None, ["[1, 2]"], CLOSE_INVALID, 422),
+    ("start nested 1,100 deep", None, [DEEP], CLOSE_INVALID, 422),
+    ("data nested 1,100 deep", _start(), [DEEP], CLOSE_INVALID, 422),
     ("first message not a start", None, [GOOD_JSON], CLOSE_UNSUPPORTED, 400),
     ("start with an unknown field", _start(colour="red"), [], CLOSE_INVALID, 422),
     ("start with an unknown axis name", _start(axes=["w"]), [], CLOSE_INVALID, 422),
