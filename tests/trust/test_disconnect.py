@@ -33,7 +33,7 @@ def _count(text: str, status: str) -> float:
     return sum(float(v) for v in re.findall(pattern, text))
 
 
-def test_a_client_that_leaves_mid_upload_is_counted_as_499_at_info(procs, sqlite_url):
+def test_a_client_that_leaves_mid_upload_is_counted_as_499_at_info(procs, sqlite_url, tally):
     proc = procs("serve", sqlite_url)
     for _ in range(3):
         _leave_mid_body(proc.url, "/v1/devices/LEAVER-1/runs")
@@ -45,6 +45,8 @@ def test_a_client_that_leaves_mid_upload_is_counted_as_499_at_info(procs, sqlite
         time.sleep(0.1)
     assert _count(text, "499") == 3, text
     assert _count(text, "500") == 0
+    for _ in range(3):
+        tally("disconnect: client left mid-upload", "499")
     log = proc.log()
     assert "client disconnected during POST /v1/devices/LEAVER-1/runs" in log
     assert "unhandled error" not in log and "Traceback" not in log, log[-3000:]
