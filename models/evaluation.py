@@ -121,14 +121,6 @@ def reductions(m: Mapping, m_raw: Mapping) -> dict:
     return {r: _reduction(m[k], m_raw[k]) for k, r in zip(METRIC_KEYS, REDUCTION_KEYS, strict=True)}
 
 
-def mean_rate_hz(t_s) -> float:
-    """Mean sample rate (N − 1) / (t_last − t_first)."""
-    t = np.asarray(t_s, dtype=np.float64)
-    if len(t) < 2 or t[-1] <= t[0]:
-        raise ValueError("need at least two increasing timestamps")
-    return float((len(t) - 1) / (t[-1] - t[0]))
-
-
 def allan_deviation(x, rate_hz: float, taus: Sequence[float] = ALLAN_TAUS) -> dict:
     """Overlapping Allan deviation (mg) at each τ (s), keyed by str(τ) as in "1", "10".
 
