@@ -238,6 +238,7 @@ def evaluate_engine(engine: AxisEngine) -> dict:
     served = engine.choose(None)
     entry: dict = {
         "scheme": engine.scheme,
+        "buffer_s": engine.buffer_s,  # a single run's folds: what each block's ends leave out
         "anchor_s": engine.anchor_s,
         "candidates": list(engine.rows),
         "eligible": list(engine.eligible),

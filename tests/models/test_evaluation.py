@@ -330,6 +330,10 @@ def test_evaluate_model_version_is_json_and_single_run_uses_interleaved_folds():
     json.dumps(one, allow_nan=False)
     loro = one["axes"]["x"]["loro"]
     assert loro["scheme"] == "interleaved-5" and len(loro["folds"]) == 5
+    # 20 blocks of the run, a quarter of each left out at either end of its scored core
+    span = float(runs[0].t_s[-1] - runs[0].t_s[0])
+    assert one["axes"]["x"]["buffer_s"] == pytest.approx(span / 20 / 4)
+    assert res["axes"]["x"]["buffer_s"] is None  # runs are the folds: no buffer
     assert one["axes"]["x"]["validation"] is not None
 
 
