@@ -706,13 +706,15 @@
     drawBars($("eval-bars"), rows);
   }
 
-  /** A GRNN rung's σ search, from flat to sharp: how many σ it scored, by which rule σ was
-   *  taken, and the error at the flat end against the one taken. */
-  function sigmaPath(path) {
+  /** A GRNN rung's σ search: how many σ it scored, by which rule σ (`sigma`) was taken,
+   *  and the mean fold error at the flat end (the grid's last, largest σ) against the
+   *  error at the σ taken. */
+  function sigmaPath(path, sigma) {
     if (!path || !path.sigma || !path.sigma.length) return "—";
     const n = path.sigma.length, errs = path.rms_mg || [];
-    const flat = errs.length ? errs[errs.length - 1] : null, best = errs.length ? Math.min(...errs.filter((e) => e != null)) : null;
-    return `${path.rule === "min" ? "lowest error" : "one SE"} of ${n} σ; flat ${fmt(flat, 3)} → ${fmt(best, 3)} mg`;
+    const taken = path.sigma.findIndex((v) => JSON.stringify(v) === JSON.stringify(sigma));
+    const flat = errs.length ? errs[errs.length - 1] : null;
+    return `${path.rule === "min" ? "lowest error" : "one SE"} of ${n} σ; flat ${fmt(flat, 3)} → ${fmt(taken >= 0 ? errs[taken] : null, 3)} mg`;
   }
 
   /** The "why this model" panel: the choice served on the axis, every candidate's
@@ -745,7 +747,7 @@
           h("td", { class: "num" }, fmt(100 * Math.expm1(r.excess_over_best_log), 1)),
           h("td", {}, r.within_one_se ? "yes" : "no"),
           h("td", {}, r.sigma == null ? "—" : fmtSig(r.sigma)),
-          h("td", { class: "path" }, sigmaPath(r.sigma_path))))));
+          h("td", { class: "path" }, sigmaPath(r.sigma_path, r.sigma))))));
       box.append(h("div", { class: "table-wrap" }, table));
       const form = (rows[s.choice] || {}).anchored_form;
       if (form) box.append(h("p", { id: "why-form", class: "note" }, `Anchored form: ${form}.`));

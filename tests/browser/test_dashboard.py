@@ -171,6 +171,9 @@ def test_dashboard_end_to_end(page, server: Server, seeded: dict, shot) -> None:
         if path:
             rule = "lowest error" if path["rule"] == "min" else "one SE"
             assert text.startswith(f"{rule} of {len(path['sigma'])} σ"), (name, text)
+            # ... ending on the error at the σ served, not the curve's minimum
+            taken = path["rms_mg"][path["sigma"].index(served["candidates"][name]["sigma"])]
+            assert text.endswith(f"→ {taken:.3f} mg"), (name, text)
         else:
             assert text == "—", (name, text)
     # ... and the axis's notes: why candidates were left out of its ladder
