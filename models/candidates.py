@@ -31,7 +31,15 @@ from models.shapes.constant import ConstantSearch, NoShapeSearch
 from models.shapes.grnn import GrnnLattice, GrnnSearch
 from models.shapes.polynomial import PolynomialSearch
 
-__all__ = ["CANDIDATES", "LADDER", "ANCHORED_LADDER", "Candidate", "method_candidate", "search_for"]
+__all__ = [
+    "ANCHORED_LADDER",
+    "CANDIDATES",
+    "LADDER",
+    "Candidate",
+    "method_candidate",
+    "search_for",
+    "sigma_rule",
+]
 
 
 @dataclass(frozen=True)
@@ -177,10 +185,11 @@ def search_for(
     lattices: dict[tuple[str, ...], GrnnLattice],
     sigma: float | str,
     n_blocks: int,
-    sigma_rule: str = "min",
+    automatic: bool = True,
 ) -> ShapeSearch:
     """The search of `candidate` on an axis's units (GRNNs of one feature set share a
-    lattice, made on first use in `lattices`; `sigma_rule`, `choose_sigma`'s rule)."""
+    lattice, made on first use in `lattices`); `automatic`: inside the automatic choice
+    (else the candidate is named and fitted on its own)."""
     anchoring = (candidate.anchored, candidate.offset_after_shape)
     if candidate.shape == "none":
         return NoShapeSearch(units, levels, *anchoring)
@@ -193,7 +202,15 @@ def search_for(
         lattice = lattices[candidate.features] = GrnnLattice(
             units, levels, candidate.features, sigma
         )
-    # σ pairs of a GRNN on (t, T) keep the one-standard-error rule: their minimum lies at
-    # the 2-D lattice's resolution, where its binning decides more than the data do
-    rule = sigma_rule if len(candidate.features) == 1 else "one_se"
-    return GrnnSearch(units, levels, *anchoring, lattice, n_blocks, rule)
+    return GrnnSearch(
+        units, levels, *anchoring, lattice, n_blocks, sigma_rule(candidate, automatic)
+    )
+
+
+def sigma_rule(candidate: Candidate, automatic: bool) -> str:
+    """How a GRNN candidate's σ is taken from its grid (`choose_sigma`'s rule): inside the
+    automatic choice its lowest-error σ, the ladder's rule then judging the rung once; a
+    GRNN fitted on its own, and σ pairs of a GRNN on (t, T), by the one-standard-error
+    rule (the pairs' minimum lies at the 2-D lattice's resolution, where its binning
+    decides more than the data do)."""
+    return "min" if automatic and len(candidate.features) == 1 else "one_se"

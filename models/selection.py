@@ -216,7 +216,7 @@ class AxisEngine:
                 self._lattices,
                 config.sigma,
                 config.n_blocks,
-                "min" if config.candidate is None else "one_se",
+                automatic=config.candidate is None,
             )
         if config.candidate is not None and config.candidate not in self._searches:
             raise ValueError(f"candidate {config.candidate!r} cannot be fitted on these runs")
@@ -395,10 +395,6 @@ class AxisEngine:
         search = self._searches.get(name)
         return None if search is None else search.sigma(level)
 
-    def sigma_rule(self, name: str) -> str | None:
-        """How GRNN candidate `name`'s σ is chosen in its rung (`choose_sigma`'s rule)."""
-        return getattr(self._searches.get(name), "rule", None)
-
     def sigma_curve(self, name: str, level) -> dict:
         """The σ search of GRNN candidate `name` at `level`: σ values and mean fold RMS."""
         curve = self._searches[name].curve(level)
@@ -421,7 +417,7 @@ class AxisEngine:
         for n, row in evidence["candidates"].items():
             row["sigma"] = self.sigma(n, level)
             if CANDIDATES[n].shape == "grnn":  # σ from flat to sharp, and where it stopped
-                row["sigma_path"] = {**self.sigma_curve(n, level), "rule": self.sigma_rule(n)}
+                row["sigma_path"] = {**self.sigma_curve(n, level), "rule": self._searches[n].rule}
             if CANDIDATES[n].anchored:
                 row["anchored_form"] = anchored_form(CANDIDATES[n])
         name, evidence["raw_gate"] = self._never_worse(name, level, errors)
