@@ -159,7 +159,7 @@ class GrnnLattice:
         self._searches: list[weakref.ref[GrnnSearch]] = []
         self._raw: LatticeCV | None = None
         self._unit_sigma: dict[int, np.ndarray] = {}
-        self._shared: dict | None = None  # within `run`: one level's anchored predictions
+        self._shared: dict | None = None  # within `run`: anchored predictions at one σ
 
     def run(self, progress: Callable[[float], None] | None = None) -> None:
         """Score every registered candidate at every σ of the union, then choose σ."""
@@ -167,10 +167,13 @@ class GrnnLattice:
         for i, sigma in enumerate(self.union):
             if progress is not None:
                 progress(i / self.union.shape[0])
+            # the anchored forms differ only in how a run's offset is taken: the held-out
+            # predictions at σ serve them all; a unit's window, on the same training units,
+            # recurs across levels (a few samples: held for σ), its whole series does not
+            # (held for one level alone: long runs)
+            self._shared = {"window": {}}
             for level in self.levels:
-                # the anchored forms differ only in how a run's offset is taken: one level's
-                # held-out predictions at σ serve them all (held for that level alone)
-                self._shared = {}
+                self._shared["all"] = {}
                 for search in searches:
                     search.score(i, sigma, level)
         self._shared = None
@@ -184,12 +187,13 @@ class GrnnLattice:
         kind = "all" if isinstance(rows, slice) else "window"
         if kind == "window" and rows is not self.units[unit].window:
             kind = None
-        key = (unit, tuple(train), kind)
-        if self._shared is not None and kind is not None and key in self._shared:
-            return self._shared[key]
+        memo = None if self._shared is None or kind is None else self._shared[kind]
+        key = (unit, tuple(train))
+        if memo is not None and key in memo:
+            return memo[key]
         out = self.cv.predict_at(sigma, unit, rows, train, self.shifts)
-        if self._shared is not None and kind is not None:
-            self._shared[key] = out
+        if memo is not None:
+            memo[key] = out
         return out
 
     def register(self, search: GrnnSearch) -> None:
