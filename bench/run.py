@@ -40,6 +40,7 @@ SUITES = (
     "fleet",
     "push",
     "upload",
+    "compensate",
 )
 
 

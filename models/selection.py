@@ -163,6 +163,30 @@ def anchored_form(c: Candidate) -> str:
     return "the shape less its own mean over the window (flat limit: offset-only)"
 
 
+def named_problem(name: str, temperatures: Sequence[np.ndarray | None]) -> str | None:
+    """Why the named candidate `name` cannot be fitted on training runs of these
+    temperatures (one array per run, None for a run without), or None when nothing known
+    before the fit rules it out: an anchored candidate needs two runs at least, a polynomial
+    temperatures at `degree + 1` levels at least (`supported_degree`). The one rule of the
+    engine's refusal and of a training request's check (service.training.fit)."""
+    c = CANDIDATES[name]
+    if c.anchored and len(temperatures) < 2:
+        return (
+            "an anchored candidate needs two training runs at least (one power-on cannot "
+            "show how the turn-on offset repeats)"
+        )
+    if c.shape != "polynomial" or not temperatures or any(t is None for t in temperatures):
+        return None
+    degree = supported_degree([np.asarray(t, dtype=np.float64) for t in temperatures], c.anchored)
+    if degree >= c.degree:
+        return None
+    need = f"degree {c.degree} needs them at {c.degree + 1} levels at least"
+    if degree < 0:
+        within = " within each run (the anchored form's offsets take the rest)"
+        return f"their temperatures do not vary{within if c.anchored else ''} ({need})"
+    return f"their temperatures support a polynomial of degree {degree} at most ({need})"
+
+
 def _run_name(run, i: int | None = None) -> str:
     if run.run_id is not None:
         return str(run.run_id)
@@ -219,7 +243,11 @@ class AxisEngine:
                 automatic=config.candidate is None,
             )
         if config.candidate is not None and config.candidate not in self._searches:
-            raise ValueError(f"candidate {config.candidate!r} cannot be fitted on these runs")
+            why = named_problem(config.candidate, [run.temperature_c for run in self.runs])
+            raise ValueError(
+                f"candidate {config.candidate!r} cannot be fitted on these runs"
+                + (f": {why}" if why else "")
+            )
         count = len(self._lattices)
         for i, (features, lattice) in enumerate(self._lattices.items()):
 
@@ -344,16 +372,8 @@ class AxisEngine:
 
     def _why(self, name: str) -> str:
         """Why candidate `name` cannot be fitted on every training unit."""
-        c = CANDIDATES[name]
-        if c.shape == "polynomial":
-            temps = [self.units[g].temp for g in self.levels[None]]
-            degree = supported_degree(temps, c.anchored)
-            need = f"degree {c.degree} needs them at {c.degree + 1} levels at least"
-            if degree < 0:
-                within = " within each run (the anchored form's offsets take the rest)"
-                return f"their temperatures do not vary{within if c.anchored else ''} ({need})"
-            return f"their temperatures support a polynomial of degree {degree} at most ({need})"
-        return "its inputs do not determine it"
+        why = named_problem(name, [self.units[g].temp for g in self.levels[None]])
+        return why or "its inputs do not determine it"
 
     def _row(self, name: str) -> bool:
         """Whether candidate `name` is a row of the evaluation: the ladder's rungs, the

@@ -18,6 +18,7 @@ from service.platform.metrics import make_metrics
 from service.platform.middleware import BodyLimitMiddleware, RequestLogMiddleware
 from service.platform.ratelimit import RateLimiter
 from service.platform.settings import Settings, get_settings
+from service.platform.strict_query import SingleValuedQuery
 from service.serving import background as serving
 from service.training import worker
 from service.upload.body import UploadLimits
@@ -32,6 +33,8 @@ Removes the zero drift of MEMS accelerometers (wavelet packets + GRNN).
   pattern (glob with `*` and `?`).
 * Errors: RFC 9457 `application/problem+json` (`type`, `title`, `status`, `detail`, and
   `errors` [{`loc`, `msg`}] for validation).
+* Strict JSON: a key twice in one object of a body, nesting deeper than any body needs, or a
+  query parameter given twice (only array parameters may repeat) is 422.
 * Lists: `?limit=` (default 50, max 500), `?cursor=`; `{"items": [...], "next_cursor": ...}`.
 """
 
@@ -75,6 +78,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for module in (ops, devices, runs, versions, jobs, compensate, stream, dashboard):
         app.include_router(module.router)
 
+    app.add_middleware(SingleValuedQuery)  # innermost: its 422 is logged and gets CORS headers
     if settings.cors_origins:
         app.add_middleware(
             CORSMiddleware,
@@ -83,7 +87,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             allow_headers=["Authorization", "Content-Type", "X-Request-ID"],
             expose_headers=["Location", "X-Request-ID"],
         )
-    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    app.add_middleware(BodyLimitMiddleware, settings=settings)
     app.add_middleware(RequestLogMiddleware, metrics=app.state.metrics)
-    install_openapi(app, components=runs.BODY_COMPONENTS)
+    install_openapi(app, components={**runs.BODY_COMPONENTS, **compensate.BODY_COMPONENTS})
     return app

@@ -150,7 +150,7 @@ class FrameCodec:
         self._chunk = chunk
 
     def encode(self, seq: int) -> bytes | str:
-        """Frame `seq` as sent: binary (uint64 seq, float64 rows [t, x], little-endian) or
+        """Frame `seq` as sent: binary (service.streaming.wire: rows [t, x]) or
         a JSON `samples` message. Any seq; the chunk is re-encoded when seq leaves it."""
         chunk, i = divmod(seq, self._per_chunk)
         if chunk != self._chunk:

@@ -19,6 +19,7 @@ from pydantic import BaseModel
 from service.schemas.stream import (
     BINARY_CLIENT_COLUMNS,
     BINARY_HEADER,
+    BINARY_LAYOUT,
     BINARY_ROW_ITEM,
     BINARY_SERVER_COLUMNS,
     CLOSE_MEANINGS,
@@ -55,7 +56,8 @@ SERVER_MESSAGES: dict[str, tuple[type[BaseModel], str]] = {
 
 def _layout(columns: list[str]) -> dict[str, Any]:
     return {
-        "header": [{"name": "seq", "struct": BINARY_HEADER}],
+        "layout": BINARY_LAYOUT,
+        "header": BINARY_HEADER,
         "rows": {"struct": BINARY_ROW_ITEM, "columns": columns},
     }
 
@@ -66,8 +68,12 @@ def _binary(summary: str, columns: list[str]) -> dict[str, Any]:
         "summary": summary,
         "contentType": "application/octet-stream",
         "description": (
-            "A binary WebSocket frame: a little-endian uint64 `seq`, then rows of "
-            f"little-endian float64 [{', '.join(columns)}]."
+            f"A binary WebSocket frame (layout {BINARY_LAYOUT}, `ready.binary_layout`): a "
+            "little-endian uint64 `seq`, uint16 column count, uint16 0, then rows of "
+            f"little-endian float64 [{', '.join(columns)}], as many values a row as the count "
+            "says. A client frame whose count is not len(ready.columns_in), whose reserved "
+            "uint16 is not 0 or whose rows are not whole is refused (close 1007): a row's "
+            "width is never guessed from the byte count."
         ),
         "payload": {"type": "string", "format": "binary"},
         "x-layout": _layout(columns),

@@ -23,9 +23,10 @@ from service.api.deps import CurrentKey, DeviceDep, ModelCacheDep, ReadKey, Sess
 from service.api.params import Serial, Version
 from service.platform.auth import SCOPES
 from service.platform.errors import ProblemError, version_not_found
+from service.platform.strict_json import StrictJsonRoute
 from service.queries import versions as version_queries
 
-router = APIRouter()
+router = APIRouter(route_class=StrictJsonRoute)
 STATIC_DIR = (Path(__file__).resolve().parent.parent / "static").resolve()
 
 #: The page talks to this origin only (HTTP and its WebSocket); no inline script, no CDN.

@@ -10,11 +10,12 @@ from service.api.deps import ReadKey, SessionDep
 from service.api.links import to_device
 from service.api.params import Serial
 from service.platform.errors import device_not_found
+from service.platform.strict_json import StrictJsonRoute
 from service.queries import devices as q
 from service.schemas.common import DEFAULT_LIMIT, SERIAL_PATTERN, DeviceCursor, Limit, Page
 from service.schemas.devices import DeviceOut
 
-router = APIRouter(tags=["devices"])
+router = APIRouter(tags=["devices"], route_class=StrictJsonRoute)
 
 
 @router.get(

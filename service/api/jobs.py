@@ -8,11 +8,12 @@ from service.api.deps import ReadKey, SessionDep, check_serial
 from service.api.links import to_version
 from service.api.params import JobId
 from service.platform.errors import ProblemError
+from service.platform.strict_json import StrictJsonRoute
 from service.queries import jobs as queries
 from service.queries import versions as version_queries
 from service.schemas.jobs import JobOut
 
-router = APIRouter(tags=["models"])
+router = APIRouter(tags=["models"], route_class=StrictJsonRoute)
 
 
 @router.get(

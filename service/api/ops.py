@@ -10,8 +10,9 @@ from service.api.deps import EngineDep, MetricsDep
 from service.platform import db
 from service.platform.errors import ProblemError
 from service.platform.metrics import CONTENT_TYPE_LATEST
+from service.platform.strict_json import StrictJsonRoute
 
-router = APIRouter(tags=["operations"])
+router = APIRouter(tags=["operations"], route_class=StrictJsonRoute)
 
 
 @lru_cache(maxsize=1)

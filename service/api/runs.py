@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, get_args
 
 import anyio
 import numpy as np
@@ -21,7 +21,8 @@ from service.api.deps import (
 )
 from service.api.links import SERIAL, link, to_device
 from service.api.params import RunId, Serial
-from service.platform.errors import ProblemError
+from service.platform.errors import ProblemError, validation_problem
+from service.platform.strict_json import StrictJsonRoute
 from service.queries import runs as q
 from service.schemas.common import (
     DEFAULT_LIMIT,
@@ -31,17 +32,47 @@ from service.schemas.common import (
     parse_run_cursor,
     run_cursor,
 )
-from service.schemas.runs import LSB_PER_G, Reading, RunOut, RunUpload, SamplesOut, Unit
+from service.schemas.runs import (
+    LSB_PER_G,
+    Reading,
+    RunOut,
+    RunUpload,
+    SamplesOut,
+    Unit,
+    lsb_rule,
+)
 from service.upload import ingest
 from service.upload.body import read_json_upload
 from service.upload.run_data import decode_run_data
 
-router = APIRouter(tags=["runs"])
+router = APIRouter(tags=["runs"], route_class=StrictJsonRoute)
 UPLOAD_TYPES = ("application/json", "text/csv")
 #: Schemas of bodies this router parses by hand, for the OpenAPI document's components.
 BODY_COMPONENTS = {"RunUpload": RunUpload}
+#: The CSV upload's `unit` and `lsb_per_g`, documented as one query object, exploded (the
+#: same `?unit=lsb&lsb_per_g=16384` on the wire), so that its schema states their rule as a
+#: body's does (JSON Schema has no rule across separate parameters). The service checks it
+#: whatever the body's type.
+CSV_UNIT = {
+    "name": "unit",
+    "in": "query",
+    "required": False,
+    "style": "form",
+    "explode": True,
+    "description": "CSV only: `unit` of the values (default mg), and `lsb_per_g` with unit "
+    "lsb and only then; two query parameters, e.g. `?unit=lsb&lsb_per_g=16384`",
+    "schema": {
+        "type": "object",
+        "properties": {
+            "unit": {"type": "string", "enum": list(get_args(Unit)), "default": "mg"},
+            "lsb_per_g": {"type": "number", "minimum": LSB_PER_G[0], "maximum": LSB_PER_G[1]},
+        },
+        **lsb_rule({"not": {"required": ["lsb_per_g"]}}),
+    },
+}
 #: The hand-parsed upload body, documented: JSON (`RunUpload`) or CSV.
 UPLOAD_BODY = {
+    "parameters": [CSV_UNIT],
     "requestBody": {
         "required": True,
         "content": {
@@ -51,7 +82,7 @@ UPLOAD_BODY = {
                 "example": "t_s,x,y,temp_c\n0.0,0.1,-0.2,24.5\n1.0,0.3,0.0,24.5\n",
             },
         },
-    }
+    },
 }
 
 
@@ -119,12 +150,10 @@ async def upload_run(
     settings: SettingsDep,
     metrics: MetricsDep,
     limits: UploadLimitsDep,
-    unit: Annotated[Unit, Query(description="CSV only: unit of the values")] = "mg",
+    # (documented together, as CSV_UNIT)
+    unit: Annotated[Unit, Query(include_in_schema=False)] = "mg",
     lsb_per_g: Annotated[
-        float | None,
-        Query(
-            ge=LSB_PER_G[0], le=LSB_PER_G[1], description="CSV only: with unit lsb and only then"
-        ),
+        float | None, Query(ge=LSB_PER_G[0], le=LSB_PER_G[1], include_in_schema=False)
     ] = None,
     reference_x: Annotated[Reading | None, Query(description="CSV only: true input x")] = None,
     reference_y: Annotated[Reading | None, Query(description="CSV only: true input y")] = None,
@@ -146,8 +175,11 @@ async def upload_run(
             "Unsupported Media Type",
             f"Content-Type must be application/json or text/csv, not {media_type or 'none'!r}",
         )
+    why = ingest.lsb_problem(unit, lsb_per_g)
+    if why is not None:
+        raise validation_problem([{"loc": ["query", "lsb_per_g"], "msg": why}])
     refs = {"x": reference_x, "y": reference_y, "z": reference_z}
-    async with limits.reading:
+    async with limits.reading.hold(key):
         if media_type == "text/csv":
             raw = await request.body()
 
@@ -161,7 +193,9 @@ async def upload_run(
                 )
 
         else:
-            parse = (await read_json_upload(request)).finish
+            parse = (
+                await read_json_upload(request, max_samples=settings.max_samples_per_run)
+            ).finish
 
         def parse_and_store():
             run = ingest.canonicalize(parse(), settings)

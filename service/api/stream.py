@@ -24,6 +24,7 @@ from starlette.websockets import WebSocketDisconnect, WebSocketState
 from service.api.asyncapi import asyncapi_document
 from service.api.deps import StreamServicesDep
 from service.dataplane import data_plane_port
+from service.platform.strict_json import StrictJsonRoute
 from service.streaming.session import (
     Close,
     StreamSession,
@@ -32,7 +33,7 @@ from service.streaming.session import (
     first_message,
 )
 
-router = APIRouter(tags=["compensation"])
+router = APIRouter(tags=["compensation"], route_class=StrictJsonRoute)
 
 
 @router.websocket("/v1/devices/{serial}/stream")

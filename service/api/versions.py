@@ -24,6 +24,7 @@ from service.api.links import SERIAL, link, to_version
 from service.api.params import Serial, Version
 from service.platform.db import session_scope
 from service.platform.errors import ProblemError, device_not_found, version_not_found
+from service.platform.strict_json import StrictJsonRoute
 from service.platform.tables import Job, ModelVersion
 from service.queries import devices as device_queries
 from service.queries import jobs as job_queries
@@ -37,7 +38,7 @@ from service.training.jobs import count_job, enqueue_training
 from service.training.waiters import JobWaiters
 
 log = logging.getLogger(__name__)
-router = APIRouter(tags=["models"])
+router = APIRouter(tags=["models"], route_class=StrictJsonRoute)
 
 #: ?wait=true never waits longer than this, whatever the settings say (docs/api.md: up to 60 s).
 MAX_WAIT_S = 60.0
@@ -108,8 +109,9 @@ def _wait_for(factory, waiters: JobWaiters, job_id: str, timeout_s: float) -> Jo
         },
         404: {"description": "unknown device, or a run it does not have"},
         409: {
-            "description": "the device's runs cannot satisfy the request (none, too short, "
-            "without the axes or the temperature it asks for)"
+            "description": "the device's runs cannot satisfy the request (none, too short "
+            "for the wavelet or for anchor_s, without the axes or the temperature it asks "
+            "for, too few for an anchored method, at too few temperatures for the cubic)"
         },
     },
     summary="Train a new model version (a job)",

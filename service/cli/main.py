@@ -109,6 +109,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
     settings: Settings = args.settings
     import uvicorn
 
+    from service.platform.httpserver import HTTP_PROTOCOL
+
     cmd_migrate(args)
     host = args.host or settings.host
     port = args.port or settings.port
@@ -138,6 +140,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         log_level=(settings.log_level or "warning").lower(),
         access_log=False,  # service.access logs one line per request
         log_config=None,
+        http=HTTP_PROTOCOL,  # a bound on a request head's arrival (settings.header_timeout_s)
         **UVICORN_OPTIONS,
     )
     return 0

@@ -172,6 +172,12 @@ def _open(ws, start: dict) -> dict:
     ready = json.loads(ws.recv())
     if ready.get("type") != "ready":
         raise RuntimeError(f"server refused the stream: {ready}")
+    if start.get("format") == "binary" and ready.get("binary_layout") != wire.LAYOUT:
+        # another layout's frames would be misread, not refused
+        raise RuntimeError(
+            f"the server's binary frames are layout {ready.get('binary_layout')}, "
+            f"this client's {wire.LAYOUT}"
+        )
     return ready
 
 

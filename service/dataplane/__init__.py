@@ -27,6 +27,7 @@ async def start(app: Any) -> None:
         settings.host,
         settings.stream_port,
         reuse_port=settings.processes > 1,
+        handshake_timeout_s=settings.header_timeout_s,
     )
     await plane.start()
     app.state.data_plane = plane

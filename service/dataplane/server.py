@@ -34,10 +34,19 @@ class DataPlane:
     """The data plane of one process: `start` listens, `stop` closes every stream 1012."""
 
     def __init__(
-        self, services: StreamServices, host: str, port: int, reuse_port: bool = False
+        self,
+        services: StreamServices,
+        host: str,
+        port: int,
+        reuse_port: bool = False,
+        *,
+        handshake_timeout_s: float,
     ) -> None:
         self.services = services
         self.host, self.requested_port, self.reuse_port = host, port, reuse_port
+        #: Seconds a connection may take to send its upgrade request before it is closed
+        #: (settings.header_timeout_s; the start message then has its own bound).
+        self.handshake_timeout_s = handshake_timeout_s
         self.max_message_bytes = max(MAX_MESSAGE_BYTES, 2 * services.max_frame_bytes)
         self.connections: set[StreamConnection] = set()
         self.loop: asyncio.AbstractEventLoop | None = None
@@ -64,6 +73,7 @@ class DataPlane:
             self.host,
             self.requested_port,
             max_frame_size=self.max_message_bytes,
+            websocket_handshake_timeout=self.handshake_timeout_s,
             logger_name="dataplane",
             reuse_port=self.reuse_port or None,
         )

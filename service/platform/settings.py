@@ -28,9 +28,36 @@ class Settings(BaseSettings):
     processes: int = Field(default=1, ge=1)
     max_body_bytes: int = 64 * MiB
     max_samples_per_run: int = 20_000_000
+    #: Samples per axis of one `/compensate` body: its arrays, the answer's and the
+    #: answer's JSON are all in memory at once (bench/bench_compensate.py measures what a
+    #: million cost), so this bounds one request's memory; a longer recording is sent in
+    #: parts, or streamed.
+    max_compensate_samples: int = Field(default=2_000_000, ge=1)
     #: Uploads whose bodies are read and parsed at once, per process; more wait (their
     #: sockets unread), so that memory is bounded by this many runs' arrays.
     max_concurrent_uploads: int = Field(default=16, ge=1)
+    #: Of those, how many one key may hold at once (None: a quarter, at least 1), so that a
+    #: key whose uploads stall (or a script gone wrong) leaves the other keys slots of their
+    #: own; its further uploads wait for its own slots. More than the cores gains a key
+    #: little anyway: validating and storing take one core each (`UploadLimits.storing`).
+    max_concurrent_uploads_per_key: int | None = Field(default=None, ge=1)
+    #: How long a request body may take to arrive, after the model of Apache's
+    #: mod_reqtimeout: no bytes for `body_idle_timeout_s`, or more than `body_timeout_s`
+    #: plus one second per `body_min_rate_bytes_s` bytes received since the handler began
+    #: reading it, and the request gets 408 (its upload slot freed). The grace covers a
+    #: client's start and the server's own pauses (a parse batch); the rate is about a
+    #: 128 kbit/s link's, slower than any wired line or buffering proxy, so only a stalled
+    #: or trickling client meets it. These are choices, not measurements: a deployment
+    #: with slower links raises them.
+    body_idle_timeout_s: float = Field(default=10.0, gt=0)
+    body_timeout_s: float = Field(default=20.0, gt=0)
+    body_min_rate_bytes_s: float = Field(default=16 * 1024, gt=0)
+    #: Seconds a connection may take to send a complete request head (request line and
+    #: headers; on the data plane, its WebSocket upgrade) once it is open or its previous
+    #: response was sent; past it the server closes it. uvicorn itself bounds only a silent
+    #: connection after a response (its 5 s keep-alive), not one that never completes a
+    #: request (service.platform.httpserver).
+    header_timeout_s: float = Field(default=10.0, gt=0)
     max_ws_frame_bytes: int = 1 * MiB
     max_streams_per_key: int = 256
     max_streams: int = 2000
@@ -66,6 +93,13 @@ class Settings(BaseSettings):
     def is_sqlite(self) -> bool:
         """True when the database is SQLite (embedded)."""
         return self.database_url.startswith("sqlite")
+
+    @property
+    def upload_slots_per_key(self) -> int:
+        """`max_concurrent_uploads_per_key` resolved: None means a quarter of the slots."""
+        if self.max_concurrent_uploads_per_key is None:
+            return max(1, self.max_concurrent_uploads // 4)
+        return min(self.max_concurrent_uploads_per_key, self.max_concurrent_uploads)
 
     @property
     def use_in_process_worker(self) -> bool:

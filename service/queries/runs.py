@@ -115,8 +115,8 @@ def delete_run(session: Session, record: RunRecord) -> None:
 
 
 def run_summaries(session: Session, device_id: int):
-    """(id, axes, has_temperature, n_samples, duration_s) of every run of a device, without
-    samples."""
+    """(id, axes, has_temperature, n_samples, duration_s, stats) of every run of a device,
+    without samples."""
     return session.execute(
         select(
             RunRecord.id,
@@ -124,6 +124,7 @@ def run_summaries(session: Session, device_id: int):
             RunRecord.has_temperature,
             RunRecord.n_samples,
             RunRecord.duration_s,
+            RunRecord.stats,
         ).where(RunRecord.device_id == device_id)
     )
 

@@ -7,13 +7,12 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+# The bounds of a sample's numbers (service.samples.bounds, which uploads, /compensate and
+# streams check them with), stated here in the schema.
+from service.samples.bounds import MAX_READING, MAX_SECONDS, MAX_TEMPERATURE_C, MIN_TEMPERATURE_C
+
 Axis = Literal["x", "y", "z"]
 Unit = Literal["g", "mg", "m/s2", "lsb"]
-#: Bounds that keep every derived number finite (mg, drift statistics, timestamps) and hold
-#: any real sensor with room to spare. Stated in the schema; checked again on CSV bodies.
-MAX_READING = 1e9  # in the run's unit: a 24-bit count, 10⁶ g or m/s² alike
-MAX_SECONDS = 1e9  # 31 years since power-on; a 10 µs step still shows at the top
-MIN_TEMPERATURE_C, MAX_TEMPERATURE_C = -273.15, 1000.0
 LSB_PER_G = (1e-3, 1e9)
 SAMPLE_RATE_HZ = (1e-3, 1e5)
 
@@ -24,38 +23,50 @@ Seconds = Annotated[float, Field(ge=-MAX_SECONDS, le=MAX_SECONDS, allow_inf_nan=
 Celsius = Annotated[float, Field(ge=MIN_TEMPERATURE_C, le=MAX_TEMPERATURE_C, allow_inf_nan=False)]
 Samples = Annotated[list[Reading], Field(min_length=1)]
 
+
+def lsb_rule(absent: dict) -> dict:
+    """The schema of `lsb_per_g` with unit lsb and only then, for an object whose `unit`
+    defaults to mg: a run body, and the CSV upload's query (`absent`: how each says it has
+    no `lsb_per_g`, a body with null or without, a query without)."""
+    without: dict = {"properties": {"unit": {"not": {"const": "lsb"}}}}
+    for keyword, value in absent.items():
+        without[keyword] = {**without.get(keyword, {}), **value}
+    return {
+        "anyOf": [
+            {
+                "required": ["unit", "lsb_per_g"],
+                "properties": {"unit": {"const": "lsb"}, "lsb_per_g": {"type": "number"}},
+            },
+            without,
+        ]
+    }
+
+
 #: What the schema states beyond each field (docs/api.md "Runs"): one time base, `sample_rate_hz`
-#: (with `t0_s`) or `t_s`; `lsb_per_g` with unit lsb and only then. (That every axis, `t_s`
-#: and `temperature_c` have one value per sample, that `t_s` increases and that `reference`
-#: names axes of `axes`, JSON Schema cannot state: 422.)
+#: (with `t0_s`) or `t_s`, each branch saying the other's fields are null or absent (so that
+#: a body with both is outside the schema, as it is outside the service); `lsb_per_g` with
+#: unit lsb and only then. (That every axis, `t_s` and `temperature_c` have one value per
+#: sample, that `t_s` increases and that `reference` names axes of `axes`, JSON Schema
+#: cannot state: 422.)
 RUN_RULES: dict = {
     "allOf": [
         {
             "oneOf": [
                 {
                     "required": ["sample_rate_hz"],
-                    "properties": {"sample_rate_hz": {"type": "number"}},
+                    "properties": {"sample_rate_hz": {"type": "number"}, "t_s": {"type": "null"}},
                 },
                 {
                     "required": ["t_s"],
-                    "properties": {"t_s": {"type": "array"}, "t0_s": {"enum": [0, None]}},
-                },
-            ]
-        },
-        {
-            "anyOf": [
-                {
-                    "required": ["unit", "lsb_per_g"],
-                    "properties": {"unit": {"const": "lsb"}, "lsb_per_g": {"type": "number"}},
-                },
-                {
                     "properties": {
-                        "unit": {"not": {"const": "lsb"}},
-                        "lsb_per_g": {"type": "null"},
-                    }
+                        "t_s": {"type": "array"},
+                        "sample_rate_hz": {"type": "null"},
+                        "t0_s": {"enum": [0, None]},
+                    },
                 },
             ]
         },
+        lsb_rule({"properties": {"lsb_per_g": {"type": "null"}}}),
     ]
 }
 

@@ -169,6 +169,11 @@ class ReadyMessage(BaseModel):
         description="the columns of the server's rows, in order: t_s, the compensated axes, "
         "then with `uncertainty` each axis's σ (sigma_x…; in JSON, the `uncertainty` map)"
     )
+    binary_layout: Literal[wire.LAYOUT] = Field(
+        description="the layout of binary frames, both ways: a uint64 seq, a uint16 column "
+        "count (len(columns_in) from the client, len(columns_out) from the server), a uint16 "
+        "0, then the float64 rows"
+    )
 
 
 class CompensatedMessage(BaseModel):
@@ -216,8 +221,20 @@ class ErrorMessage(BaseModel):
     )
 
 
-#: Binary data frames: a little-endian uint64 `seq`, then rows of little-endian float64.
-BINARY_HEADER = wire.SEQ.format
+#: Binary data frames (ready.binary_layout): a 12-byte little-endian header, then rows of
+#: little-endian float64. What each header field of service.streaming.wire means:
+_HEADER_MEANINGS = {
+    "seq": "the frame's sequence number (an answer carries its frame's)",
+    "columns": "the values in a row: len(ready.columns_in) from the client, "
+    "len(ready.columns_out) from the server; a client frame with another count is refused "
+    "(close 1007)",
+    "reserved": "0 (a client frame with anything else is refused, close 1007)",
+}
+BINARY_LAYOUT = wire.LAYOUT
+BINARY_HEADER = [
+    {"name": name, "struct": code, "description": _HEADER_MEANINGS[name]}
+    for name, code in wire.HEADER_FIELDS
+]
 BINARY_ROW_ITEM = wire.ROW_STRUCT
 #: Columns of a row, client → server and server → client (a stream's own: ready.columns_in
 #: and ready.columns_out).

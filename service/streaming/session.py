@@ -23,6 +23,7 @@ import asyncio
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -37,6 +38,7 @@ from service.platform.auth import bearer_token
 from service.platform.errors import is_outage
 from service.platform.metrics import FrameTally
 from service.platform.ratelimit import limit_key
+from service.samples.bounds import OutOfBounds, SampleBounds
 from service.schemas.stream import (
     SIGMA_PREFIX,
     TEMPERATURE_COLUMN,
@@ -121,6 +123,12 @@ class StreamSession:
         self.columns_out = self.columns_in.copy()
         if self.sc.temperature:
             self.columns_in.append(TEMPERATURE_COLUMN)
+        #: the bounds of a frame's numbers (those of /compensate), columns named as the
+        #: frames name them
+        temperature_name = TEMPERATURE_COLUMN if self.binary else "temperature_c"
+        self._bounds = SampleBounds(
+            TIME_COLUMN, start.axes, temperature_name if self.sc.temperature else None
+        )
         if start.uncertainty:
             self.columns_out += [SIGMA_PREFIX + a for a in start.axes]
         self._converts = start.unit != "mg"
@@ -218,6 +226,7 @@ class StreamSession:
             temperature=self.sc.temperature,
             columns_in=self.columns_in,
             columns_out=self.columns_out,
+            binary_layout=wire.LAYOUT,
         ).model_dump_json()
 
     def close(self) -> None:
@@ -361,19 +370,21 @@ class StreamSession:
             except wire.FrameError:
                 values = None
             if values is not None:
+                self._bounded(self._bounds.check_values, values)
                 started = time.perf_counter()
                 out = self.sc.push_values(values)
                 if out is not None:
                     self._count(len(values) // self.n_columns, started)
                     self.last_seq = seq
-                    return Answer((wire.encode_values(seq, out),))
+                    return Answer((wire.encode_values(seq, out, len(self.columns_out)),))
         try:
             seq, rows = wire.decode(data, self.n_columns)
         except wire.FrameError as exc:
             raise invalid(
-                f"a binary frame is a uint64 seq then rows of {self.n_columns} float64 "
-                f"[{', '.join(self.columns_in)}]"
+                f"binary frame refused: {exc}; this stream's rows are "
+                f"[{', '.join(self.columns_in)}] (ready.columns_in)"
             ) from exc
+        self._bounded(self._bounds.check_rows, rows)  # in the stream's unit, as /compensate
         if self._converts:
             axes = slice(1, 1 + len(self.start.axes))
             rows = rows.copy()
@@ -397,7 +408,7 @@ class StreamSession:
             for axis in self.start.axes:
                 if axis not in message:
                     raise ValueError(f"the frame has no values for axis {axis!r}")
-                values[axis] = self._to_mg(np.asarray(message[axis], dtype=np.float64))
+                values[axis] = np.asarray(message[axis], dtype=np.float64)
             temperature = None
             if self.sc.temperature:
                 if message.get("temperature_c") is None:
@@ -409,6 +420,9 @@ class StreamSession:
             raise invalid(f"invalid samples frame: {exc}") from exc
         if t.ndim != 1:
             raise invalid("t_s must be a list of numbers")
+        self._bounded(self._bounds.check_columns, [t, *values.values(), temperature])
+        if self._converts:  # after the bounds, which are in the stream's unit
+            values = {axis: self._to_mg(v) for axis, v in values.items()}
         started = time.perf_counter()
         try:
             out = self.sc.push(t, values, temperature_c=temperature)
@@ -444,6 +458,15 @@ class StreamSession:
             message["uncertainty"] = {a: rows[:, first + k].tolist() for k, a in enumerate(axes)}
         # the same numbers as json.dumps (shortest round-trip repr), ~20× faster
         return orjson.dumps(message).decode()
+
+    @staticmethod
+    def _bounded(check: Callable[[Any], None], numbers: Any) -> None:
+        """`check` the frame's numbers (SampleBounds); Close 1007 naming the column and row
+        of the first out of bounds."""
+        try:
+            check(numbers)
+        except OutOfBounds as exc:
+            raise invalid(str(exc)) from None
 
     def _seq(self, message: dict, default: int | None = None) -> int:
         seq = message.get("seq", default)

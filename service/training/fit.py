@@ -27,10 +27,12 @@ import sklearn
 from sqlalchemy.orm import Session, sessionmaker
 
 from models import params as training_params
+from models.candidates import CANDIDATES, method_candidate
 from models.drift import DriftModel, Run
 from models.evaluation import fit_and_evaluate as evaluate_fit
+from models.selection import named_problem
 from service.platform.db import session_scope
-from service.platform.errors import ProblemError, validation_problem
+from service.platform.errors import ProblemError
 from service.platform.tables import Device
 from service.queries import devices as device_queries
 from service.queries import jobs as job_queries
@@ -38,7 +40,7 @@ from service.queries import runs as run_queries
 from service.queries import versions as version_queries
 from service.schemas.versions import TrainingRequest
 from service.serving.notify import Activation, publish
-from service.upload.run_data import to_engine_run
+from service.upload.run_data import decode_run_data, to_engine_run
 
 log = logging.getLogger(__name__)
 
@@ -75,12 +77,15 @@ class _RunInfo:
     has_temperature: bool
     n_samples: int
     duration_s: float
+    stats: dict[str, dict[str, float]]  # per axis, of the drift in mg (`ingest.drift_stats`)
 
 
 def _device_runs(session: Session, device_id: int) -> dict[str, _RunInfo]:
     rows = run_queries.run_summaries(session, device_id)
     return {
-        r.id: _RunInfo(r.id, list(r.axes), bool(r.has_temperature), r.n_samples, r.duration_s)
+        r.id: _RunInfo(
+            r.id, list(r.axes), bool(r.has_temperature), r.n_samples, r.duration_s, r.stats or {}
+        )
         for r in rows
     }
 
@@ -105,8 +110,11 @@ def resolve_plan(
 
     Checks that the runs exist on this device, that the validation run is one of its runs
     (and is left out of training), that the axes are shared by every run used, that
-    temperature is present when a feature needs it, that runs are long enough, and that
-    anchor_s is shorter than every run used (422 otherwise).
+    temperature is present when a feature needs it, that runs are long enough, that
+    anchor_s is shorter than every run used, that no run used is constant on an axis (its
+    noise level is zero) unless the threshold is off, and that the training runs can give
+    a named method what it needs (`models.selection.named_problem`: two runs for an
+    anchored form, temperature at enough levels for the cubic); 409 otherwise.
     """
     runs = _device_runs(session, device.id)
     if request.run_ids is not None:
@@ -157,9 +165,7 @@ def resolve_plan(
     try:
         training_params.check_anchor(params.anchor_s, [info.duration_s for info in used])
     except ValueError as exc:
-        raise validation_problem(
-            [{"loc": ["body", "params", "anchor_s"], "msg": str(exc)}]
-        ) from None
+        raise _conflict(str(exc), ["body", "params", "anchor_s"]) from None
     min_len = pywt.Wavelet(request.params.wavelet).dec_len
     short = [info.id for info in used if info.n_samples < min_len]
     if short:
@@ -168,7 +174,49 @@ def resolve_plan(
             f"({min_len} samples)",
             ["body", "run_ids"],
         )
+    if request.params.threshold != "none":
+        flat = [(info.id, a) for info in used for a in axes if _constant(info, a)]
+        if flat:
+            rid, axis = flat[0]
+            raise _conflict(
+                f"run {rid!r} is constant on axis {axis!r} (its drift's std is 0 mg): the "
+                "denoiser's threshold needs the sensor's noise to estimate it; train on runs "
+                "that hold it, or with params.threshold 'none'",
+                ["body", "run_ids"],
+            )
+    why = _named_problem(session, request, train_ids)
+    if why is not None:
+        raise _conflict(
+            f"method {params.method!r} cannot be fitted on these runs: {why}",
+            ["body", "params", "method"],
+        )
     return train_ids, validation, axes
+
+
+def _constant(info: _RunInfo, axis: str) -> bool:
+    """Whether a run's axis holds one value throughout: its noise level is zero, which the
+    Birgé–Massart threshold cannot be estimated from (models.wavelet refuses it in the
+    fit; here it is known from the stored stats before a job is queued)."""
+    stats = info.stats.get(axis)
+    return stats is not None and stats.get("std_mg") == 0.0
+
+
+def _named_problem(session: Session, request: TrainingRequest, train_ids: list[str]) -> str | None:
+    """Why the method the request names cannot be fitted on its training runs (None: nothing
+    known before the fit rules it out); a polynomial's runs' temperatures are read for it."""
+    params = request.params
+    if params.method == "auto":
+        return None
+    try:
+        named = method_candidate(params.method, params.features, params.anchor_s is not None)
+    except ValueError:  # an incoherent method is the schema's to refuse (422)
+        return None
+    temperatures: list[np.ndarray | None] = [None] * len(train_ids)
+    if CANDIDATES[named].shape == "polynomial":
+        temperatures = [
+            decode_run_data(run_queries.get_run_data(session, rid).data)[2] for rid in train_ids
+        ]
+    return named_problem(named, temperatures)
 
 
 def check_request(session: Session, device: Device, request: TrainingRequest) -> None:

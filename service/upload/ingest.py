@@ -15,13 +15,8 @@ from pydantic import ValidationError
 from models.units import to_mg
 from service.platform.errors import ProblemError, validation_problem
 from service.platform.settings import Settings
-from service.schemas.runs import (
-    MAX_READING,
-    MAX_SECONDS,
-    MAX_TEMPERATURE_C,
-    MIN_TEMPERATURE_C,
-    RunUpload,
-)
+from service.samples.bounds import CELSIUS, READING, SECONDS, Bound, first_outside
+from service.schemas.runs import RunUpload
 from service.upload.json_parser import UploadJsonParser
 from service.upload.run_data import AXES, CanonicalRun
 
@@ -32,19 +27,19 @@ def _bad(loc: list[Any], msg: str) -> ProblemError:
     return validation_problem([{"loc": loc, "msg": msg}])
 
 
-def _bounded_array(values: Any, loc: list[Any], low: float, high: float) -> np.ndarray:
-    """`values` as float64, each within [low, high] (so finite): the schema's item bounds,
-    checked here too because CSV bodies skip per-number validation."""
+def _bounded_array(values: Any, loc: list[Any], bound: Bound) -> np.ndarray:
+    """`values` as float64, each within `bound` (so finite): the schema's item bounds,
+    checked here too because CSV and streamed JSON bodies skip per-number validation, with
+    the stream's own check (service.samples.bounds)."""
     try:
         arr = np.asarray(values, dtype=np.float64)
     except (TypeError, ValueError) as exc:
         raise _bad(loc, "must be numbers") from exc
     if arr.ndim != 1:
         raise _bad(loc, "must be a flat list of numbers")
-    inside = (arr >= low) & (arr <= high)  # NaN is outside
-    if not inside.all():
-        bad = int(np.flatnonzero(~inside)[0])
-        raise _bad([*loc, bad], f"must be a finite number in [{low:g}, {high:g}]")
+    bad = first_outside(arr, bound)
+    if bad is not None:
+        raise _bad([*loc, bad], f"must be {bound.rule}")
     return arr
 
 
@@ -52,6 +47,16 @@ def _finite_scalar(value: float | None, loc: list[Any]) -> float | None:
     if value is not None and not math.isfinite(value):
         raise _bad(loc, "must be a finite number")
     return value
+
+
+def lsb_problem(unit: str, lsb_per_g: float | None) -> str | None:
+    """Why `lsb_per_g` does not go with `unit` (it is given with unit lsb and only then),
+    None when it does: a body's rule, and the CSV upload's query's (schemas.runs.lsb_rule)."""
+    if unit == "lsb" and lsb_per_g is None:
+        return "required when unit is 'lsb'"
+    if unit != "lsb" and lsb_per_g is not None:
+        return "only allowed with unit 'lsb'"
+    return None
 
 
 def parse_json_upload(raw: bytes) -> RunUpload:
@@ -62,30 +67,29 @@ def parse_json_upload(raw: bytes) -> RunUpload:
     return parser.finish()
 
 
-def canonicalize(upload: RunUpload, settings: Settings) -> CanonicalRun:
+def canonicalize(
+    upload: RunUpload, settings: Settings, max_samples: int | None = None
+) -> CanonicalRun:
     """Validate `upload` into a `CanonicalRun` with its sha256 and stats.
 
     422 problem for inconsistent input (timing, lengths, non-finite numbers, units);
-    413 problem when the run has more than `settings.max_samples_per_run` samples.
+    413 problem when the run has more than `max_samples` samples (default
+    `settings.max_samples_per_run`).
     """
+    limit = settings.max_samples_per_run if max_samples is None else max_samples
     axes = [a for a in AXES if a in upload.axes]
     lengths = {a: len(upload.axes[a]) for a in axes}
     n = lengths[axes[0]]
-    if n > settings.max_samples_per_run:
-        raise ProblemError(
-            413,
-            "Payload Too Large",
-            f"{n} samples per axis; the limit is {settings.max_samples_per_run}",
-        )
+    if n > limit:
+        raise ProblemError(413, "Payload Too Large", f"{n} samples per axis; the limit is {limit}")
     if n == 0:
         raise _bad(["body", "axes", axes[0]], "needs at least one sample")
     if len(set(lengths.values())) != 1:
         raise _bad(["body", "axes"], f"axes must have equal lengths, got {lengths}")
 
-    if upload.unit == "lsb" and upload.lsb_per_g is None:
-        raise _bad(["body", "lsb_per_g"], "required when unit is 'lsb'")
-    if upload.unit != "lsb" and upload.lsb_per_g is not None:
-        raise _bad(["body", "lsb_per_g"], "only allowed with unit 'lsb'")
+    why = lsb_problem(upload.unit, upload.lsb_per_g)
+    if why is not None:
+        raise _bad(["body", "lsb_per_g"], why)
     lsb_per_g = _finite_scalar(upload.lsb_per_g, ["body", "lsb_per_g"])
 
     t0_s = _finite_scalar(upload.t0_s, ["body", "t0_s"])
@@ -96,7 +100,7 @@ def canonicalize(upload: RunUpload, settings: Settings) -> CanonicalRun:
         if t0_s not in (None, 0.0):
             raise _bad(["body", "t0_s"], "only with sample_rate_hz (t_s gives the times)")
         t0_s = None
-        t_s = _bounded_array(upload.t_s, ["body", "t_s"], -MAX_SECONDS, MAX_SECONDS)
+        t_s = _bounded_array(upload.t_s, ["body", "t_s"], SECONDS)
         if t_s.shape[0] != n:
             raise _bad(["body", "t_s"], f"has {t_s.shape[0]} timestamps for {n} samples")
         if n > 1 and not (np.diff(t_s) > 0).all():
@@ -108,10 +112,7 @@ def canonicalize(upload: RunUpload, settings: Settings) -> CanonicalRun:
         if n > 1 and not (np.diff(t_s) > 0).all():
             raise _bad(["body", "sample_rate_hz"], "too high for t0_s: times do not increase")
 
-    values = {
-        a: _bounded_array(upload.axes[a], ["body", "axes", a], -MAX_READING, MAX_READING)
-        for a in axes
-    }
+    values = {a: _bounded_array(upload.axes[a], ["body", "axes", a], READING) for a in axes}
     reference = {a: 0.0 for a in axes}
     for a, v in (upload.reference or {}).items():
         if a not in values:
@@ -120,9 +121,7 @@ def canonicalize(upload: RunUpload, settings: Settings) -> CanonicalRun:
 
     temperature = None
     if isinstance(upload.temperature_c, list | np.ndarray):
-        temperature = _bounded_array(
-            upload.temperature_c, ["body", "temperature_c"], MIN_TEMPERATURE_C, MAX_TEMPERATURE_C
-        )
+        temperature = _bounded_array(upload.temperature_c, ["body", "temperature_c"], CELSIUS)
         if temperature.shape[0] != n:
             raise _bad(
                 ["body", "temperature_c"], f"has {temperature.shape[0]} values for {n} samples"

@@ -9,6 +9,8 @@ array holding a non-number) is built as usual, and validated by `RunUpload` with
 sample array replaced by a one-element stand-in, so the schema's errors are pydantic's, at
 the same places, as when the whole body was validated at once. The arrays' own checks
 (bounds, lengths, order) are `service.upload.ingest.canonicalize`'s, as for CSV bodies.
+A key given twice in one object, or nesting deeper than `MAX_DEPTH`, is refused where the
+parser meets it, with the errors every other JSON body gets (`service.platform.strict_json`).
 
 yajl converts numbers with the C library's correctly rounded `strtod`, so an upload gives
 the same float64 values, and the same content hash, as before and as its CSV twin.
@@ -24,22 +26,20 @@ import ijson
 import numpy as np
 from pydantic import ValidationError
 
-from service.platform.errors import validation_problem
+from service.platform.errors import ProblemError, validation_problem
+from service.platform.strict_json import (
+    MAX_DEPTH,
+    duplicate_key_error,
+    json_problem,
+    too_deep,
+)
 from service.schemas.runs import RunUpload
 from service.upload.run_data import AXES
 
-#: Nesting deeper than a run body can be (the upload is 3 levels deep) is refused while
-#: parsing, so that no hostile body can make the validation below recurse without bound.
-MAX_DEPTH = 32
 _MISSING = object()
 #: ijson's C backend by name: its pure-Python fallback, which a plain `import ijson` would
 #: pick silently where the C one is missing, is tens of times slower
 _YAJL = ijson.get_backend("yajl2_c")
-
-
-def _invalid_json(msg: str, loc: list[Any] | None = None) -> Exception:
-    error = {"loc": ["body", *(loc or [])], "msg": msg, "type": "json_invalid"}
-    return validation_problem([error])
 
 
 #: How JavaScript and Python write the non-finite numbers that JSON does not have.
@@ -85,13 +85,17 @@ def _non_finite(token: str) -> bool:
 
 
 class UploadJsonParser:
-    """Feed a JSON upload body in chunks (`feed`), then `finish()` for its `RunUpload`.
+    """Feed a JSON run body in chunks (`feed`), then `finish()` for it as a `model` (a
+    `RunUpload`, or a body that extends one: `/compensate`'s).
 
-    Not thread-safe; one parser per body (successive `feed` calls may run on different
-    threads).
+    `max_samples`: a sample array longer than this is refused while it arrives (413),
+    before it grows past the limit by more than a batch. Not thread-safe; one parser per
+    body (successive `feed` calls may run on different threads).
     """
 
-    def __init__(self) -> None:
+    def __init__(self, model: type[RunUpload] = RunUpload, max_samples: int | None = None) -> None:
+        self._model = model
+        self._max_samples = max_samples
         self._events = ijson.sendable_list()
         self._coro = _YAJL.basic_parse_coro(self._events, use_float=True)
         self._stack: list[Any] = []  # the open containers, innermost last
@@ -112,7 +116,7 @@ class UploadJsonParser:
         self._tail = (self._tail + chunk[-32:].decode("utf-8", errors="replace"))[-32:]
 
     def finish(self) -> RunUpload:
-        """The whole body as a `RunUpload` whose `t_s`, `axes` and per-sample
+        """The whole body as a `model` whose `t_s`, `axes` and per-sample
         `temperature_c` are float64 arrays (422 problem when invalid)."""
         try:
             self._coro.close()
@@ -120,8 +124,8 @@ class UploadJsonParser:
             raise self._syntax_error(exc) from None
         self._consume()
         if self._root is _MISSING:
-            raise _invalid_json("Invalid JSON: the body ends before its first value")
-        return _validate(self._root)
+            raise json_problem("Invalid JSON: the body ends before its first value")
+        return _validate(self._root, self._model)
 
     def _syntax_error(self, exc: ijson.JSONError) -> Exception:
         """A 422 naming where the body stops being JSON, in our words: the place
@@ -131,14 +135,14 @@ class UploadJsonParser:
         message = str(exc)
         if "premature EOF" in message:
             inside = self._stack or self._root is not _MISSING
-            return _invalid_json(
+            return json_problem(
                 f"Invalid JSON: the body {'ends inside a value' if inside else 'is empty'}", loc
             )
         token = _bad_token(message, self._tail)
         if token is not None and _non_finite(token):
-            return _invalid_json("not a finite number (NaN and Infinity are not JSON)", loc)
+            return json_problem("not a finite number (NaN and Infinity are not JSON)", loc)
         found = f": {token!r} is not a JSON value" if token else ""
-        return _invalid_json(f"Invalid JSON{found}", loc)
+        return json_problem(f"Invalid JSON{found}", loc)
 
     def _location(self) -> list[Any]:
         """The place the parser had reached: the key of every open map, the index of the
@@ -162,8 +166,9 @@ class UploadJsonParser:
                 numbers.append(value)  # the hot path: one per sample
                 continue
             if event == "start_array" or event == "start_map":
+                # (no hostile body makes the validation below recurse without bound)
                 if len(self._stack) >= MAX_DEPTH:
-                    raise _invalid_json(f"nested deeper than {MAX_DEPTH} levels")
+                    raise too_deep()
                 if numbers is not None:  # a container inside an array: not all-numeric
                     self._stack[-1] = numbers.tolist()
                 if event == "start_array":
@@ -175,7 +180,11 @@ class UploadJsonParser:
                 self._keys.append(None)
             elif event == "map_key":
                 self._keys[-1] = value
+                if value in self._stack[-1]:  # its earlier value is in the map already
+                    raise validation_problem([duplicate_key_error(self._location(), value)])
             elif event == "end_array" or event == "end_map":
+                if numbers is not None:
+                    self._check_length(numbers)
                 self._keys.pop()
                 done = self._stack.pop()
                 numbers = None  # its parent, if an array, became a list when it opened
@@ -187,6 +196,19 @@ class UploadJsonParser:
                 self._add(value)
         del self._events[:]
         self._numbers = numbers
+        if numbers is not None:
+            self._check_length(numbers)
+
+    def _check_length(self, numbers: array) -> None:
+        """413 when the numeric array being read is longer than `max_samples`."""
+        limit = self._max_samples
+        if limit is not None and len(numbers) > limit:
+            where = ".".join(str(part) for part in self._location()[:-1]) or "the body"
+            raise ProblemError(
+                413,
+                "Payload Too Large",
+                f"{where} has more than {limit} values; the limit is {limit} samples per axis",
+            )
 
     def _add(self, value: Any) -> None:
         """Put a finished value into its container (or make it the document). The
@@ -224,7 +246,7 @@ def _take(container: dict, key: str) -> np.ndarray | None:
     return np.frombuffer(value, dtype=np.float64)
 
 
-def _validate(root: Any) -> RunUpload:
+def _validate(root: Any, model: type[RunUpload]) -> RunUpload:
     arrays: dict[str, Any] = {}
     if isinstance(root, dict):
         for key in ("t_s", "temperature_c"):
@@ -239,7 +261,7 @@ def _validate(root: Any) -> RunUpload:
                 arrays["axes"] = taken_axes
     skeleton = json.dumps(_plain(root)).encode()
     try:
-        upload = RunUpload.model_validate_json(skeleton)
+        upload = model.model_validate_json(skeleton)
     except ValidationError as exc:
         errors = [{**e, "loc": ["body", *e["loc"]]} for e in exc.errors()]
         raise validation_problem(errors) from None

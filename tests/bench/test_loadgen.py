@@ -147,7 +147,7 @@ def test_bit_off_after_many_frames_is_caught(fmt):
 def test_malformed_answers_are_caught():
     s = _stream()
     with pytest.raises(
-        RuntimeError, match="binary answer: a binary frame is a uint64 seq then rows of 2"
+        RuntimeError, match="binary answer: the 56 bytes after the header are not whole rows of 2"
     ):
         s.decode(_answer("binary", 0, *s.frame_samples(0))[:-8])  # half a row
     with pytest.raises(RuntimeError, match="server error 422: bad"):

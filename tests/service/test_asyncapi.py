@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import struct
 from pathlib import Path
 
 import jsonschema
@@ -66,12 +67,35 @@ class Contract:
 
     def check_binary(self, sent_by: str, frame: bytes, axes: list[str], temperature: bool):
         layout = self.binary[sent_by]
-        # the document states the layout of service.streaming.wire
-        assert [h["struct"] for h in layout["header"]] == [wire.SEQ.format] == ["<Q"]
+        # the document states the layout of service.streaming.wire: its header field by field
+        # (seq, column count, reserved), then the rows
+        header = layout["header"]
+        assert layout["layout"] == wire.LAYOUT == 2
+        assert [h["name"] for h in header] == ["seq", "columns", "reserved"]
+        fmt = "<" + "".join(h["struct"].lstrip("<") for h in header)
+        assert fmt == wire.HEADER.format and struct.calcsize(fmt) == wire.HEADER_BYTES == 12
         assert layout["rows"]["struct"] == wire.ROW_STRUCT == "<d"
         columns = 1 + len(axes) + (temperature and sent_by == "client")
         assert len(layout["rows"]["columns"]) == 3  # t_s, the axes, then temp_c or σ
-        return wire.decode(frame, columns)[0]
+        seq, count, reserved = struct.unpack_from(fmt, frame)
+        assert (count, reserved) == (columns, 0)  # the header states the row's width
+        assert wire.decode(frame, columns)[0] == seq
+        return seq
+
+
+def _ready(**fields) -> str:
+    """A ready message, with `fields` (none: without binary_layout)."""
+    message = {
+        "type": "ready",
+        "model_version": 1,
+        "axes": ["x"],
+        "unit": "mg",
+        "lag_samples": 0,
+        "temperature": False,
+        "columns_in": ["t_s", "x"],
+        "columns_out": ["t_s", "x"],
+    }
+    return json.dumps({**message, **fields})
 
 
 class Recorder:
@@ -143,9 +167,13 @@ def test_the_document_is_valid_asyncapi_3(document, client):
         ),
         ("client", '{"type": "start", "axes": ["w"]}'),
         ("client", '{"type": "samples", "seq": -1, "t_s": []}'),
+        # a ready message says the binary layout, and the only one is 2
+        ("server", _ready()),
+        ("server", _ready(binary_layout=1)),
     ]:
         with pytest.raises(jsonschema.ValidationError):
             contract.check_text(sent_by, text)
+    assert contract.check_text("server", _ready(binary_layout=2)) == "ready"
     with pytest.raises(AssertionError):
         contract.check_text("client", '{"type": "compensated"}')  # not the client's to send
     codes = document["channels"]["stream"]["x-close-codes"]
@@ -244,7 +272,7 @@ def test_binary_traffic_conforms_with_temperature(open_ws, client, document):
             rec.send_rows(seq, rows)
             answer = rec.receive()
             assert contract.check_binary("server", answer, ["x", "y"], True) == seq
-            assert (len(answer) - 8) // 24 == size
+            assert (len(answer) - wire.HEADER_BYTES) // 24 == size
             lo = sl.stop
         rec.send({"type": "flush"})
         assert isinstance(rec.receive(), bytes)

@@ -194,3 +194,11 @@ def test_replay_with_uncertainty_reports_sigma(data):
     report = stream.summary(data, result, "mg")
     assert "uncertainty: the 1-σ" in report and "first 0.1  median" in report
     assert not replay("ws://lb", "t", data, unit="mg", connect=Server([], []).connect).sigma
+
+
+def test_a_binary_replay_refuses_a_server_of_another_layout(data):
+    # the scripted server's ready has no binary_layout: its frames would be misread
+    server = Server(drops=[], close_codes=[])
+    with pytest.raises(RuntimeError, match="binary frames are layout None, this client's 2"):
+        replay("ws://lb", "t", data, unit="mg", fmt="binary", connect=server.connect)
+    assert len(server.starts) == 1 and server.frames == [[]]  # nothing sent, not retried

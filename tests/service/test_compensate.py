@@ -181,3 +181,76 @@ def test_uncertainty_of_a_version_without_an_error_model_is_409(client, row_coun
     assert r.status_code == 409 and "no error model" in r.json()["detail"]
     assert r.headers["content-type"].startswith("application/problem+json")
     assert row_counts() == before
+
+
+def test_the_key_is_checked_before_the_body_is_read(client, trained):
+    """The body is read (and parsed) only for a key that may compensate: no token and a
+    body that is not even JSON is 401, not a parse error."""
+    r = client.post(
+        "/v1/devices/C-1/compensate",
+        content=b"{not json",
+        headers={"Content-Type": "application/json"},
+    )
+    assert r.status_code == 401, r.text
+
+
+def test_a_body_that_is_not_json_is_415(client, trained):
+    r = client.post(
+        "/v1/devices/C-1/compensate",
+        content=b"t_s,x\n0,1\n",
+        headers={**ADMIN, "Content-Type": "text/csv"},
+    )
+    assert r.status_code == 415 and "application/json" in r.json()["detail"]
+
+
+def test_the_sample_limit_is_413(settings, admin_headers):
+    from fastapi.testclient import TestClient
+
+    from service.app import create_app
+
+    app = create_app(settings.model_copy(update={"max_compensate_samples": 50}))
+    with TestClient(app) as c:
+        seed_device(c, "C-9", axes=("x",))
+        assert train(c, "C-9").status_code == 201
+        url = "/v1/devices/C-9/compensate"
+        over = c.post(url, json={"sample_rate_hz": 1, "axes": {"x": [1.0] * 51}}, headers=ADMIN)
+        assert over.status_code == 413 and "50" in over.json()["detail"], over.text
+        ok = c.post(url, json={"sample_rate_hz": 1, "axes": {"x": [1.0] * 50}}, headers=ADMIN)
+        assert ok.status_code == 200, ok.text
+
+
+def test_a_long_array_is_refused_while_it_arrives():
+    """The parser refuses an array past its limit before the body ends: a 1e7-sample body
+    costs the server its first batches, not its arrays."""
+    from service.platform.errors import ProblemError
+    from service.schemas.compensate import CompensateRequest
+    from service.upload.json_parser import UploadJsonParser
+
+    parser = UploadJsonParser(CompensateRequest, max_samples=100)
+    parser.feed(b'{"sample_rate_hz": 1, "axes": {"x": [' + b"0," * 100)
+    with pytest.raises(ProblemError) as err:
+        parser.feed(b"0," * 10)  # the body goes on; the parser does not wait for its end
+    assert err.value.status == 413 and "axes.x" in err.value.detail
+
+
+@pytest.mark.parametrize("n", [0, 1, 6, 7, 8, 15, 22])
+def test_the_answer_is_the_json_of_its_values(monkeypatch, n):
+    """The answer written piece by piece is the JSON document of the arrays' values: the
+    pieces join into one array whatever the length against the piece size."""
+    import json
+
+    from service.api import compensate
+
+    monkeypatch.setattr(compensate, "PIECE_VALUES", 7)
+    rng = np.random.default_rng(n)
+    values = rng.normal(0, 1, n) * 10.0 ** rng.integers(-300, 300, n)
+    head = {"model_version": 3, "unit": "g"}
+    columns = {"t_s": values, "axes": {"x": values[::-1], "y": values}, "uncertainty": {}}
+    text = b"".join(compensate.json_document(head, columns))
+    expected = {
+        **head,
+        "t_s": values.tolist(),
+        "axes": {"x": values[::-1].tolist(), "y": values.tolist()},
+        "uncertainty": {},
+    }
+    assert json.loads(text) == expected

@@ -85,7 +85,7 @@ def test_an_anchor_window_as_long_as_a_run_is_refused_and_writes_nothing(client,
     seed_device(client, "ANCHOR-1", runs=simulate_runs(3, seed=2, n_samples=300))
     before = row_counts()
     r = train(client, "ANCHOR-1", {"params": {"anchor_s": 299.0}})
-    assert r.status_code == 422, r.text
+    assert r.status_code == 409, r.text  # the runs do not fit the request
     problem = r.json()
     assert problem["errors"][0]["loc"] == ["body", "params", "anchor_s"]
     assert "shorter than every run" in problem["detail"]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import struct
 import time
 
 import numpy as np
@@ -79,6 +80,7 @@ def test_json_frames_equal_compensate(open_ws, trained, anchor_s):
             "temperature": False,
             "columns_in": ["t_s", "x", "y"],
             "columns_out": ["t_s", "x", "y"],
+            "binary_layout": 2,
         }
         for seq, lo in enumerate(range(0, len(t), 64)):
             sl = slice(lo, lo + 64)
@@ -311,7 +313,7 @@ def test_time_must_increase_across_frames_and_binary_shapes(open_ws, trained):
     # frames above SMALL_CALL rows take push_rows, which leaves a bad frame to push()
     t20 = np.arange(1.0, 21.0)
     for t, x, detail in (
-        (t20, np.r_[np.zeros(19), np.nan], "axis 'x' contains NaN"),
+        (t20, np.r_[np.zeros(19), np.nan], "x row 19 is nan"),
         (t20[::-1].copy(), np.zeros(20), "strictly increasing"),
     ):
         with open_ws(trained, URL, headers=ADMIN) as ws:
@@ -321,6 +323,53 @@ def test_time_must_increase_across_frames_and_binary_shapes(open_ws, trained):
     with open_ws(trained, URL, headers=ADMIN) as ws:
         ws.send_json({"type": "start", "axes": ["x"], "denoise": "sideways"})
         expect_close(ws, 1007, 422)
+
+
+# (start, the width it declares, the width sent, rows sent): each frame's byte count is whole
+# rows of the declared width as well, so only its column count tells the two apart
+DIVIDING_WIDTHS = [
+    ({"axes": ["x"]}, 2, 3, 2),
+    ({"axes": ["x"]}, 2, 4, 1),
+    ({"axes": ["x"]}, 2, 4, SMALL_CALL + 4),  # the numpy path's size
+    ({"axes": ["x"]}, 2, 6, 1),
+    ({"axes": ["x", "y"]}, 3, 2, 3),
+    ({"axes": ["x", "y"]}, 3, 6, 1),
+    ({"axes": ["x", "y"]}, 3, 4, 3),
+    ({"axes": ["x", "y"]}, 3, 2, 3 * SMALL_CALL),
+    ({"axes": ["x", "y"], "temperature": True}, 4, 2, 2),
+    ({"axes": ["x", "y"], "temperature": True}, 4, 3, 4),
+    ({"axes": ["x", "y"], "temperature": True}, 4, 8, 1),
+]
+
+
+@pytest.mark.parametrize(("fields", "declared", "sent", "n_rows"), DIVIDING_WIDTHS)
+def test_a_frame_of_another_width_closes_1007_naming_both(
+    open_ws, trained, fields, declared, sent, n_rows
+):
+    rows = np.column_stack([1.0 + np.arange(n_rows), np.full((n_rows, sent - 1), 14.0)])
+    frame = wire.encode(0, rows)
+    assert (len(frame) - wire.HEADER_BYTES) % (8 * declared) == 0
+    with open_ws(trained, URL, headers=ADMIN) as ws:
+        ws.send_json({"type": "start", "format": "binary", **fields})
+        ready = ws.receive_json()
+        assert ready["binary_layout"] == 2 and len(ready["columns_in"]) == declared
+        ws.send_bytes(frame)
+        detail = expect_close(ws, 1007, 422)["detail"]
+    assert f"says {sent} columns a row, expected {declared}" in detail
+    assert f"[{', '.join(ready['columns_in'])}]" in detail
+
+
+def test_a_frame_without_the_header_or_with_a_reserved_field_closes_1007(open_ws, trained):
+    # two rows of [t_s, x, temp_c] after a bare seq (the layout without a count): six values,
+    # which would read as three rows of [t_s, x]
+    bare = struct.pack("<Q6d", 0, 0.0, 13.9, 5.0, 1.0, 14.2, 5.0)
+    reserved = struct.pack("<QHH4d", 0, 2, 1, 1.0, 13.9, 2.0, 14.2)
+    for frame, says in ((bare, "says 0 columns a row, expected 2"), (reserved, "is 1, not 0")):
+        with open_ws(trained, URL, headers=ADMIN) as ws:
+            start(ws, axes=["x"], format="binary")
+            ws.send_bytes(frame)
+            detail = expect_close(ws, 1007, 422)["detail"]
+        assert says in detail and "[t_s, x]" in detail
 
 
 def test_too_big_frames_close_1009(open_ws, settings):
@@ -356,9 +405,9 @@ def test_small_binary_frames_obey_the_frame_size_limit(open_ws, settings):
         with open_ws(c, URL, headers=ADMIN) as ws:
             start(ws, format="binary")
             ws.send_bytes(binary_frame(0, t[:5], {a: v[:5] for a, v in axes.items()}))
-            assert parse_binary(ws.receive_bytes())[0] == 0  # 128 bytes: answered
+            assert parse_binary(ws.receive_bytes())[0] == 0  # 132 bytes: answered
             ws.send_bytes(binary_frame(1, t[5:], {a: v[5:] for a, v in axes.items()}))
-            ws.send_bytes(binary_frame(2, t + 100, axes))  # 248 bytes
+            ws.send_bytes(binary_frame(2, t + 100, axes))  # 252 bytes
             assert parse_binary(ws.receive_bytes())[0] == 1
             expect_close(ws, 1009, 413)
 
@@ -454,8 +503,7 @@ def test_every_candidate_streams_the_bits_of_compensate(open_ws, client, name):
                 cols = [t[sl], axes["x"][sl], axes["y"][sl]] + (
                     [temp[sl]] if uses_temperature else []
                 )
-                frame = np.column_stack(cols).astype("<f8")
-                ws.send_bytes(np.uint64(seq).astype("<u8").tobytes() + frame.tobytes())
+                ws.send_bytes(wire.encode(seq, np.column_stack(cols)))
                 rows.append(parse_binary(ws.receive_bytes())[1])
                 lo = sl.stop
             ws.send_json({"type": "stop"})
@@ -489,13 +537,13 @@ def thermal_samples(n=120):
 def test_a_start_declaring_no_temperature_for_a_temperature_model_is_refused_at_once(
     open_ws, thermal
 ):
-    # rows [t, x, y] of 12 samples are 36 values: as rows [t, x, y, temp_c] they would be
-    # 9 rows, a misparse nothing could detect. The declaration makes it a refusal instead,
-    # before any frame is read.
+    # rows [t, x, y] of 12 samples are 36 values, whole rows of [t, x, y, temp_c] too: only
+    # the frame's column count would tell. The declaration refuses the start instead, before
+    # any frame is read.
     assert thermal.post("/v1/devices/T-1/models/2/activate", headers=ADMIN).status_code == 200
     t, axes, _ = thermal_samples(12)
     frame = binary_frame(0, t, axes)
-    assert (len(frame) - 8) % (8 * 4) == 0  # the byte count would divide
+    assert (len(frame) - wire.HEADER_BYTES) % (8 * 4) == 0  # the byte count would divide
     url = "/v1/devices/T-1/stream"
     with open_ws(thermal, url, headers=ADMIN) as ws:
         ws.send_json(

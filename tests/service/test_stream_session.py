@@ -68,7 +68,7 @@ def test_stop_flushes_and_closes_normally(loaded):
 @pytest.mark.parametrize(
     ("start", "frame", "code", "detail"),
     [
-        ({"format": "binary"}, b"\x00" * 12, CloseCode.INVALID, "rows of 2 float64"),
+        ({"format": "binary"}, b"\x00" * 12, CloseCode.INVALID, "says 0 columns a row, expected 2"),
         ({"format": "binary"}, '{"type": "samples"}', CloseCode.UNSUPPORTED, "binary"),
         ({}, b"\x00" * 8, CloseCode.UNSUPPORTED, "JSON text"),
         ({}, "[1, 2]", CloseCode.INVALID, "JSON object"),

@@ -3,18 +3,20 @@
 from __future__ import annotations
 
 import hashlib
+import math
 
 import pytest
 from sqlalchemy import func, select
 
 from models.drift import DriftModel
+from models.simulate import DeviceSpec, simulate_runs
 from service.platform.db import session_scope
 from service.platform.tables import Device, ModelVersion
 from service.schemas.versions import DEFAULT_PARAMS, TrainingRequest
 from service.training import fit as training
 from service.training.fit import LeaseLost, fit_and_evaluate, load_input, merged_params, persist
 from service.training.jobs import claim_next, enqueue_training
-from tests.service.helpers import make_client, seed_device, sim_runs, store_runs
+from tests.service.helpers import make_client, seed_device, sim_runs, store_runs, train
 
 
 def test_params_are_merged_over_the_paper_defaults():
@@ -88,3 +90,63 @@ def test_runs_too_short_for_the_wavelet_are_refused(client):
         "/v1/devices/T-2/models", json={}, headers={"Authorization": "Bearer test-admin-token"}
     )
     assert r.status_code == 409 and "shorter than one filter" in r.json()["detail"]
+
+
+def test_constant_runs_are_refused_at_the_request(client, row_counts):
+    """Runs whose axis holds one value throughout (all zeros): the denoiser cannot estimate
+    their noise level, so the request gets 409 naming the run; no job is queued."""
+    headers = {"Authorization": "Bearer test-admin-token"}
+    body = {"sample_rate_hz": 1.0, "axes": {"x": [0.0] * 600}}
+    for k in range(3):
+        stored = client.post(
+            "/v1/devices/T-0/runs", json={**body, "t0_s": float(k)}, headers=headers
+        )
+        assert stored.status_code == 201, stored.text
+    before = row_counts()
+    r = client.post("/v1/devices/T-0/models", json={}, headers=headers)
+    assert r.status_code == 409, r.text
+    assert "constant on axis 'x'" in r.json()["detail"]
+    assert r.json()["errors"][0]["loc"] == ["body", "run_ids"]
+    assert row_counts() == before  # no job, no version
+
+
+#: Soaks: each run at one constant temperature (10, 22, 35, 28 °C), as a factory's ovens give.
+SOAK = DeviceSpec(temp_coeff_mg_per_c=0.2, temp_rise_c=0.0, temp0_jitter_c=0.0)
+
+
+@pytest.mark.parametrize("validation", [False, True])
+@pytest.mark.parametrize("anchor_s", [None, 60.0])
+@pytest.mark.parametrize("n_runs", [2, 3, 4])
+def test_a_named_cubic_on_soaks_trains_or_is_refused_at_the_request(
+    client, row_counts, n_runs, anchor_s, validation
+):
+    """A cubic needs temperatures at 4 levels: soaks at 4 temperatures train it; fewer (a
+    validation run is not trained on), or the anchored form (which learns only from what
+    varies within each run), are 409 before any job is queued, saying why."""
+    runs = simulate_runs(
+        n_runs, seed=7, spec=SOAK, n_samples=600, ambient_c=[10, 22, 35, 28][:n_runs]
+    )
+    ids = store_runs(client.app, "SOAK-1", runs, temperature=True)
+    body = {"params": {"method": "cubic", "anchor_s": anchor_s}}
+    if validation:
+        body["validation_run_id"] = ids[0]
+    before = row_counts()
+    r = train(client, "SOAK-1", body)
+    if n_runs == 4 and anchor_s is None and not validation:
+        assert r.status_code == 201, r.text
+        axis = r.json()["metrics"]["axes"]["x"]
+        assert axis["served"]["choice"] == "cubic_temperature"
+        # every row of every fold is scored; three soaks (a fold's training runs) cannot fit
+        # the cubic, so it is no row there, and the gate has no row to judge by
+        for fold in axis["loro"]["folds"]:
+            names = [row["name"] for row in fold["rows"]]
+            assert "raw" in names and "cubic_temperature" not in names
+            assert all(math.isfinite(row["rms"]) for row in fold["rows"])
+        assert axis["gate"]["passed"]
+        return
+    assert r.status_code == 409, r.text
+    problem = r.json()
+    assert problem["errors"][0]["loc"] == ["body", "params", "method"]
+    assert problem["detail"].startswith("method 'cubic' cannot be fitted on these runs: ")
+    assert "two training runs" in problem["detail"] or "4 levels" in problem["detail"]
+    assert row_counts() == before  # no job queued

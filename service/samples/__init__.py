@@ -1,0 +1,1 @@
+"""What a sample is allowed to be, whichever door it comes through."""
