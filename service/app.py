@@ -78,7 +78,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for module in (ops, devices, runs, versions, jobs, compensate, stream, dashboard):
         app.include_router(module.router)
 
-    app.add_middleware(SingleValuedQuery)  # innermost: its 422 is logged and gets CORS headers
+    # innermost first: the problems these two answer themselves are logged and get CORS
+    # headers
+    app.add_middleware(SingleValuedQuery)
+    app.add_middleware(BodyLimitMiddleware, settings=settings)
     if settings.cors_origins:
         app.add_middleware(
             CORSMiddleware,
@@ -87,7 +90,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             allow_headers=["Authorization", "Content-Type", "X-Request-ID"],
             expose_headers=["Location", "X-Request-ID"],
         )
-    app.add_middleware(BodyLimitMiddleware, settings=settings)
     app.add_middleware(RequestLogMiddleware, metrics=app.state.metrics)
     install_openapi(app, components={**runs.BODY_COMPONENTS, **compensate.BODY_COMPONENTS})
     return app

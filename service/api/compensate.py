@@ -19,6 +19,7 @@ import numpy as np
 import orjson
 from fastapi import APIRouter, Request
 from fastapi.responses import StreamingResponse
+from sqlalchemy.orm import Session
 
 from models.units import from_mg
 from service.api.deps import (
@@ -31,8 +32,11 @@ from service.api.deps import (
 )
 from service.api.params import Serial
 from service.platform.errors import ProblemError
-from service.platform.strict_json import StrictJsonRoute
+from service.platform.metrics import Metrics
+from service.platform.settings import Settings
+from service.platform.strict_json import StrictJsonRoute, is_json_media, media_type
 from service.schemas.compensate import CompensateOut, CompensateRequest
+from service.serving.cache import ModelCache
 from service.serving.resolve import check_compatible, resolve_model
 from service.upload.body import read_json_upload
 from service.upload.ingest import canonicalize
@@ -85,12 +89,12 @@ async def compensate(
     With `anchor_s` the body's first seconds are static and give the device's own turn-on
     offset, exactly as a stream does; `denoise: batch` denoises the whole body.
     """
-    media_type = request.headers.get("content-type", "").split(";")[0].strip().lower()
-    if media_type != "application/json":
+    content_type = request.headers.get("content-type")
+    if not is_json_media(content_type):
         raise ProblemError(
             415,
             "Unsupported Media Type",
-            f"Content-Type must be application/json, not {media_type or 'none'!r}",
+            f"Content-Type must be application/json, not {media_type(content_type) or 'none'!r}",
         )
     async with limits.reading.hold(key):
         parser = await read_json_upload(
@@ -105,8 +109,16 @@ async def compensate(
     return StreamingResponse(json_document(head, columns), media_type="application/json")
 
 
-def _compensated(body: CompensateRequest, serial: str, session, settings, cache, metrics) -> bytes:
-    """The answer's JSON (blocking: loads the version on a cache miss, then computes)."""
+def _compensated(
+    body: CompensateRequest,
+    serial: str,
+    session: Session,
+    settings: Settings,
+    cache: ModelCache,
+    metrics: Metrics,
+) -> tuple[dict, dict]:
+    """The answer's scalars and its arrays (blocking: loads the version on a cache miss,
+    then computes)."""
     loaded, _active = resolve_model(session, cache, serial, body.version)
     canon = canonicalize(body, settings, max_samples=settings.max_compensate_samples)
     axes = list(canon.axes_mg)
@@ -141,6 +153,10 @@ def _compensated(body: CompensateRequest, serial: str, session, settings, cache,
         columns["uncertainty"] = {
             a: from_mg(s, canon.unit, canon.lsb_per_g) for a, s in sigma.items()
         }
+    answers = [*columns["axes"].values(), *columns.get("uncertainty", {}).values()]
+    if not all(np.isfinite(values).all() for values in answers):
+        # JSON has no number for it (a stream closes 1007 alike); the bounds keep it away
+        raise ProblemError(422, "Validation failed", "the compensated values overflow")
     return {"model_version": loaded.version, "unit": canon.unit}, columns
 
 

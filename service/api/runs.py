@@ -22,7 +22,7 @@ from service.api.deps import (
 from service.api.links import SERIAL, link, to_device
 from service.api.params import RunId, Serial
 from service.platform.errors import ProblemError, validation_problem
-from service.platform.strict_json import StrictJsonRoute
+from service.platform.strict_json import StrictJsonRoute, media_type
 from service.queries import runs as q
 from service.schemas.common import (
     DEFAULT_LIMIT,
@@ -39,6 +39,7 @@ from service.schemas.runs import (
     RunUpload,
     SamplesOut,
     Unit,
+    lsb_problem,
     lsb_rule,
 )
 from service.upload import ingest
@@ -168,19 +169,19 @@ async def upload_run(
     again (by sha256 of the canonical samples, so JSON and CSV agree) answers 200 with the
     stored run and stores nothing.
     """
-    media_type = request.headers.get("content-type", "").split(";")[0].strip().lower()
-    if media_type not in UPLOAD_TYPES:
+    media = media_type(request.headers.get("content-type"))
+    if media not in UPLOAD_TYPES:
         raise ProblemError(
             415,
             "Unsupported Media Type",
-            f"Content-Type must be application/json or text/csv, not {media_type or 'none'!r}",
+            f"Content-Type must be application/json or text/csv, not {media or 'none'!r}",
         )
-    why = ingest.lsb_problem(unit, lsb_per_g)
+    why = lsb_problem(unit, lsb_per_g)
     if why is not None:
         raise validation_problem([{"loc": ["query", "lsb_per_g"], "msg": why}])
     refs = {"x": reference_x, "y": reference_y, "z": reference_z}
     async with limits.reading.hold(key):
-        if media_type == "text/csv":
+        if media == "text/csv":
             raw = await request.body()
 
             def parse() -> RunUpload:

@@ -111,7 +111,8 @@ def _wait_for(factory, waiters: JobWaiters, job_id: str, timeout_s: float) -> Jo
         409: {
             "description": "the device's runs cannot satisfy the request (none, too short "
             "for the wavelet or for anchor_s, without the axes or the temperature it asks "
-            "for, too few for an anchored method, at too few temperatures for the cubic)"
+            "for, constant on an axis, too few for an anchored method, at too few "
+            "temperatures for the cubic)"
         },
     },
     summary="Train a new model version (a job)",

@@ -262,6 +262,15 @@ _AUTH_RESPONSES = {
 _PROBLEM_CONTENT = {PROBLEM_JSON: {"schema": _PROBLEM_REF}}
 
 
+#: What any request body may get before its route reads it (service.platform.middleware).
+_BODY_RESPONSES = {
+    "400": "Content-Encoding gzip on a body that is not gzip",
+    "408": "the body did not arrive in time (stalled, or slower than the minimum rate)",
+    "413": "the body, as sent or inflated, is larger than the limit",
+    "415": "a Content-Encoding other than gzip or identity, or a media type not taken",
+}
+
+
 def document_problems(schema: dict[str, Any]) -> dict[str, Any]:
     """Make the OpenAPI document say what the service does on errors: every 4xx/5xx
     response is `application/problem+json` (`Problem`), declared ones and the `default`.
@@ -289,6 +298,9 @@ def document_problems(schema: dict[str, Any]) -> dict[str, Any]:
                     responses.setdefault(status, {"description": description})
                 if "{" in path:
                     responses.setdefault("404", {"description": "No such resource"})
+                if "requestBody" in operation:  # every body passes BodyLimitMiddleware
+                    for status, description in _BODY_RESPONSES.items():
+                        responses.setdefault(status, {"description": description})
             for status, response in list(responses.items()):
                 if status[:1] in ("4", "5"):
                     response["content"] = dict(_PROBLEM_CONTENT)

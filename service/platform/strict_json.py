@@ -174,11 +174,16 @@ def loads(body: bytes) -> Any:
 # -------------------------------------------------------------------- the route class
 
 
+def media_type(content_type: str | None) -> str:
+    """The media type of a Content-Type header, lower case, without its parameters ("" when
+    there is none)."""
+    return (content_type or "").split(";")[0].strip().lower()
+
+
 def is_json_media(content_type: str | None) -> bool:
-    """Whether FastAPI reads a body of this Content-Type as JSON (application/json or
-    application/*+json)."""
-    media = (content_type or "").split(";")[0].strip().lower()
-    main, _, sub = media.partition("/")
+    """Whether a body of this Content-Type is JSON (application/json or application/*+json,
+    as FastAPI reads them)."""
+    main, _, sub = media_type(content_type).partition("/")
     return main == "application" and (sub == "json" or sub.endswith("+json"))
 
 

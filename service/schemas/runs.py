@@ -24,6 +24,17 @@ Celsius = Annotated[float, Field(ge=MIN_TEMPERATURE_C, le=MAX_TEMPERATURE_C, all
 Samples = Annotated[list[Reading], Field(min_length=1)]
 
 
+def lsb_problem(unit: str, lsb_per_g: float | None) -> str | None:
+    """Why `lsb_per_g` does not go with `unit` (it is given with unit lsb and only then),
+    None when it does: the rule of a run body, the CSV upload's query and a stream's start
+    (`lsb_rule` states it in the schema)."""
+    if unit == "lsb" and lsb_per_g is None:
+        return "required when unit is 'lsb'"
+    if unit != "lsb" and lsb_per_g is not None:
+        return "only allowed with unit 'lsb'"
+    return None
+
+
 def lsb_rule(absent: dict) -> dict:
     """The schema of `lsb_per_g` with unit lsb and only then, for an object whose `unit`
     defaults to mg: a run body, and the CSV upload's query (`absent`: how each says it has

@@ -15,11 +15,10 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from service.schemas.common import ModelVersion
-from service.schemas.runs import LSB_PER_G, MAX_SECONDS
+from service.schemas.runs import LSB_PER_G, MAX_SECONDS, Unit, lsb_problem, lsb_rule
 from service.streaming import wire
 
 Axis = Literal["x", "y", "z"]
-Unit = Literal["g", "mg", "m/s2", "lsb"]
 Seq = Annotated[int, Field(ge=0, lt=2**64, description="the frame's sequence number, echoed")]
 Values = Annotated[list[float], Field(description="one value per timestamp, in the unit")]
 #: A column of a binary row (JSON frames carry the same, `temp_c` as `temperature_c`, the
@@ -66,7 +65,11 @@ CLOSE_MEANINGS = {
 class StartMessage(BaseModel):
     """The first client message of a stream: what the frames carry and how to answer."""
 
-    model_config = ConfigDict(extra="forbid", title="start")
+    model_config = ConfigDict(
+        extra="forbid",
+        title="start",
+        json_schema_extra=lsb_rule({"properties": {"lsb_per_g": {"type": "null"}}}),
+    )
 
     type: Literal["start"]
     axes: list[Axis] = Field(
@@ -103,9 +106,10 @@ class StartMessage(BaseModel):
     )
 
     @model_validator(mode="after")
-    def _lsb_needs_scale(self) -> StartMessage:
-        if self.unit == "lsb" and self.lsb_per_g is None:
-            raise ValueError("unit 'lsb' needs lsb_per_g")
+    def _lsb_scale(self) -> StartMessage:
+        why = lsb_problem(self.unit, self.lsb_per_g)
+        if why is not None:
+            raise ValueError(f"lsb_per_g: {why}")
         return self
 
 

@@ -3,10 +3,10 @@ message goes through first (its size, its JSON)."""
 
 from __future__ import annotations
 
-import json
-
 import orjson
 
+from service.platform import strict_json
+from service.platform.errors import ProblemError, format_loc
 from service.schemas.stream import CloseCode, ErrorMessage
 
 
@@ -49,16 +49,32 @@ def check_size(frame: str | bytes, max_bytes: int) -> None:
 
 
 def parse_json(text: str) -> dict:
-    """A text message as a JSON object, or Close 1007."""
+    """A text message as a JSON object, or Close 1007: what the HTTP bodies refuse (a key
+    given twice, nesting deeper than `strict_json.MAX_DEPTH`) is refused here too, from the
+    same parser. orjson reads the common message; a message it refuses (NaN literals, huge
+    integers, deep nesting), or one where a key may repeat, is read by the strict parser."""
     try:
         message = orjson.loads(text)
     except orjson.JSONDecodeError:
-        try:  # what orjson refuses and the standard accepts (NaN literals, huge integers)
-            message = json.loads(text)
-        except ValueError as exc:
-            raise invalid(f"invalid JSON: {exc}") from exc
-        except RecursionError:  # nested deeper than orjson's 1,024 levels and Python's stack
-            raise invalid("invalid JSON: nested too deeply") from None
+        message = _strict(text)
+    else:
+        # a key given twice is spelt twice, unless escaped: otherwise one C scan per key
+        if isinstance(message, dict) and (
+            "\\" in text or any(text.count(f'"{key}"') > 1 for key in message)
+        ):
+            message = _strict(text)
     if not isinstance(message, dict):
         raise invalid("a text message must be a JSON object")
     return message
+
+
+def _strict(text: str):
+    try:
+        return strict_json.loads(text.encode("utf-8", errors="surrogatepass"))
+    except ProblemError as exc:  # the body's errors, placed in the message
+        found = [
+            (f"{format_loc(e['loc'])}: " if len(e["loc"]) > 1 else "") + e["msg"]
+            for e in exc.errors or ()
+        ]
+        detail = "; ".join(found) or exc.detail or ""
+        raise invalid(f"invalid JSON: {detail.removeprefix('Invalid JSON: ')}") from None

@@ -18,7 +18,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-#: What ready.binary_layout announces: the header below (layout 1, a seq alone, is gone).
+#: What ready.binary_layout announces: the header below (a frame of a seq alone is refused).
 LAYOUT = 2
 #: The header: the frame's sequence number, its column count, a reserved field (0).
 HEADER = struct.Struct("<QHH")

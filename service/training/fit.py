@@ -40,7 +40,7 @@ from service.queries import runs as run_queries
 from service.queries import versions as version_queries
 from service.schemas.versions import TrainingRequest
 from service.serving.notify import Activation, publish
-from service.upload.run_data import decode_run_data, to_engine_run
+from service.upload.run_data import decode_temperature, to_engine_run
 
 log = logging.getLogger(__name__)
 
@@ -213,9 +213,12 @@ def _named_problem(session: Session, request: TrainingRequest, train_ids: list[s
         return None
     temperatures: list[np.ndarray | None] = [None] * len(train_ids)
     if CANDIDATES[named].shape == "polynomial":
-        temperatures = [
-            decode_run_data(run_queries.get_run_data(session, rid).data)[2] for rid in train_ids
-        ]
+        temperatures = []
+        for rid in train_ids:
+            stored = run_queries.get_run_data(session, rid)
+            if stored is None:  # deleted since the runs were listed
+                raise _not_found(f"run {rid!r} was deleted", ["body", "run_ids"])
+            temperatures.append(decode_temperature(stored.data))
     return named_problem(named, temperatures)
 
 

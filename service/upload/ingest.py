@@ -16,8 +16,7 @@ from models.units import to_mg
 from service.platform.errors import ProblemError, validation_problem
 from service.platform.settings import Settings
 from service.samples.bounds import CELSIUS, READING, SECONDS, Bound, first_outside
-from service.schemas.runs import RunUpload
-from service.upload.json_parser import UploadJsonParser
+from service.schemas.runs import RunUpload, lsb_problem
 from service.upload.run_data import AXES, CanonicalRun
 
 _HASH_VERSION = b"driftcomp-run-v1\0"
@@ -47,24 +46,6 @@ def _finite_scalar(value: float | None, loc: list[Any]) -> float | None:
     if value is not None and not math.isfinite(value):
         raise _bad(loc, "must be a finite number")
     return value
-
-
-def lsb_problem(unit: str, lsb_per_g: float | None) -> str | None:
-    """Why `lsb_per_g` does not go with `unit` (it is given with unit lsb and only then),
-    None when it does: a body's rule, and the CSV upload's query's (schemas.runs.lsb_rule)."""
-    if unit == "lsb" and lsb_per_g is None:
-        return "required when unit is 'lsb'"
-    if unit != "lsb" and lsb_per_g is not None:
-        return "only allowed with unit 'lsb'"
-    return None
-
-
-def parse_json_upload(raw: bytes) -> RunUpload:
-    """A whole JSON body parsed into a `RunUpload` (422 problem when invalid): the parser
-    the upload route feeds chunk by chunk, fed at once."""
-    parser = UploadJsonParser()
-    parser.feed(raw)
-    return parser.finish()
 
 
 def canonicalize(
@@ -111,6 +92,13 @@ def canonicalize(
         t_s = t0_s + np.arange(n, dtype=np.float64) / rate
         if n > 1 and not (np.diff(t_s) > 0).all():
             raise _bad(["body", "sample_rate_hz"], "too high for t0_s: times do not increase")
+        last = first_outside(t_s[-1:], SECONDS)  # the times a stream would refuse, too
+        if last is not None:
+            raise _bad(
+                ["body", "sample_rate_hz"],
+                f"too low for {n} samples from t0_s: the last time {t_s[-1]:g} s is not "
+                f"{SECONDS.rule}",
+            )
 
     values = {a: _bounded_array(upload.axes[a], ["body", "axes", a], READING) for a in axes}
     reference = {a: 0.0 for a in axes}

@@ -199,10 +199,11 @@ class UploadJsonParser:
         if numbers is not None:
             self._check_length(numbers)
 
-    def _check_length(self, numbers: array) -> None:
-        """413 when the numeric array being read is longer than `max_samples`."""
+    def _check_length(self, items: array | list) -> None:
+        """413 when the array being read (the innermost open one) is longer than
+        `max_samples`."""
         limit = self._max_samples
-        if limit is not None and len(numbers) > limit:
+        if limit is not None and len(items) > limit:
             where = ".".join(str(part) for part in self._location()[:-1]) or "the body"
             raise ProblemError(
                 413,
@@ -223,6 +224,8 @@ class UploadJsonParser:
             self._keys[-1] = None  # between a value and the next key: the map's own place
         else:
             top.append(value)
+            # an array holding a non-number is a list: bounded alike, at ~32 bytes an item
+            self._check_length(top)
 
 
 def _plain(value: Any) -> Any:

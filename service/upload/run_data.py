@@ -98,6 +98,13 @@ def decode_run_data(blob: bytes) -> tuple[np.ndarray, dict[str, np.ndarray], np.
     return t_s, values, temperature
 
 
+def decode_temperature(blob: bytes) -> np.ndarray | None:
+    """The per-sample temperature of `encode_run_data`'s blob alone (its other arrays are
+    not read), or None."""
+    with np.load(io.BytesIO(blob), allow_pickle=False) as npz:
+        return npz["temperature_c"] if "temperature_c" in npz.files else None
+
+
 def to_engine_run(record, data) -> Run:
     """A stored run (`RunRecord` + `RunData`) as the engine's `models.drift.Run` in mg."""
     t_s, values, temperature = decode_run_data(data.data)

@@ -219,15 +219,17 @@ def test_the_sample_limit_is_413(settings, admin_headers):
         assert ok.status_code == 200, ok.text
 
 
-def test_a_long_array_is_refused_while_it_arrives():
+@pytest.mark.parametrize("first", [b"0", b"null", b'"a"', b"[0]"])
+def test_a_long_array_is_refused_while_it_arrives(first):
     """The parser refuses an array past its limit before the body ends: a 1e7-sample body
-    costs the server its first batches, not its arrays."""
+    costs the server its first batches, not its arrays; an array that starts with a
+    non-number (a list of Python objects, four times the memory) alike."""
     from service.platform.errors import ProblemError
     from service.schemas.compensate import CompensateRequest
     from service.upload.json_parser import UploadJsonParser
 
     parser = UploadJsonParser(CompensateRequest, max_samples=100)
-    parser.feed(b'{"sample_rate_hz": 1, "axes": {"x": [' + b"0," * 100)
+    parser.feed(b'{"sample_rate_hz": 1, "axes": {"x": [' + first + b"," + b"0," * 99)
     with pytest.raises(ProblemError) as err:
         parser.feed(b"0," * 10)  # the body goes on; the parser does not wait for its end
     assert err.value.status == 413 and "axes.x" in err.value.detail

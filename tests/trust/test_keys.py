@@ -379,3 +379,20 @@ def test_cors_closed_unless_configured(settings, origins, tally):
                 assert got is None and pre_got is None
                 assert pre.status_code >= 400
                 assert "access-control-allow-credentials" not in simple.headers
+
+
+def test_problems_the_middleware_answers_carry_cors_headers(settings):
+    """A body refused before any route (413 by its declared length) reaches a browser of an
+    allowed origin as a problem it can read, as a route's own problems do."""
+    from tests.service.helpers import make_client
+
+    origin = "https://ok.example"
+    small = settings.model_copy(update={"max_body_bytes": 1000})
+    with make_client(small, cors_origins=[origin]) as c:
+        r = c.post(
+            "/v1/devices/D-1/runs",
+            content=b"x" * 2000,
+            headers={**ADMIN, "Origin": origin, "Content-Type": "application/json"},
+        )
+        assert r.status_code == 413
+        assert r.headers.get("access-control-allow-origin") == origin

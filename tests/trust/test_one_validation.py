@@ -183,3 +183,18 @@ def test_both_doors_refuse_the_same_numbers(open_ws, trained, row_counts, tally,
             ws.receive_json()
         assert closed.value.code == 1007
     tally("one validation: stream, out of bounds", f"closed {closed.value.code}")
+
+
+@pytest.mark.parametrize("door", ["runs", "compensate"])
+def test_times_built_from_a_rate_are_held_to_the_bound(trained, row_counts, door):
+    """A body given by `sample_rate_hz` builds its times from `t0_s`: the last one is held
+    to the bound a stream holds a sent time to, so no door takes a time another refuses."""
+    client = trained
+    before = row_counts()
+    body = {"sample_rate_hz": 1e-3, "t0_s": 1e9 - 1.0, "axes": {"x": [1.0, 2.0], "y": [0.0, 0.0]}}
+    r = client.post(f"/v1/devices/{SERIAL}/{door}", json=body, headers=ADMIN)
+    assert r.status_code == 422, r.text
+    assert r.json()["errors"][0]["loc"] == ["body", "sample_rate_hz"]
+    assert row_counts() == before
+    inside = {**body, "sample_rate_hz": 1.0}  # the last time 1e9: the bound, accepted
+    assert client.post(f"/v1/devices/{SERIAL}/{door}", json=inside, headers=ADMIN).is_success
