@@ -82,16 +82,27 @@ class SampleBounds:
         # with a narrower one are then tested on their own
         self._widest = Bound(min(b.low for b in self.bounds), max(b.high for b in self.bounds))
         self._narrower = tuple((k, b) for k, b in enumerate(self.bounds) if b != self._widest)
+        # the small frames' test reads these per call: plain floats, and the columns with a
+        # narrower bound as (start, low, high) slices of a row-after-row sequence
+        self._low, self._high = self._widest.low, self._widest.high
+        self._narrow_slices = tuple((k, b.low, b.high) for k, b in self._narrower)
 
     def check_rows(self, rows: np.ndarray) -> None:
         """OutOfBounds unless every number of float64 `rows` (n, width) is inside its
         column's bound."""
         if rows.size == 0:
             return
-        if first_outside(rows, self._widest) is None and all(
-            first_outside(rows[:, k], b) is None for k, b in self._narrower
+        # two reductions (NaN propagates through both and fails the comparison), inline:
+        # this runs on every frame of the numpy path
+        if np.minimum.reduce(rows, axis=None) >= self._low and (
+            np.maximum.reduce(rows, axis=None) <= self._high
         ):
-            return
+            for k, low, high in self._narrow_slices:
+                column = rows[:, k]
+                if not (np.minimum.reduce(column) >= low and np.maximum.reduce(column) <= high):
+                    break
+            else:
+                return
         self.check_columns([rows[:, k] for k in range(self.width)])
 
     def check_values(self, values: Sequence[float]) -> None:
@@ -99,14 +110,16 @@ class SampleBounds:
         if (
             values
             and math.isfinite(sum(values))  # NaN and ±inf propagate (min/max skip NaN)
-            and min(values) >= self._widest.low
-            and max(values) <= self._widest.high
-            and all(
-                min(column) >= b.low and max(column) <= b.high
-                for column, b in ((values[k :: self.width], b) for k, b in self._narrower)
-            )
+            and min(values) >= self._low
+            and max(values) <= self._high
         ):
-            return
+            width = self.width
+            for k, low, high in self._narrow_slices:
+                column = values[k::width]
+                if min(column) < low or max(column) > high:
+                    break
+            else:
+                return
         self.check_rows(np.asarray(values, dtype=np.float64).reshape(-1, self.width))
 
     def check_columns(self, columns: Sequence[np.ndarray]) -> None:

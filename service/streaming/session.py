@@ -370,7 +370,10 @@ class StreamSession:
             except wire.FrameError:
                 values = None
             if values is not None:
-                self._bounded(self._bounds.check_values, values)
+                try:  # (inline: the hot path of small frames)
+                    self._bounds.check_values(values)
+                except OutOfBounds as exc:
+                    raise invalid(str(exc)) from None
                 started = time.perf_counter()
                 out = self.sc.push_values(values)
                 if out is not None:
