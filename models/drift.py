@@ -9,6 +9,7 @@ anchored axis the offset of `models.folds`' rule.
 from __future__ import annotations
 
 import hashlib
+import inspect
 import io
 import json
 import zipfile
@@ -512,22 +513,15 @@ class DriftModel:
     # ----------------------------------------------------------- artifact
 
     def get_params(self) -> dict:
-        """The constructor's parameters, as given."""
-        return {
-            "method": self.method,
-            **self._denoiser_params(),
-            "sigma": self.sigma,
-            "features": list(self.features),
-            "anchor_s": self.anchor_s,
-            "axes": None if self.axes is None else list(self.axes),
-            "denoise": self.denoise,
-            "min_temperature_span_c": self.min_temperature_span_c,
-        }
+        """The constructor's parameters, as given (read from its signature, as
+        scikit-learn's estimators do)."""
+        names = inspect.signature(type(self).__init__).parameters
+        return {name: getattr(self, name) for name in names if name != "self"}
 
     def summary(self) -> dict:
         """JSON-serialisable parameters as used, the choice and σ per axis included."""
         self._check_fitted()
-        params = self.get_params()
+        params = jsonable(self.get_params())
         params["axes"] = list(self.axes_)
         return {
             "params": params,

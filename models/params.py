@@ -1,12 +1,15 @@
-"""The training parameters: their defaults and their rules, in one place.
+"""The training parameters: their defaults, the values each takes, and the rules across
+them, in one place.
 
-`DEFAULTS` is what a training request uses for every parameter it leaves out (the
-automatic choice, with the paper's denoiser and σ search). `RULES` are the rules across
-parameters, each with its message and its JSON Schema form. `check(params)` applies both
-and returns the parameters as used; `models.drift.DriftModel` calls it in `fit`, the
-service's request schema (`service.schemas.versions`) states the same defaults, choices
-and rules from here, and a training job's plan asks `needs_temperature` and
-`check_anchor` of the same module.
+`PARAMETERS` is the table (scikit-learn's `_parameter_constraints`, with the defaults
+and descriptions): `DEFAULTS` is what a training request uses for every parameter it
+leaves out (the automatic choice, with the paper's denoiser and σ search). `RULES` are
+the rules across parameters, each with its message and its JSON Schema form.
+`check(params)` applies both and returns the parameters as used. Every door checks here,
+with the same message: `models.drift.DriftModel` in `fit` (ValueError), the service's
+request schema (`service.schemas.versions`: its bounds, choices and defaults are read
+from the table, its 422 carries the table's message) and `drift evaluate` (exit 2); a
+training job's plan asks `needs_temperature` and `check_anchor` of the same module.
 """
 
 from __future__ import annotations
@@ -16,15 +19,20 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import pywt
+
 __all__ = [
     "AXES",
     "DEFAULTS",
     "FEATURES",
     "METHODS",
     "MIN_TEMPERATURE_SPAN_C",
+    "PARAMETERS",
     "RULES",
+    "Parameter",
     "check",
     "check_anchor",
+    "features_problem",
     "needs_temperature",
 ]
 
@@ -42,18 +50,144 @@ THRESHOLDS = ("bm", "bm_level", "none")
 #: asks for about 10 °C before it fits its polynomial).
 MIN_TEMPERATURE_SPAN_C = 10.0
 
-DEFAULTS: dict[str, Any] = {
-    "method": "auto",
-    "wavelet": "sym6",
-    "level": 6,
-    "alpha": 2.0,
-    "mode": "soft",
-    "best_basis": "shannon",
-    "threshold": "bm",
-    "sigma": "auto",
-    "features": ["t"],
-    "anchor_s": None,
+
+@dataclass(frozen=True)
+class Parameter:
+    """One training parameter, in scikit-learn's `_parameter_constraints` manner: its
+    default, what it means, and the values it takes: one of `choices`, or a number of
+    `number`'s type within `low` … `high` (`low_open`: `low` itself excluded), or one of
+    `also` besides the number (`sigma`'s "auto", `anchor_s`'s None)."""
+
+    name: str
+    default: Any
+    description: str
+    choices: tuple = ()
+    number: type | None = None
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+    also: tuple = ()
+    #: how the message names the choices when they are too many to list
+    choices_named: str | None = None
+
+    @property
+    def rule(self) -> str:
+        """What the parameter may be, as its message says it."""
+        if self.choices:
+            return self.choices_named or f"one of {list(self.choices)}"
+        kind = "an integer" if self.number is int else "a number"
+        low = "−∞" if self.low is None else f"{self.low:g}"
+        high = "∞" if self.high is None else f"{self.high:g}"
+        bounds = f"{'(' if self.low_open else '['}{low}, {high}{')' if self.high is None else ']'}"
+        besides = "".join(f"{_spelt(v)} or " for v in self.also)
+        return f"{besides}{kind} in {bounds}"
+
+    def problem(self, value: Any) -> str | None:
+        """The message refusing `value`, None when it is one the parameter takes."""
+        if value in self.also or (self.choices and _in(value, self.choices)):
+            return None
+        if not self.choices and _is_number(value, self.number) and self._within(value):
+            return None
+        return f"{self.name} must be {self.rule}, got {value!r}"
+
+    def schema(self) -> dict[str, Any]:
+        """The number's bounds in JSON Schema (for the service's request schema)."""
+        out: dict[str, Any] = {}
+        if self.low is not None:
+            out["exclusiveMinimum" if self.low_open else "minimum"] = self.low
+        if self.high is not None:
+            out["maximum"] = self.high
+        return out
+
+    def _within(self, value: float) -> bool:
+        if self.low is not None and (value <= self.low if self.low_open else value < self.low):
+            return False
+        return self.high is None or value <= self.high
+
+
+def _spelt(value: Any) -> str:
+    return "null" if value is None else repr(value)
+
+
+def _in(value: Any, choices: tuple) -> bool:
+    # "True in (1,)" holds in Python: a bool is not a choice that is not one
+    return any(value == c and type(value) is type(c) for c in choices)
+
+
+def _is_number(value: Any, kind: type | None) -> bool:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return False
+    if not math.isfinite(value):
+        return False
+    return kind is not int or float(value).is_integer()
+
+
+#: The parameters, in the order of `DriftModel`'s constructor.
+PARAMETERS: dict[str, Parameter] = {
+    p.name: p
+    for p in (
+        Parameter(
+            "method",
+            "auto",
+            "auto: per axis, the candidate that generalises best across the device's runs, on "
+            "a ladder of nested candidates (docs/method.md §7); paper: a GRNN on `features`; "
+            "constant: the training runs' mean offset; cubic: the polynomial of degree 3 in "
+            "temperature (PX4's; ArduPilot's with anchor_s); offset: offset-only anchoring "
+            "(needs anchor_s); identity: none. With anchor_s the named model is anchored.",
+            choices=METHODS,
+        ),
+        Parameter(
+            "wavelet",
+            "sym6",
+            "A discrete PyWavelets wavelet name.",
+            choices=tuple(pywt.wavelist(kind="discrete")),
+            choices_named="a discrete PyWavelets wavelet (pywt.wavelist(kind='discrete'))",
+        ),
+        Parameter("level", 6, "Wavelet-packet decomposition depth.", number=int, low=1, high=12),
+        Parameter(
+            "alpha",
+            2.0,
+            "Birgé–Massart sparsity parameter.",
+            number=float,
+            low=1,
+            high=100,
+            low_open=True,
+        ),
+        Parameter("mode", "soft", "Soft or hard thresholding.", choices=MODES),
+        Parameter(
+            "best_basis",
+            "shannon",
+            "Best-basis cost, or null for the full level.",
+            choices=BEST_BASES,
+        ),
+        Parameter(
+            "threshold", "bm", "The threshold rule (none: no denoising).", choices=THRESHOLDS
+        ),
+        Parameter(
+            "sigma",
+            "auto",
+            "GRNN spread, or 'auto' (leave-one-run-out selection).",
+            number=float,
+            low=0,
+            low_open=True,
+            also=("auto",),
+        ),
+        Parameter("features", ["t"], "Inputs of method 'paper'.", choices=FEATURES),
+        Parameter(
+            "anchor_s",
+            None,
+            "Turn-on anchoring window W in seconds (docs/method.md §7); shorter than every "
+            "run used.",
+            number=float,
+            low=0,
+            low_open=True,
+            also=(None,),
+        ),
+    )
 }
+
+#: What a training request uses for every parameter it leaves out.
+DEFAULTS: dict[str, Any] = {name: p.default for name, p in PARAMETERS.items()}
 
 
 @dataclass(frozen=True)
@@ -116,50 +250,38 @@ RULES: tuple[Rule, ...] = (
 )
 
 
-def _positive(value: Any) -> bool:
-    return (
-        isinstance(value, int | float)
-        and not isinstance(value, bool)
-        and math.isfinite(value)
-        and value > 0
-    )
-
-
 def check(params: Mapping[str, Any]) -> dict[str, Any]:
-    """The parameters as used: `params` over `DEFAULTS`, each checked, then the rules;
-    ValueError naming the first that is wrong."""
+    """The parameters as used: `params` over `DEFAULTS`, each checked against its row of
+    `PARAMETERS`, then the `RULES` across them; ValueError naming the first that is wrong
+    (the same message the service's 422 and `drift evaluate` give)."""
     unknown = sorted(set(params) - set(DEFAULTS) - {"axes", "denoise", "min_temperature_span_c"})
     if unknown:
         raise ValueError(f"unknown parameter {unknown[0]!r}")
     p = {**DEFAULTS, **{k: v for k, v in params.items() if k in DEFAULTS}}
-    if p["method"] not in METHODS:
-        raise ValueError(f"method must be one of {list(METHODS)}, got {p['method']!r}")
-    features = p["features"]
-    if (
-        isinstance(features, str)
-        or not isinstance(features, Sequence)
-        or not features
-        or any(f not in FEATURES for f in features)
-        or len(set(features)) != len(features)
-    ):
-        raise ValueError(f"features must be a non-empty subset of {list(FEATURES)}, got {features}")
-    p["features"] = [f for f in FEATURES if f in features]
-    if p["sigma"] != "auto" and not _positive(p["sigma"]):
-        raise ValueError(f"sigma must be a positive number or 'auto', got {p['sigma']!r}")
-    if p["anchor_s"] is not None and not _positive(p["anchor_s"]):
-        raise ValueError(f"anchor_s must be a positive number of seconds, got {p['anchor_s']!r}")
-    level = p["level"]
-    if isinstance(level, bool) or not isinstance(level, int) or level < 1:
-        raise ValueError(f"level must be a positive integer, got {level!r}")
-    if not (_positive(p["alpha"]) and p["alpha"] > 1):
-        raise ValueError(f"alpha must be a number above 1, got {p['alpha']!r}")
-    for name, allowed in (("mode", MODES), ("best_basis", BEST_BASES), ("threshold", THRESHOLDS)):
-        if p[name] not in allowed:
-            raise ValueError(f"{name} must be one of {list(allowed)}, got {p[name]!r}")
+    for name, parameter in PARAMETERS.items():
+        why = features_problem(p[name]) if name == "features" else parameter.problem(p[name])
+        if why is not None:
+            raise ValueError(why)
+        if parameter.number is int and _is_number(p[name], int):
+            p[name] = int(p[name])  # 6.0 is the integer 6, as JSON Schema has it
+    p["features"] = [f for f in FEATURES if f in p["features"]]
     for rule in RULES:
         if rule.broken(p):
             raise ValueError(rule.message)
     return p
+
+
+def features_problem(features: Any) -> str | None:
+    """The message refusing `features` (a non-empty subset of `FEATURES`), or None."""
+    if (
+        isinstance(features, str)
+        or not isinstance(features, Sequence)
+        or not features
+        or any(not _in(f, FEATURES) for f in features)
+        or len(set(features)) != len(features)
+    ):
+        return f"features must be a non-empty subset of {list(FEATURES)}, got {features!r}"
+    return None
 
 
 def needs_temperature(params: Mapping[str, Any]) -> bool:

@@ -73,7 +73,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--method",
         default="auto",
-        choices=list(METHODS),
+        metavar="{" + ",".join(METHODS) + "}",  # checked by the parameter table, as a request
         help="the model to serve (default auto: chosen per axis)",
     )
     p.add_argument("--level", type=int, default=6, help="wavelet-packet level (default 6)")
@@ -138,21 +138,32 @@ def _pick(runs: list[Run], which: str | None) -> int:
     return n - 1
 
 
+def _number_or_word(text: str) -> float | str:
+    """A flag that takes a number or a word ("auto"): as the number when it is one, else
+    the word, for the parameter table to judge (and name in its message)."""
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
 # --------------------------------------------------------------------------- command
 
 
 def run(args: argparse.Namespace) -> int:
     """Handler of `drift evaluate`; returns the exit status."""
     from models import evaluation
+    from models import params as training_params
     from models.drift import AXES
 
     def progress(msg: str) -> None:
         print(msg, file=sys.stderr, flush=True)
 
     try:
-        sigma = args.sigma if args.sigma == "auto" else float(args.sigma)
+        sigma = _number_or_word(args.sigma)
         params = {"method": args.method, "wavelet": args.wavelet, "level": args.level}
         params.update(alpha=args.alpha, sigma=sigma, anchor_s=args.anchor_s)
+        training_params.check(params)  # before any run is read: the message every door gives
         source: dict = {}
         if args.simulate:
             from models.simulate import simulate_runs

@@ -99,6 +99,8 @@ def validation_errors(errors: Sequence[Mapping[str, Any]]) -> list[dict[str, Any
     for e in errors:
         loc = [x if isinstance(x, int) else str(x) for x in e.get("loc", ())]
         msg = _MESSAGES.get(str(e.get("type")), str(e.get("msg", "invalid")))
+        if e.get("type") == "value_error" and "error" in (e.get("ctx") or {}):
+            msg = str(e["ctx"]["error"])  # a rule's own message, without pydantic's prefix
         out.append({"loc": loc, "msg": msg})
     return out
 

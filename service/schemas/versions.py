@@ -2,22 +2,17 @@
 
 from __future__ import annotations
 
-import math
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-import pywt
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
 from models import params
 from service.schemas.common import ID_PATTERN, Page
-from service.schemas.runs import MAX_SECONDS
 
 Axis = Literal[params.AXES]
 Feature = Literal[params.FEATURES]
 Method = Literal[params.METHODS]
-#: The wavelets `wavelet` may name (the schema lists them).
-WAVELETS = pywt.wavelist(kind="discrete")
 #: A run id (uuid4 hex).
 RunIdStr = Annotated[str, Field(pattern=ID_PATTERN)]
 
@@ -26,7 +21,16 @@ DEFAULT_PARAMS: dict[str, Any] = params.DEFAULTS
 #: What the schema states across the params: `models.params.RULES`, each checked again by
 #: `TrainingParams._coherent` with its message.
 PARAMS_RULES: dict = {"allOf": [rule.schema for rule in params.RULES]}
-_D = params.DEFAULTS
+
+
+def _param(name: str, **schema: Any) -> Any:
+    """The field of parameter `name`: its default, description and bounds from its row of
+    `models.params.PARAMETERS` (the values are checked by `TrainingParams._valid`, with
+    the row's message)."""
+    row = params.PARAMETERS[name]
+    extra = {**row.schema(), **schema}
+    default = list(row.default) if isinstance(row.default, list) else row.default
+    return Field(default, description=row.description, json_schema_extra=extra or None)
 
 
 class TrainingParams(BaseModel):
@@ -35,46 +39,34 @@ class TrainingParams(BaseModel):
 
     model_config = ConfigDict(extra="forbid", json_schema_extra=PARAMS_RULES)
 
-    method: Method = Field(
-        _D["method"],
-        description=(
-            "auto: per axis, the candidate that generalises best across the device's runs, "
-            "on a ladder of nested candidates (docs/method.md §7); paper: a GRNN on "
-            "`features`; constant: the training runs' mean offset; cubic: the polynomial of "
-            "degree 3 in temperature (PX4's; ArduPilot's with anchor_s); offset: offset-only "
-            "anchoring (needs anchor_s); identity: none. With anchor_s the named model is "
-            "anchored."
-        ),
+    method: Method = _param("method")
+    wavelet: str = _param("wavelet", enum=list(params.PARAMETERS["wavelet"].choices))
+    level: int = _param("level")
+    alpha: float = _param("alpha")
+    mode: Literal[params.MODES] = _param("mode")
+    best_basis: Literal[tuple(b for b in params.BEST_BASES if b)] | None = _param("best_basis")
+    threshold: Literal[params.THRESHOLDS] = _param("threshold")
+    sigma: Annotated[float, Field(json_schema_extra={"exclusiveMinimum": 0})] | Literal["auto"] = (
+        Field(params.DEFAULTS["sigma"], description=params.PARAMETERS["sigma"].description)
     )
-    wavelet: str = Field(
-        _D["wavelet"],
-        description="A discrete PyWavelets wavelet name.",
-        json_schema_extra={"enum": WAVELETS},
+    features: list[Feature] = _param("features", minItems=1, maxItems=2, uniqueItems=True)
+    anchor_s: Annotated[float, Field(json_schema_extra={"exclusiveMinimum": 0})] | None = Field(
+        None, description=params.PARAMETERS["anchor_s"].description
     )
-    level: int = Field(_D["level"], ge=1, le=12, description="Wavelet-packet decomposition depth.")
-    alpha: float = Field(_D["alpha"], gt=1, le=100, description="Birgé–Massart sparsity parameter.")
-    mode: Literal[params.MODES] = _D["mode"]
-    best_basis: Literal[tuple(b for b in params.BEST_BASES if b)] | None = Field(
-        _D["best_basis"], description="Best-basis cost, or null for the full level."
-    )
-    threshold: Literal[params.THRESHOLDS] = _D["threshold"]
-    sigma: Annotated[float, Field(gt=0)] | Literal["auto"] = Field(
-        _D["sigma"], description="GRNN spread, or 'auto' (leave-one-run-out selection)."
-    )
-    features: list[Feature] = Field(
-        list(_D["features"]),
-        min_length=1,
-        max_length=2,
-        description="Inputs of method 'paper'.",
-        json_schema_extra={"uniqueItems": True},
-    )
-    anchor_s: Annotated[float, Field(gt=0, le=MAX_SECONDS)] | None = Field(
-        _D["anchor_s"],
-        description=(
-            "Turn-on anchoring window W in seconds (docs/method.md §7); shorter than every "
-            "run used."
-        ),
-    )
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _valid(cls, value: Any, info: ValidationInfo) -> Any:
+        """Each value against its row of the table: the message every door gives."""
+        name = info.field_name
+        why = (
+            params.features_problem(value)
+            if name == "features"
+            else params.PARAMETERS[name].problem(value)
+        )
+        if why is not None:
+            raise ValueError(why)
+        return value
 
     @model_validator(mode="after")
     def _coherent(self) -> TrainingParams:
@@ -83,27 +75,6 @@ class TrainingParams(BaseModel):
             if rule.broken(values):
                 raise ValueError(rule.message)
         return self
-
-    @field_validator("wavelet")
-    @classmethod
-    def _known_wavelet(cls, value: str) -> str:
-        if value not in WAVELETS:
-            raise ValueError(f"unknown discrete wavelet {value!r}")
-        return value
-
-    @field_validator("features")
-    @classmethod
-    def _unique_features(cls, value: list[str]) -> list[str]:
-        if len(set(value)) != len(value):
-            raise ValueError("features must not repeat")
-        return value
-
-    @field_validator("alpha", "sigma", "anchor_s")
-    @classmethod
-    def _finite(cls, value: Any) -> Any:
-        if isinstance(value, float) and not math.isfinite(value):
-            raise ValueError("must be finite")
-        return value
 
 
 class TrainingRequest(BaseModel):
