@@ -90,11 +90,6 @@ class Settings(BaseSettings):
     training_delay_s: float = 0.0
 
     @property
-    def is_sqlite(self) -> bool:
-        """True when the database is SQLite (embedded)."""
-        return self.database_url.startswith("sqlite")
-
-    @property
     def upload_slots_per_key(self) -> int:
         """`max_concurrent_uploads_per_key` resolved: None means a quarter of the slots."""
         if self.max_concurrent_uploads_per_key is None:
@@ -103,9 +98,10 @@ class Settings(BaseSettings):
 
     @property
     def use_in_process_worker(self) -> bool:
-        """`in_process_worker` resolved: None means True for SQLite, False otherwise."""
+        """`in_process_worker` resolved: None means True for SQLite (one process holds the
+        embedded database), False otherwise (separate `drift worker`s share the queue)."""
         if self.in_process_worker is None:
-            return self.is_sqlite
+            return self.database_url.startswith("sqlite")
         return self.in_process_worker
 
 

@@ -110,11 +110,3 @@ def finish(
         return False
     publish(session, JobFinished(job_id))  # wakes ?wait=true requests, on commit
     return True
-
-
-def counts_by_status(session: Session) -> dict[str, int]:
-    """{status: number of jobs}."""
-    from sqlalchemy import func
-
-    rows = session.execute(select(Job.status, func.count()).group_by(Job.status))
-    return {status: n for status, n in rows}

@@ -15,18 +15,12 @@ from service.training.jobs import run_worker
 log = logging.getLogger(__name__)
 
 
-def wants_worker(settings) -> bool:
-    if settings.in_process_worker is not None:
-        return bool(settings.in_process_worker)
-    return settings.database_url.startswith("sqlite")
-
-
 def start(app: FastAPI) -> None:
     """Start the in-process worker thread if wanted (app.state.worker_thread, else None)."""
     settings = app.state.settings
     app.state.worker_stop = None
     app.state.worker_thread = None
-    if not wants_worker(settings):
+    if not settings.use_in_process_worker:
         return
     stop_event = threading.Event()
     thread = threading.Thread(
