@@ -9,6 +9,7 @@ from service.api.links import to_version
 from service.api.params import JobId
 from service.platform.errors import ProblemError
 from service.platform.strict_json import StrictJsonRoute
+from service.queries import devices as device_queries
 from service.queries import jobs as queries
 from service.queries import versions as version_queries
 from service.schemas.jobs import JobOut
@@ -39,7 +40,7 @@ def get_job(job_id: JobId, session: SessionDep, key: ReadKey) -> JobOut:
     if job.status == "succeeded" and job.model_version is not None:
         gate = version_queries.gate_of(session, job.device_id, job.model_version)
         asked = bool(job.request.get("activate", True))
-        activated = asked and (gate is None or bool(gate.get("passed", True)))
+        activated = device_queries.activated_by_training(asked, gate)
     return JobOut(
         id=job.id,
         serial=serial,

@@ -32,7 +32,6 @@ from service.queries import versions as queries
 from service.schemas.common import MAX_VERSION, Limit, VersionCursor
 from service.schemas.jobs import JobAccepted, JobRef
 from service.schemas.versions import ModelVersionOut, ModelVersionPage, TrainingRequest
-from service.serving.notify import Activation, publish
 from service.training.fit import check_request
 from service.training.jobs import count_job, enqueue_training
 from service.training.waiters import JobWaiters
@@ -244,8 +243,7 @@ def activate(
             f"model version {version} of {serial!r} is {mv.gate.get('reason')}; "
             "activate it with ?force=true",
         )
-    device.active_version = version
-    publish(session, Activation(serial, version))  # to every replica, on commit
+    device_queries.activate(session, device, version)  # to every replica, on commit
     session.commit()
     cache.note_activation(serial, version)
     log.info("activated: serial=%s model_version=%d forced=%s", serial, version, force)

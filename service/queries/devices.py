@@ -12,6 +12,7 @@ from sqlalchemy.orm import Session
 
 from service.platform.db import is_postgres
 from service.platform.tables import Device, ModelVersion, RunRecord, utcnow
+from service.serving.notify import Activation, publish
 
 
 @dataclass(frozen=True)
@@ -119,3 +120,17 @@ def list_devices(
     more = len(rows) > limit
     rows = rows[:limit]
     return rows, (rows[-1].serial if more and rows else None)
+
+
+def activate(session: Session, device: Device, version: int) -> None:
+    """Make `version` the one that compensates `device` and tell every process, both on
+    the caller's commit (the one way a version becomes active: the activate endpoint and a
+    training job alike)."""
+    device.active_version = version
+    publish(session, Activation(device.serial, version))
+
+
+def activated_by_training(asked: bool, gate: dict | None) -> bool:
+    """Whether a trained version became active: asked for (`activate`, default true) and
+    not held back by the quality gate."""
+    return asked and (gate is None or bool(gate.get("passed", True)))

@@ -39,7 +39,6 @@ from service.queries import jobs as job_queries
 from service.queries import runs as run_queries
 from service.queries import versions as version_queries
 from service.schemas.versions import TrainingRequest
-from service.serving.notify import Activation, publish
 from service.upload.run_data import decode_temperature, to_engine_run
 
 log = logging.getLogger(__name__)
@@ -345,9 +344,8 @@ def persist(session: Session, inp: TrainingInput, out: TrainingOutput, worker_id
         created_at=now,
         gate=out.gate,
     )
-    if inp.activate and out.gate["passed"]:
-        device.active_version = version
-        publish(session, Activation(device.serial, version))  # leaves with the commit
+    if device_queries.activated_by_training(inp.activate, out.gate):
+        device_queries.activate(session, device, version)  # the notice leaves with the commit
     session.flush()
     if not job_queries.finish(
         session, inp.job_id, worker_id, now, status="succeeded", model_version=version
@@ -391,7 +389,7 @@ def train_job(
         job_id,
         inp.serial,
         version,
-        inp.activate and out.gate["passed"],
+        device_queries.activated_by_training(inp.activate, out.gate),
         out.gate["reason"],
     )
     return version
