@@ -18,15 +18,15 @@ from sqlalchemy.orm import Session, sessionmaker
 from starlette.requests import HTTPConnection
 
 from service.api.params import Serial
+from service.platform.access import authorize
 from service.platform.auth import SCOPES, Principal, bearer_token
 from service.platform.db import session_scope
-from service.platform.errors import ProblemError, device_not_found
+from service.platform.errors import device_not_found
 from service.platform.metrics import Metrics
 from service.platform.ratelimit import RateLimiter
 from service.platform.settings import Settings
 from service.platform.tables import Device
 from service.queries import devices as device_queries
-from service.queries.keys import authenticate
 from service.serving.cache import ModelCache
 from service.streaming.services import StreamServices
 from service.training.waiters import JobWaiters
@@ -92,30 +92,13 @@ SessionDep = Annotated[Session, Depends(get_session)]
 
 # --------------------------------------------------------------------------- keys
 
-_BEARER = {"WWW-Authenticate": "Bearer"}
-
 
 def current_key(
     conn: HTTPConnection, session: SessionDep, settings: SettingsDep, limiter: RateLimiterDep
 ) -> Principal:
-    """The caller's key: 401 when the token is missing or unknown, 429 (with `Retry-After`)
-    when the key has used up its rate limit."""
+    """The caller's key, whatever its scope (`service.platform.access.authorize`: 401, 429)."""
     token = bearer_token(conn.headers.get("authorization"))
-    if token is None:
-        raise ProblemError(401, "Unauthorized", "missing bearer token", headers=_BEARER)
-    admin = settings.admin_token
-    principal = authenticate(session, token, admin.get_secret_value() if admin else None)
-    if principal is None:
-        raise ProblemError(401, "Unauthorized", "unknown or revoked token", headers=_BEARER)
-    retry_after_s = limiter.refuse(principal)
-    if retry_after_s is not None:
-        raise ProblemError(
-            429,
-            "Too Many Requests",
-            limiter.detail(),
-            type="https://driftcomp.dev/problems/rate-limited",
-            headers={"Retry-After": str(retry_after_s)},
-        )
+    principal = authorize(session, settings, limiter, token)
     conn.state.principal = principal
     return principal
 
@@ -123,29 +106,20 @@ def current_key(
 CurrentKey = Annotated[Principal, Depends(current_key)]
 
 
-def check_scope(principal: Principal, scope: str) -> None:
-    """403 problem unless the principal carries `scope`."""
-    if not principal.has_scope(scope):
-        raise ProblemError(403, "Forbidden", f"this key lacks the scope {scope!r}")
-
-
-def check_serial(principal: Principal, serial: str) -> None:
-    """403 problem when the key is bound to a serial pattern that `serial` does not match."""
-    if not principal.allows_serial(serial):
-        raise ProblemError(403, "Forbidden", "this key may not access this device")
-
-
 def require_scope(scope: str) -> Callable[..., Principal]:
-    """A dependency giving the caller's key if it has `scope` (403 otherwise); when the
-    route has a `{serial}` path parameter, the key's serial pattern is checked too."""
+    """A dependency giving the caller's key if it has `scope`; when the route has a
+    `{serial}` path parameter, the key's serial pattern is checked too
+    (`service.platform.access.authorize`: 401, 429, 403)."""
     if scope not in SCOPES:
         raise ValueError(f"unknown scope {scope!r}")
 
-    def dependency(conn: HTTPConnection, principal: CurrentKey) -> Principal:
-        check_scope(principal, scope)
+    def dependency(
+        conn: HTTPConnection, session: SessionDep, settings: SettingsDep, limiter: RateLimiterDep
+    ) -> Principal:
+        token = bearer_token(conn.headers.get("authorization"))
         serial = conn.path_params.get("serial")
-        if serial is not None:
-            check_serial(principal, serial)
+        principal = authorize(session, settings, limiter, token, scope, serial)
+        conn.state.principal = principal
         return principal
 
     dependency.__name__ = f"require_scope_{scope.replace(':', '_')}"

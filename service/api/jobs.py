@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from service.api.deps import ReadKey, SessionDep, check_serial
+from service.api.deps import ReadKey, SessionDep
 from service.api.links import to_version
 from service.api.params import JobId
+from service.platform.access import check_serial
 from service.platform.errors import ProblemError
 from service.platform.strict_json import StrictJsonRoute
 from service.queries import devices as device_queries

@@ -5,10 +5,10 @@ from __future__ import annotations
 
 from pydantic import ValidationError
 
+from service.platform.access import authorize
 from service.platform.auth import SERIAL_RE, Principal
 from service.platform.db import session_scope
 from service.platform.errors import ProblemError
-from service.queries.keys import authenticate
 from service.schemas.stream import CloseCode, StartMessage
 from service.serving.cache import LoadedModel
 from service.serving.resolve import resolve_model
@@ -37,39 +37,36 @@ def resolve_start(
     services: StreamServices, serial: str, token: str | None, start: StartMessage
 ) -> tuple[LoadedModel, int | None, Principal]:
     """(the model, the device's active version, the key) of a start, in one short database
-    session (blocking: run it in a thread). Close 401/403/404/409/429 when refused."""
-    if not token:
-        raise Close(CloseCode.POLICY, 401, "missing token (Authorization header or start.token)")
+    session (blocking: run it in a thread). Close 401/403/404/409/429 when refused: the key
+    is checked as an HTTP request's is (`service.platform.access.authorize`)."""
     if not SERIAL_RE.fullmatch(serial):
         raise Close(CloseCode.POLICY, 404, "invalid serial number")
-    admin = services.settings.admin_token
     with session_scope(services.session_factory) as session:
-        principal = authenticate(
-            session, token, admin.get_secret_value() if admin is not None else None
-        )
-        if principal is None:
-            raise Close(CloseCode.POLICY, 401, "unknown or revoked token")
-        _check_rate(services, principal)
-        if not principal.has_scope("stream"):
-            raise Close(CloseCode.POLICY, 403, "this key lacks the scope 'stream'")
-        if not principal.allows_serial(serial):
-            raise Close(CloseCode.POLICY, 403, "this key may not access this device")
         try:
+            principal = authorize(
+                session,
+                services.settings,
+                services.rate_limiter,
+                token,
+                "stream",
+                serial,
+                missing="missing token (Authorization header or start.token)",
+            )
             loaded, active = resolve_model(session, services.cache, serial, start.version)
         except ProblemError as exc:
-            raise Close(CloseCode.POLICY, exc.status, exc.detail or exc.title) from exc
+            raise _refused(exc) from exc
     return loaded, active, principal
 
 
-def _check_rate(services: StreamServices, principal: Principal) -> None:
-    """Close 1013 with 429 when the key used up its rate limit: a start takes a token from
-    the key's bucket, the one its HTTP requests take from (service.platform.ratelimit)."""
-    limiter = services.rate_limiter
-    retry_after_s = None if limiter is None else limiter.refuse(principal)
-    if retry_after_s is not None:
-        raise Close(
+def _refused(exc: ProblemError) -> Close:
+    """A refusal as a stream's close: 1013 for the rate limit (with the seconds to wait),
+    1008 for the rest."""
+    if exc.status == 429:
+        retry_after_s = int((exc.headers or {}).get("Retry-After", 1))
+        return Close(
             CloseCode.OVERLOADED,
             429,
-            f"{limiter.detail()} (a stream start is one); retry after {retry_after_s} s",
+            f"{exc.detail} (a stream start is one); retry after {retry_after_s} s",
             retry_after_s=retry_after_s,
         )
+    return Close(CloseCode.POLICY, exc.status, exc.detail or exc.title)
