@@ -49,6 +49,7 @@ from service.schemas.stream import (
     StartMessage,
 )
 from service.serving.cache import LoadedModel
+from service.serving.resolve import misfit
 from service.streaming import wire
 from service.streaming.errors import Close, check_size, invalid, parse_json
 from service.streaming.services import StreamServices
@@ -96,11 +97,10 @@ class StreamSession:
         serial: str | None = None,
         services: StreamServices | None = None,
     ) -> None:
-        why = _cannot_serve(loaded, start.axes, start.temperature)
-        if why is not None:
-            raise Close(CloseCode.POLICY, 422, why)
-        if start.uncertainty and not loaded.model.has_error_model_:
-            raise Close(CloseCode.POLICY, 409, _no_error_model(loaded))
+        found = misfit(loaded, start.axes, start.temperature, start.uncertainty)
+        if found is not None:  # a version without an error model: the device's state, 409
+            status = 409 if found.kind == "error_model" else 422
+            raise Close(CloseCode.POLICY, status, found.detail)
         try:
             self.sc = StreamCompensator(
                 loaded.model,
@@ -351,9 +351,9 @@ class StreamSession:
         """Compensate with `loaded` from the next frame on; ValueError (why) when the
         stream cannot: it lacks one of the stream's axes, uses a column the stream does
         not send, or has no error model for a stream that asks for the uncertainty."""
-        why = _cannot_serve(loaded, self.start.axes, self.sc.temperature)
-        if why is not None:
-            raise ValueError(why)
+        found = misfit(loaded, self.start.axes, self.sc.temperature, self.start.uncertainty)
+        if found is not None:
+            raise ValueError(found.detail)
         self.sc.set_model(loaded.model)
         self.loaded = loaded
 
@@ -487,28 +487,6 @@ class StreamSession:
         if self._metrics is not None and now >= self._tally_due:
             self._metrics.compensation.add(self.tally)
             self._tally_due = now + METRICS_EVERY_S
-
-
-def _cannot_serve(loaded: LoadedModel, axes: list[str], temperature: bool | None) -> str | None:
-    """Why `loaded` cannot serve a stream of `axes` whose frames carry temperature or not
-    (None: as the model needs), or None when it can: a missing axis, or a model that uses
-    temperature for frames declared without it."""
-    missing = [a for a in axes if a not in loaded.axes]
-    if missing:
-        return f"model version {loaded.version} has no axis {missing[0]!r}; it has {loaded.axes}"
-    if loaded.uses_temperature and temperature is False:
-        return (
-            f"model version {loaded.version} uses temperature, and this stream's frames "
-            "carry none (ready.columns_in)"
-        )
-    return None
-
-
-def _no_error_model(loaded: LoadedModel) -> str:
-    return (
-        f"model version {loaded.version} has no error model (it was trained before versions "
-        "had one), and this stream asks for the uncertainty: train a new version"
-    )
 
 
 def closing(close: Close, serial: str, session: StreamSession | None) -> str | None:
