@@ -58,11 +58,14 @@ def parse_json(text: str) -> dict:
     except orjson.JSONDecodeError:
         message = _strict(text)
     else:
-        # a key given twice is spelt twice, unless escaped: otherwise one C scan per key
-        if isinstance(message, dict) and (
-            "\\" in text or any(text.count(f'"{key}"') > 1 for key in message)
-        ):
-            message = _strict(text)
+        # Every key and string in the text has two quotes (an escaped quote adds one). When
+        # the text has exactly those of the object's keys and top-level strings, no key was
+        # given twice and nothing nested holds a string: orjson's reading stands. Anything
+        # else (a sample frame never has it; a start message's axes do) is read strictly.
+        if isinstance(message, dict):
+            strings = sum(isinstance(value, str) for value in message.values())
+            if text.count('"') != 2 * (len(message) + strings):
+                message = _strict(text)
     if not isinstance(message, dict):
         raise invalid("a text message must be a JSON object")
     return message
