@@ -20,11 +20,11 @@ import numpy as np
 
 #: What ready.binary_layout announces: the header below (a frame of a seq alone is refused).
 LAYOUT = 2
-#: The header: the frame's sequence number, its column count, a reserved field (0).
-HEADER = struct.Struct("<QHH")
-HEADER_BYTES = HEADER.size
-#: The header's fields, name and struct code, in order (HEADER.format spelled out).
+#: The header's fields, name and struct code, in order: the frame's sequence number, its
+#: column count, a reserved field (0).
 HEADER_FIELDS = (("seq", "<Q"), ("columns", "<H"), ("reserved", "<H"))
+HEADER = struct.Struct("<" + "".join(code.removeprefix("<") for _, code in HEADER_FIELDS))
+HEADER_BYTES = HEADER.size
 #: One value of a row, as numpy and as struct spell it.
 VALUE = np.dtype("<f8")
 ROW_STRUCT = "<d"
