@@ -95,17 +95,30 @@ def _refused(r, loc: list, words: str) -> None:
 # ------------------------------------------------------------------- duplicate keys
 
 
+def _each_duplicate_refused(client, url, body, duplicates, what, row_counts, tally, unchanged):
+    """POST `body` to `url` with each of `duplicates` given twice: 422 naming it, no row
+    written, and `unchanged(name)` (the device's own counts) holding after each."""
+    before = row_counts()
+    for name, place, first in duplicates:
+        r = client.post(url, content=with_duplicate(body, place, first), headers=JSON)
+        tally(f"strict json: a key twice in {what}", str(r.status_code))
+        _refused(r, ["body", *place], f"duplicate key {place[-1]!r}")
+        assert row_counts() == before, f"{name}: wrote something"
+        unchanged(name)
+
+
 def test_a_key_twice_in_an_upload_stores_nothing(client, row_counts, tally):
     serial = "STRICT-1"
     assert client.post(f"/v1/devices/{serial}/runs", json=RUN, headers=ADMIN).status_code == 201
-    before, device = row_counts(), _device(client, serial)
-    for name, place, first in RUN_DUPLICATES:
-        body = with_duplicate(RUN, place, first)
-        r = client.post(f"/v1/devices/{serial}/runs", content=body, headers=JSON)
-        tally("strict json: a key twice in an upload", str(r.status_code))
-        _refused(r, ["body", *place], f"duplicate key {place[-1]!r}")
-        assert row_counts() == before, f"{name}: stored something"
+    device = _device(client, serial)
+
+    def same_runs(name: str) -> None:
         assert _device(client, serial)["n_runs"] == device["n_runs"], name
+
+    url = f"/v1/devices/{serial}/runs"
+    _each_duplicate_refused(
+        client, url, RUN, RUN_DUPLICATES, "an upload", row_counts, tally, same_runs
+    )
     # each key once: the same content as the first upload
     same = client.post(f"/v1/devices/{serial}/runs", content=json.dumps(RUN), headers=JSON)
     assert same.status_code == 200, same.text
@@ -116,13 +129,11 @@ def test_a_key_twice_in_a_compensate_body(client, row_counts, tally):
     seed_device(client, serial, axes=("x", "y"))
     assert train(client, serial).status_code == 201
     url = f"/v1/devices/{serial}/compensate"
-    before = row_counts()
-    for name, place, first in [*RUN_DUPLICATES, ("version", ("version",), 1)]:
-        body = {**RUN, "version": 1}
-        r = client.post(url, content=with_duplicate(body, place, first), headers=JSON)
-        tally("strict json: a key twice in /compensate", str(r.status_code))
-        _refused(r, ["body", *place], f"duplicate key {place[-1]!r}")
-        assert row_counts() == before, name
+    duplicates = [*RUN_DUPLICATES, ("version", ("version",), 1)]
+    _each_duplicate_refused(
+        client, url, {**RUN, "version": 1}, duplicates, "/compensate", row_counts, tally,
+        lambda name: None,
+    )  # fmt: skip
     ok = client.post(url, content=json.dumps(RUN), headers=JSON)
     assert ok.status_code == 200, ok.text
     assert ok.json()["unit"] == "g" and sorted(ok.json()["axes"]) == ["x", "y"]
@@ -131,14 +142,16 @@ def test_a_key_twice_in_a_compensate_body(client, row_counts, tally):
 def test_a_key_twice_in_a_training_request_trains_nothing(client, row_counts, tally):
     serial = "STRICT-3"
     seed_device(client, serial, axes=("x", "y"))
-    before, device = row_counts(), _device(client, serial)
-    for name, place, first in TRAINING_DUPLICATES:
-        body = with_duplicate(TRAINING, place, first)
-        r = client.post(f"/v1/devices/{serial}/models?wait=true", content=body, headers=JSON)
-        tally("strict json: a key twice in a training request", str(r.status_code))
-        _refused(r, ["body", *place], f"duplicate key {place[-1]!r}")
-        assert row_counts() == before, f"{name}: queued or stored something"
+    device = _device(client, serial)
+
+    def no_models(name: str) -> None:
         assert _device(client, serial)["n_models"] == device["n_models"] == 0, name
+
+    url = f"/v1/devices/{serial}/models?wait=true"
+    _each_duplicate_refused(
+        client, url, TRAINING, TRAINING_DUPLICATES, "a training request", row_counts, tally,
+        no_models,
+    )  # fmt: skip
 
 
 def test_every_duplicate_is_named(client):
