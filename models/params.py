@@ -32,7 +32,6 @@ __all__ = [
     "Parameter",
     "check",
     "check_anchor",
-    "features_problem",
     "needs_temperature",
 ]
 
@@ -56,7 +55,8 @@ class Parameter:
     """One training parameter, in scikit-learn's `_parameter_constraints` manner: its
     default, what it means, and the values it takes: one of `choices`, or a number of
     `number`'s type within `low` … `high` (`low_open`: `low` itself excluded), or one of
-    `also` besides the number (`sigma`'s "auto", `anchor_s`'s None)."""
+    `also` besides the number (`sigma`'s "auto", `anchor_s`'s None); with `subset`, a
+    non-empty list of distinct `choices` (`features`)."""
 
     name: str
     default: Any
@@ -69,10 +69,13 @@ class Parameter:
     also: tuple = ()
     #: how the message names the choices when they are too many to list
     choices_named: str | None = None
+    subset: bool = False
 
     @property
     def rule(self) -> str:
         """What the parameter may be, as its message says it."""
+        if self.subset:
+            return f"a non-empty subset of {list(self.choices)}"
         if self.choices:
             return self.choices_named or f"one of {list(self.choices)}"
         kind = "an integer" if self.number is int else "a number"
@@ -84,11 +87,25 @@ class Parameter:
 
     def problem(self, value: Any) -> str | None:
         """The message refusing `value`, None when it is one the parameter takes."""
+        if self.subset:
+            return None if self._is_subset(value) else self._refusal(value)
         if value in self.also or (self.choices and _in(value, self.choices)):
             return None
         if not self.choices and _is_number(value, self.number) and self._within(value):
             return None
+        return self._refusal(value)
+
+    def _refusal(self, value: Any) -> str:
         return f"{self.name} must be {self.rule}, got {value!r}"
+
+    def _is_subset(self, value: Any) -> bool:
+        return (
+            not isinstance(value, str)
+            and isinstance(value, Sequence)
+            and len(value) > 0
+            and all(_in(v, self.choices) for v in value)
+            and len(set(value)) == len(value)
+        )
 
     def schema(self) -> dict[str, Any]:
         """The number's bounds in JSON Schema (for the service's request schema)."""
@@ -172,7 +189,7 @@ PARAMETERS: dict[str, Parameter] = {
             low_open=True,
             also=("auto",),
         ),
-        Parameter("features", ["t"], "Inputs of method 'paper'.", choices=FEATURES),
+        Parameter("features", ["t"], "Inputs of method 'paper'.", choices=FEATURES, subset=True),
         Parameter(
             "anchor_s",
             None,
@@ -259,7 +276,7 @@ def check(params: Mapping[str, Any]) -> dict[str, Any]:
         raise ValueError(f"unknown parameter {unknown[0]!r}")
     p = {**DEFAULTS, **{k: v for k, v in params.items() if k in DEFAULTS}}
     for name, parameter in PARAMETERS.items():
-        why = features_problem(p[name]) if name == "features" else parameter.problem(p[name])
+        why = parameter.problem(p[name])
         if why is not None:
             raise ValueError(why)
         if parameter.number is int and _is_number(p[name], int):
@@ -269,19 +286,6 @@ def check(params: Mapping[str, Any]) -> dict[str, Any]:
         if rule.broken(p):
             raise ValueError(rule.message)
     return p
-
-
-def features_problem(features: Any) -> str | None:
-    """The message refusing `features` (a non-empty subset of `FEATURES`), or None."""
-    if (
-        isinstance(features, str)
-        or not isinstance(features, Sequence)
-        or not features
-        or any(not _in(f, FEATURES) for f in features)
-        or len(set(features)) != len(features)
-    ):
-        return f"features must be a non-empty subset of {list(FEATURES)}, got {features!r}"
-    return None
 
 
 def needs_temperature(params: Mapping[str, Any]) -> bool:

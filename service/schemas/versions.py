@@ -33,6 +33,18 @@ def _param(name: str, **schema: Any) -> Any:
     return Field(default, description=row.description, json_schema_extra=extra or None)
 
 
+def _number(name: str) -> Any:
+    """The number branch of parameter `name` where the parameter also takes a word or null:
+    the row's bounds on that branch."""
+    return Annotated[float, Field(json_schema_extra=params.PARAMETERS[name].schema())]
+
+
+def _described(name: str) -> Any:
+    """The field of parameter `name` whose bounds are on its number branch (`_number`)."""
+    row = params.PARAMETERS[name]
+    return Field(row.default, description=row.description)
+
+
 class TrainingParams(BaseModel):
     """Parameters of the method (`models.params`); the denoiser and σ search default to
     the paper's."""
@@ -46,24 +58,15 @@ class TrainingParams(BaseModel):
     mode: Literal[params.MODES] = _param("mode")
     best_basis: Literal[tuple(b for b in params.BEST_BASES if b)] | None = _param("best_basis")
     threshold: Literal[params.THRESHOLDS] = _param("threshold")
-    sigma: Annotated[float, Field(json_schema_extra={"exclusiveMinimum": 0})] | Literal["auto"] = (
-        Field(params.DEFAULTS["sigma"], description=params.PARAMETERS["sigma"].description)
-    )
+    sigma: _number("sigma") | Literal["auto"] = _described("sigma")
     features: list[Feature] = _param("features", minItems=1, maxItems=2, uniqueItems=True)
-    anchor_s: Annotated[float, Field(json_schema_extra={"exclusiveMinimum": 0})] | None = Field(
-        None, description=params.PARAMETERS["anchor_s"].description
-    )
+    anchor_s: _number("anchor_s") | None = _described("anchor_s")
 
     @field_validator("*", mode="before")
     @classmethod
     def _valid(cls, value: Any, info: ValidationInfo) -> Any:
         """Each value against its row of the table: the message every door gives."""
-        name = info.field_name
-        why = (
-            params.features_problem(value)
-            if name == "features"
-            else params.PARAMETERS[name].problem(value)
-        )
+        why = params.PARAMETERS[info.field_name].problem(value)
         if why is not None:
             raise ValueError(why)
         return value

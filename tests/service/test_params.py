@@ -26,7 +26,7 @@ CLI_FLAGS = {
 def bad_values(row: Parameter) -> list:
     """Values the row refuses, from the row itself: past each bound, a bool, a string not
     among its choices, a number where it takes a choice."""
-    if row.name == "features":
+    if row.subset:
         return [[], ["t", "t"], ["speed"], "t"]
     if row.choices:
         return ["no-such-choice", 3]
@@ -102,6 +102,6 @@ def test_the_schema_states_the_table():
         field = schema[name]
         assert field.get("default") == row.default, name
         assert field.get("description") == row.description, name
-        flat = {k: v for option in field.get("anyOf", [field]) for k, v in option.items()}
+        flat = {k: v for option in [field, *field.get("anyOf", [])] for k, v in option.items()}
         for key, bound in row.schema().items():
             assert flat.get(key) == bound, (name, key)
